@@ -1,0 +1,572 @@
+//! Configuration: TOML files layered over the embedded default (`configs/paper.toml`), plus
+//! `--set section.key=value` overrides, validated with messages that name the source, the key and
+//! the value.
+//!
+//! The embedded default doubles as the schema: a key that it does not have is unknown, and a
+//! value must have the type of the default's value (an integer is accepted where a float is
+//! expected). Semantic checks (positive energies, H_M > H_A, …) run on the merged result and
+//! name the source that last set the offending key.
+
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::fmt;
+use std::path::Path;
+
+/// The default configuration (the paper's charging scenario), embedded in the binary.
+pub const DEFAULT_TOML: &str = include_str!("../configs/paper.toml");
+pub const DEFAULT_NAME: &str = "configs/paper.toml (embedded default)";
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub scenario: ScenarioCfg,
+    pub channel: ChannelCfg,
+    pub irs: IrsCfg,
+    pub power: PowerCfg,
+    pub propulsion: PropulsionCfg,
+    pub reward: RewardCfg,
+    pub run: RunCfg,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ScenarioCfg {
+    pub charging: bool,
+    pub e_mmax: f64,
+    pub e_amax: f64,
+    pub e_th: f64,
+    pub x_range: [f64; 2],
+    pub y_range: [f64; 2],
+    pub station: [f64; 2],
+    pub h_m: f64,
+    pub h_a: f64,
+    pub slot: f64,
+    pub n_u: u32,
+    pub k: u32,
+    pub gn_layout: Vec<[f64; 2]>,
+    pub gn_seed: u64,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ChannelCfg {
+    pub f_c: f64,
+    pub c: f64,
+    pub sigma2: f64,
+    pub eta_a: f64,
+    pub eta_b: f64,
+    pub eta_los: f64,
+    pub eta_nlos: f64,
+    pub s_m: u32,
+    pub s_a: u32,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct IrsCfg {
+    pub kx: u32,
+    pub kz: u32,
+    pub explicit: bool,
+    pub phase_bits: u32,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PowerCfg {
+    pub p_tmax: f64,
+    pub p_c: f64,
+    pub alpha_c: f64,
+    pub v_max: f64,
+    pub l_min: f64,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PropulsionCfg {
+    pub omega: f64,
+    pub r: f64,
+    pub rho: f64,
+    pub s: f64,
+    pub a: f64,
+    pub v0: f64,
+    pub d0: f64,
+    pub p0: f64,
+    pub pi: f64,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RewardCfg {
+    pub kappa_th: f64,
+    pub kappa_cb: f64,
+    pub kappa_dc: f64,
+    pub kappa_po: f64,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RunCfg {
+    pub backend: String,
+}
+
+/// A refused configuration: where it came from, which key, which value, and why.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ConfigError {
+    pub source: String,
+    pub key: String,
+    pub value: String,
+    pub reason: String,
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.key.is_empty() {
+            write!(f, "{}: {}", self.source, self.reason)
+        } else {
+            write!(
+                f,
+                "{}: {} = {}: {}",
+                self.source, self.key, self.value, self.reason
+            )
+        }
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+fn err(source: &str, key: &str, value: impl fmt::Display, reason: impl Into<String>) -> ConfigError {
+    ConfigError {
+        source: source.to_string(),
+        key: key.to_string(),
+        value: value.to_string(),
+        reason: reason.into(),
+    }
+}
+
+/// A merged TOML tree plus, for each leaf key, the source that set it last.
+struct Layered {
+    tree: toml::Table,
+    origin: BTreeMap<String, String>,
+}
+
+impl Config {
+    /// The embedded default configuration.
+    pub fn default_paper() -> Config {
+        Config::load(None, &[]).expect("embedded default config is valid")
+    }
+
+    /// Loads `file` (or the embedded default when `None`) and applies `sets` ("a.b=v") in order.
+    pub fn load(file: Option<&Path>, sets: &[String]) -> Result<Config, ConfigError> {
+        let schema: toml::Table = DEFAULT_TOML.parse().expect("embedded default parses");
+        let mut layered = Layered {
+            tree: schema.clone(),
+            origin: BTreeMap::new(),
+        };
+        if let Some(path) = file {
+            let name = path.display().to_string();
+            let text = std::fs::read_to_string(path)
+                .map_err(|e| err(&name, "", "", format!("cannot read file: {e}")))?;
+            let user: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+                err(&name, "", "", format!("not valid TOML: {}", e.message()))
+            })?;
+            merge_table(&schema, &mut layered, &user, "", &name)?;
+        }
+        for set in sets {
+            let source = format!("--set {set}");
+            let (key, raw) = set
+                .split_once('=')
+                .ok_or_else(|| err(&source, "", "", "expected key=value"))?;
+            let key = key.trim();
+            let value = parse_set_value(raw.trim());
+            // Build a one-leaf table at the dotted path and merge it like a file.
+            let mut leaf = toml::Table::new();
+            let parts: Vec<&str> = key.split('.').collect();
+            if parts.iter().any(|p| p.is_empty()) {
+                return Err(err(&source, key, raw, "malformed key"));
+            }
+            let mut cursor = &mut leaf;
+            for p in &parts[..parts.len() - 1] {
+                cursor = cursor
+                    .entry(p.to_string())
+                    .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+                    .as_table_mut()
+                    .expect("just inserted a table");
+            }
+            cursor.insert(parts[parts.len() - 1].to_string(), value);
+            merge_table(&schema, &mut layered, &leaf, "", &source)?;
+        }
+        let origin_of = |key: &str| -> String {
+            layered
+                .origin
+                .get(key)
+                .cloned()
+                .or_else(|| file.map(|p| p.display().to_string()))
+                .unwrap_or_else(|| DEFAULT_NAME.to_string())
+        };
+        let cfg: Config = toml::Value::Table(layered.tree.clone())
+            .try_into()
+            .map_err(|e: toml::de::Error| err(&origin_of(""), "", "", e.message().to_string()))?;
+        cfg.validate_with(&origin_of)?;
+        Ok(cfg)
+    }
+
+    /// Semantic checks; `origin` maps a dotted key to the source that set it.
+    fn validate_with(&self, origin: &dyn Fn(&str) -> String) -> Result<(), ConfigError> {
+        let positive: [(&str, f64); 25] = [
+            ("scenario.e_mmax", self.scenario.e_mmax),
+            ("scenario.e_amax", self.scenario.e_amax),
+            ("scenario.h_m", self.scenario.h_m),
+            ("scenario.h_a", self.scenario.h_a),
+            ("scenario.slot", self.scenario.slot),
+            ("channel.f_c", self.channel.f_c),
+            ("channel.c", self.channel.c),
+            ("channel.sigma2", self.channel.sigma2),
+            ("channel.eta_a", self.channel.eta_a),
+            ("channel.eta_b", self.channel.eta_b),
+            ("power.p_tmax", self.power.p_tmax),
+            ("power.p_c", self.power.p_c),
+            ("power.alpha_c", self.power.alpha_c),
+            ("power.v_max", self.power.v_max),
+            ("power.l_min", self.power.l_min),
+            ("propulsion.omega", self.propulsion.omega),
+            ("propulsion.r", self.propulsion.r),
+            ("propulsion.rho", self.propulsion.rho),
+            ("propulsion.s", self.propulsion.s),
+            ("propulsion.a", self.propulsion.a),
+            ("propulsion.v0", self.propulsion.v0),
+            ("propulsion.d0", self.propulsion.d0),
+            ("propulsion.p0", self.propulsion.p0),
+            ("propulsion.pi", self.propulsion.pi),
+            ("scenario.e_th", self.scenario.e_th.max(f64::MIN_POSITIVE)),
+        ];
+        for (key, v) in positive {
+            if !v.is_finite() {
+                return Err(err(&origin(key), key, v, "must be a finite number"));
+            }
+            if v <= 0.0 {
+                return Err(err(&origin(key), key, v, "must be > 0"));
+            }
+        }
+        let finite: [(&str, f64); 9] = [
+            ("scenario.e_th", self.scenario.e_th),
+            ("channel.eta_los", self.channel.eta_los),
+            ("channel.eta_nlos", self.channel.eta_nlos),
+            ("reward.kappa_th", self.reward.kappa_th),
+            ("reward.kappa_cb", self.reward.kappa_cb),
+            ("reward.kappa_dc", self.reward.kappa_dc),
+            ("reward.kappa_po", self.reward.kappa_po),
+            ("scenario.x_range", self.scenario.x_range[0] + self.scenario.x_range[1]),
+            ("scenario.y_range", self.scenario.y_range[0] + self.scenario.y_range[1]),
+        ];
+        for (key, v) in finite {
+            if !v.is_finite() {
+                return Err(err(&origin(key), key, v, "must be a finite number"));
+            }
+        }
+        let s = &self.scenario;
+        if s.e_th < 0.0 {
+            return Err(err(&origin("scenario.e_th"), "scenario.e_th", s.e_th, "must be ≥ 0"));
+        }
+        if s.h_m <= s.h_a {
+            return Err(err(
+                &origin("scenario.h_m"),
+                "scenario.h_m",
+                s.h_m,
+                format!("must be greater than scenario.h_a = {}", s.h_a),
+            ));
+        }
+        for (key, r) in [("scenario.x_range", s.x_range), ("scenario.y_range", s.y_range)] {
+            if r[0] >= r[1] {
+                return Err(err(&origin(key), key, fmt_pair(r), "must be [min, max] with min < max"));
+            }
+        }
+        if s.k == 0 {
+            return Err(err(&origin("scenario.k"), "scenario.k", 0, "must be ≥ 1"));
+        }
+        if s.k > crate::scenario::MAX_GNS as u32 {
+            return Err(err(
+                &origin("scenario.k"),
+                "scenario.k",
+                s.k,
+                format!("at most {} ground nodes are supported", crate::scenario::MAX_GNS),
+            ));
+        }
+        if s.n_u == 0 {
+            return Err(err(&origin("scenario.n_u"), "scenario.n_u", 0, "must be ≥ 1"));
+        }
+        let inside = |p: [f64; 2]| {
+            p[0].is_finite()
+                && p[1].is_finite()
+                && p[0] >= s.x_range[0]
+                && p[0] <= s.x_range[1]
+                && p[1] >= s.y_range[0]
+                && p[1] <= s.y_range[1]
+        };
+        if !inside(s.station) {
+            return Err(err(
+                &origin("scenario.station"),
+                "scenario.station",
+                fmt_pair(s.station),
+                "station lies outside the area (scenario.x_range × scenario.y_range)",
+            ));
+        }
+        if !s.gn_layout.is_empty() {
+            if s.gn_layout.len() != s.k as usize {
+                // Blame whichever of the two keys the user touched last.
+                let src = match (origin("scenario.k"), origin("scenario.gn_layout")) {
+                    (k, l) if l == DEFAULT_NAME => k,
+                    (_, l) => l,
+                };
+                return Err(err(
+                    &src,
+                    "scenario.gn_layout",
+                    format!("[{} points]", s.gn_layout.len()),
+                    format!("layout length must equal scenario.k = {}", s.k),
+                ));
+            }
+            for (i, p) in s.gn_layout.iter().enumerate() {
+                if !inside(*p) {
+                    return Err(err(
+                        &origin("scenario.gn_layout"),
+                        &format!("scenario.gn_layout[{i}]"),
+                        fmt_pair(*p),
+                        "ground node lies outside the area",
+                    ));
+                }
+            }
+        }
+        let ch = &self.channel;
+        for (key, v) in [("channel.s_m", ch.s_m), ("channel.s_a", ch.s_a)] {
+            if v == 0 {
+                return Err(err(&origin(key), key, v, "must be ≥ 1"));
+            }
+        }
+        for (key, v) in [("irs.kx", self.irs.kx), ("irs.kz", self.irs.kz)] {
+            if v == 0 || v > 64 {
+                return Err(err(&origin(key), key, v, "must be in 1..=64"));
+            }
+        }
+        if self.irs.phase_bits > 8 {
+            return Err(err(
+                &origin("irs.phase_bits"),
+                "irs.phase_bits",
+                self.irs.phase_bits,
+                "must be in 0..=8 (0 = continuous phases)",
+            ));
+        }
+        if self.power.alpha_c > 1.0 {
+            return Err(err(
+                &origin("power.alpha_c"),
+                "power.alpha_c",
+                self.power.alpha_c,
+                "conversion efficiency must be ≤ 1",
+            ));
+        }
+        if !["cpu", "gpu", "auto"].contains(&self.run.backend.as_str()) {
+            return Err(err(
+                &origin("run.backend"),
+                "run.backend",
+                format!("{:?}", self.run.backend),
+                "must be one of \"cpu\", \"gpu\", \"auto\"",
+            ));
+        }
+        Ok(())
+    }
+
+    /// Re-validates a config built in code (e.g. a sweep point).
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        self.validate_with(&|_| "config".to_string())
+    }
+
+    /// The config as TOML text (written next to results so a run can be reproduced).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("config serialises")
+    }
+}
+
+fn fmt_pair(p: [f64; 2]) -> String {
+    format!("[{}, {}]", p[0], p[1])
+}
+
+/// `--set` values are TOML literals; anything that does not parse is taken as a bare string.
+fn parse_set_value(raw: &str) -> toml::Value {
+    let doc = format!("v = {raw}");
+    match doc.parse::<toml::Table>() {
+        Ok(mut t) => t.remove("v").expect("key v present"),
+        Err(_) => toml::Value::String(raw.to_string()),
+    }
+}
+
+fn type_name(v: &toml::Value) -> &'static str {
+    match v {
+        toml::Value::String(_) => "a string",
+        toml::Value::Integer(_) => "an integer",
+        toml::Value::Float(_) => "a number",
+        toml::Value::Boolean(_) => "a boolean",
+        toml::Value::Datetime(_) => "a datetime",
+        toml::Value::Array(_) => "an array",
+        toml::Value::Table(_) => "a table",
+    }
+}
+
+/// Checks `value` against the schema value `want`; returns the value to store (integers are
+/// widened to floats where the schema has a float).
+fn conform(want: &toml::Value, value: &toml::Value) -> Option<toml::Value> {
+    use toml::Value as V;
+    match (want, value) {
+        (V::Float(_), V::Integer(i)) => Some(V::Float(*i as f64)),
+        (V::Float(_), V::Float(_)) => Some(value.clone()),
+        (V::Integer(_), V::Integer(i)) if *i >= 0 => Some(value.clone()),
+        (V::Boolean(_), V::Boolean(_)) | (V::String(_), V::String(_)) => Some(value.clone()),
+        (V::Array(w), V::Array(items)) => {
+            // The schema's first element is the element type; fixed pairs keep their length.
+            let elem = w.first()?;
+            let fixed_pair = matches!(elem, V::Float(_)) && w.len() == 2;
+            if fixed_pair && items.len() != 2 {
+                return None;
+            }
+            let mut out = Vec::with_capacity(items.len());
+            for it in items {
+                out.push(conform(elem, it)?);
+            }
+            Some(V::Array(out))
+        }
+        _ => None,
+    }
+}
+
+fn merge_table(
+    schema: &toml::Table,
+    layered: &mut Layered,
+    user: &toml::Table,
+    prefix: &str,
+    source: &str,
+) -> Result<(), ConfigError> {
+    for (k, v) in user {
+        let key = if prefix.is_empty() {
+            k.clone()
+        } else {
+            format!("{prefix}.{k}")
+        };
+        let Some(want) = lookup(schema, &key) else {
+            return Err(err(source, &key, v, "unknown key"));
+        };
+        if let (toml::Value::Table(_), toml::Value::Table(sub)) = (want, v) {
+            merge_table(schema, layered, sub, &key, source)?;
+            continue;
+        }
+        let Some(conformed) = conform(want, v) else {
+            let expected = match want {
+                toml::Value::Array(w) if w.len() == 2 && matches!(w[0], toml::Value::Float(_)) => {
+                    "a pair of numbers [a, b]".to_string()
+                }
+                toml::Value::Integer(_) => "a non-negative integer".to_string(),
+                other => type_name(other).to_string(),
+            };
+            return Err(err(source, &key, v, format!("wrong type: expected {expected}")));
+        };
+        if let toml::Value::Float(f) = conformed {
+            if !f.is_finite() {
+                return Err(err(source, &key, v, "must be a finite number"));
+            }
+        }
+        set_path(&mut layered.tree, &key, conformed);
+        layered.origin.insert(key, source.to_string());
+    }
+    Ok(())
+}
+
+fn lookup<'a>(t: &'a toml::Table, dotted: &str) -> Option<&'a toml::Value> {
+    let mut parts = dotted.split('.');
+    let mut cur = t.get(parts.next()?)?;
+    for p in parts {
+        cur = cur.as_table()?.get(p)?;
+    }
+    Some(cur)
+}
+
+fn set_path(t: &mut toml::Table, dotted: &str, v: toml::Value) {
+    let parts: Vec<&str> = dotted.split('.').collect();
+    let mut cur = t;
+    for p in &parts[..parts.len() - 1] {
+        cur = cur
+            .get_mut(*p)
+            .and_then(|x| x.as_table_mut())
+            .expect("schema path exists");
+    }
+    cur.insert(parts[parts.len() - 1].to_string(), v);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn set(s: &str) -> Result<Config, ConfigError> {
+        Config::load(None, &[s.to_string()])
+    }
+
+    #[test]
+    fn embedded_default_is_the_paper() {
+        let c = Config::default_paper();
+        assert_eq!(c.scenario.e_mmax, 35000.0);
+        assert_eq!(c.scenario.gn_layout.len(), 10);
+        assert!(c.scenario.charging);
+    }
+
+    #[test]
+    fn set_overrides_and_widens_integers() {
+        let c = set("scenario.e_mmax=40000").unwrap();
+        assert_eq!(c.scenario.e_mmax, 40000.0);
+        let c = set("run.backend=cpu").unwrap();
+        assert_eq!(c.run.backend, "cpu");
+    }
+
+    #[test]
+    fn unknown_key_is_named() {
+        let e = set("scenario.e_max=1").unwrap_err();
+        assert_eq!(e.key, "scenario.e_max");
+        assert!(e.reason.contains("unknown"), "{e}");
+        assert!(e.to_string().contains("--set scenario.e_max=1"));
+    }
+
+    #[test]
+    fn wrong_type_is_named() {
+        let e = set("scenario.k=\"ten\"").unwrap_err();
+        assert_eq!(e.key, "scenario.k");
+        assert!(e.reason.contains("wrong type"), "{e}");
+        let e = set("scenario.charging=3").unwrap_err();
+        assert_eq!(e.key, "scenario.charging");
+    }
+
+    #[test]
+    fn impossible_values_are_refused() {
+        for (s, key) in [
+            ("scenario.e_mmax=-1", "scenario.e_mmax"),
+            ("scenario.e_amax=0", "scenario.e_amax"),
+            ("power.p_tmax=0", "power.p_tmax"),
+            ("scenario.h_m=90", "scenario.h_m"),
+            ("scenario.k=0", "scenario.k"),
+            ("scenario.station=[-120.0, 0.0]", "scenario.station"),
+            ("scenario.e_mmax=nan", "scenario.e_mmax"),
+            ("scenario.e_mmax=inf", "scenario.e_mmax"),
+            ("scenario.k=9", "scenario.gn_layout"),
+            ("scenario.gn_layout=[[0.0, 0.0], [150.0, 0.0]]", "scenario.gn_layout"),
+            ("run.backend=tpu", "run.backend"),
+        ] {
+            let e = set(s).unwrap_err();
+            assert!(e.key.starts_with(key), "{s}: got key {} ({e})", e.key);
+            assert!(e.source.contains(s), "{s}: source {}", e.source);
+        }
+    }
+
+    #[test]
+    fn random_layout_needs_no_points() {
+        let c = Config::load(
+            None,
+            &["scenario.gn_layout=[]".into(), "scenario.k=4".into()],
+        )
+        .unwrap();
+        assert!(c.scenario.gn_layout.is_empty());
+        assert_eq!(c.scenario.k, 4);
+    }
+}

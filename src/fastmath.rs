@@ -1,0 +1,176 @@
+//! Branch-free f32 elementary functions.
+//!
+//! The hot loop of the CPU backend calls these instead of libm so that LLVM can vectorise it:
+//! every function is straight-line arithmetic plus selects. `shaders/fastmath.wgsl` is a line by
+//! line port, which keeps CPU and GPU results within a few ulp of each other. Accuracy against
+//! f64 is checked in the tests below (relative error ≲ 3e-7 on the ranges the simulator uses).
+
+use std::f32::consts::{FRAC_PI_2, LN_2, LOG2_E};
+
+/// 2^x for x in [-126, 127] (clamped), relative error < 2e-7.
+#[inline(always)]
+pub fn exp2(x: f32) -> f32 {
+    let x = x.clamp(-126.0, 127.0);
+    let n = (x + 0.5).floor();
+    let f = x - n; // [-0.5, 0.5)
+    // Near-minimax polynomial for 2^f on [-0.5, 0.5] (degree 6, relative error ~2e-9).
+    let p = 1.535_086_5e-4_f32;
+    let p = p * f + 1.339_997_4e-3;
+    let p = p * f + 9.618_470_2e-3;
+    let p = p * f + 5.550_328_6e-2;
+    let p = p * f + 2.402_264_7e-1;
+    let p = p * f + 6.931_472e-1;
+    let p = p * f + 1.0;
+    let scale = f32::from_bits(((n as i32 + 127) as u32) << 23);
+    p * scale
+}
+
+/// e^x.
+#[inline(always)]
+pub fn exp(x: f32) -> f32 {
+    exp2(x * LOG2_E)
+}
+
+/// log2(x) for positive normal x (0 and subnormals give a large negative number, never NaN).
+#[inline(always)]
+pub fn log2(x: f32) -> f32 {
+    let x = x.max(f32::MIN_POSITIVE);
+    let bits = x.to_bits();
+    // Split x = 2^e · m with m in [sqrt(1/2), sqrt(2)) so the series below converges fast.
+    let e0 = ((bits >> 23) & 0xff) as i32 - 127;
+    let m0 = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000); // [1, 2)
+    let big = m0 > std::f32::consts::SQRT_2;
+    let m = if big { m0 * 0.5 } else { m0 };
+    let e = if big { e0 + 1 } else { e0 } as f32;
+    // ln(m) = 2 atanh(s), s = (m-1)/(m+1), |s| < 0.172.
+    let s = (m - 1.0) / (m + 1.0);
+    let z = s * s;
+    let p = 2.0 / 9.0_f32;
+    let p = p * z + 2.0 / 7.0;
+    let p = p * z + 2.0 / 5.0;
+    let p = p * z + 2.0 / 3.0;
+    let p = p * z + 2.0;
+    let ln_m = s * p;
+    e + ln_m * LOG2_E
+}
+
+/// Natural logarithm.
+#[inline(always)]
+pub fn ln(x: f32) -> f32 {
+    log2(x) * LN_2
+}
+
+/// asin(x) for x in [-1, 1] (cephes asinf; absolute error < 2e-7 rad).
+#[inline(always)]
+pub fn asin(x: f32) -> f32 {
+    let a = x.abs().min(1.0);
+    let big = a > 0.5;
+    let z = if big { 0.5 * (1.0 - a) } else { a * a };
+    let s = if big { z.sqrt() } else { a };
+    let p = 4.216_32e-2_f32;
+    let p = p * z + 2.418_131_1e-2;
+    let p = p * z + 4.547_002_6e-2;
+    let p = p * z + 7.495_300_3e-2;
+    let p = p * z + 1.666_675_2e-1;
+    let r = p * z * s + s;
+    let r = if big { FRAC_PI_2 - 2.0 * r } else { r };
+    r.copysign(x)
+}
+
+/// (sin x, cos x) for |x| ≲ 1e4 (cephes sinf/cosf with Cody–Waite reduction by π/2).
+#[inline(always)]
+pub fn sin_cos(x: f32) -> (f32, f32) {
+    let q = (x * std::f32::consts::FRAC_2_PI + 0.5).floor();
+    // π/2 split in three parts so that x - q·π/2 is exact for the |q| we see.
+    let r = x - q * 1.570_312_5;
+    let r = r - q * 4.837_513e-4;
+    let r = r - q * 7.549_79e-8;
+    let (s, c) = sin_cos_small(r);
+    // Quadrant fix-up with selects (no match) so the loop stays vectorisable.
+    let qi = q as i32;
+    let odd = (qi & 1) != 0;
+    let (s1, c1) = if odd { (c, s) } else { (s, c) };
+    let s1 = if (qi & 2) != 0 { -s1 } else { s1 };
+    let c1 = if ((qi + 1) & 2) != 0 { -c1 } else { c1 };
+    (s1, c1)
+}
+
+/// (sin r, cos r) for |r| ≤ π/2 (near-minimax polynomials in r², fitted on [0, (π/2)²]);
+/// `sin_cos` only needs |r| ≤ π/4, the b-bit IRS sum needs up to π/2 (b = 1).
+#[inline(always)]
+pub fn sin_cos_small(r: f32) -> (f32, f32) {
+    let z = r * r;
+    let s = 2.601_939e-6_f32;
+    let s = s * z - 1.980_743_7e-4;
+    let s = s * z + 8.333_025_4e-3;
+    let s = s * z - 1.666_665_7e-1;
+    let s = (s * z) * r + r;
+    let c = -2.605_175_2e-7_f32;
+    let c = c * z + 2.476_017_7e-5;
+    let c = c * z - 1.388_836_2e-3;
+    let c = c * z + 4.166_663_6e-2;
+    let c = c * z - 0.5;
+    let c = c * z + 1.0;
+    (s, c)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rel(a: f32, b: f64) -> f64 {
+        ((a as f64 - b) / b.abs().max(1e-30)).abs()
+    }
+
+    #[test]
+    fn exp2_matches_f64() {
+        let mut worst = 0.0f64;
+        for i in 0..20_000 {
+            let x = -60.0 + 120.0 * i as f32 / 20_000.0;
+            worst = worst.max(rel(exp2(x), (x as f64).exp2()));
+        }
+        assert!(worst < 3e-7, "exp2 worst relative error {worst}");
+    }
+
+    #[test]
+    fn log2_matches_f64() {
+        let mut worst = 0.0f64;
+        for i in 1..20_000 {
+            let x = 1e-6_f32 * (1.0017_f32).powi(i);
+            let err = (log2(x) as f64 - (x as f64).log2()).abs();
+            worst = worst.max(err);
+        }
+        assert!(worst < 5e-6, "log2 worst absolute error {worst}");
+        assert_eq!(log2(1.0), 0.0);
+        assert!(log2(0.0).is_finite());
+    }
+
+    #[test]
+    fn asin_matches_f64() {
+        let mut worst = 0.0f64;
+        for i in 0..=20_000 {
+            let x = -1.0 + 2.0 * i as f32 / 20_000.0;
+            worst = worst.max((asin(x) as f64 - (x as f64).asin()).abs());
+        }
+        assert!(worst < 5e-7, "asin worst absolute error {worst}");
+    }
+
+    #[test]
+    fn sin_cos_match_f64() {
+        let mut worst = 0.0f64;
+        for i in 0..=40_000 {
+            let x = -50.0 + 100.0 * i as f32 / 40_000.0;
+            let (s, c) = sin_cos(x);
+            let xd = x as f64;
+            worst = worst.max((s as f64 - xd.sin()).abs());
+            worst = worst.max((c as f64 - xd.cos()).abs());
+        }
+        assert!(worst < 5e-7, "sin_cos worst absolute error {worst}");
+        for i in 0..=1000 {
+            let r = -1.5708 + 3.1416 * i as f32 / 1000.0;
+            let (s, c) = sin_cos_small(r);
+            assert!((s as f64 - (r as f64).sin()).abs() < 2e-6);
+            assert!((c as f64 - (r as f64).cos()).abs() < 2e-6);
+        }
+    }
+}
