@@ -134,7 +134,12 @@ impl fmt::Display for ConfigError {
 
 impl std::error::Error for ConfigError {}
 
-fn err(source: &str, key: &str, value: impl fmt::Display, reason: impl Into<String>) -> ConfigError {
+fn err(
+    source: &str,
+    key: &str,
+    value: impl fmt::Display,
+    reason: impl Into<String>,
+) -> ConfigError {
     ConfigError {
         source: source.to_string(),
         key: key.to_string(),
@@ -255,8 +260,14 @@ impl Config {
             ("reward.kappa_cb", self.reward.kappa_cb),
             ("reward.kappa_dc", self.reward.kappa_dc),
             ("reward.kappa_po", self.reward.kappa_po),
-            ("scenario.x_range", self.scenario.x_range[0] + self.scenario.x_range[1]),
-            ("scenario.y_range", self.scenario.y_range[0] + self.scenario.y_range[1]),
+            (
+                "scenario.x_range",
+                self.scenario.x_range[0] + self.scenario.x_range[1],
+            ),
+            (
+                "scenario.y_range",
+                self.scenario.y_range[0] + self.scenario.y_range[1],
+            ),
         ];
         for (key, v) in finite {
             if !v.is_finite() {
@@ -265,7 +276,12 @@ impl Config {
         }
         let s = &self.scenario;
         if s.e_th < 0.0 {
-            return Err(err(&origin("scenario.e_th"), "scenario.e_th", s.e_th, "must be ≥ 0"));
+            return Err(err(
+                &origin("scenario.e_th"),
+                "scenario.e_th",
+                s.e_th,
+                "must be ≥ 0",
+            ));
         }
         if s.h_m <= s.h_a {
             return Err(err(
@@ -275,9 +291,17 @@ impl Config {
                 format!("must be greater than scenario.h_a = {}", s.h_a),
             ));
         }
-        for (key, r) in [("scenario.x_range", s.x_range), ("scenario.y_range", s.y_range)] {
+        for (key, r) in [
+            ("scenario.x_range", s.x_range),
+            ("scenario.y_range", s.y_range),
+        ] {
             if r[0] >= r[1] {
-                return Err(err(&origin(key), key, fmt_pair(r), "must be [min, max] with min < max"));
+                return Err(err(
+                    &origin(key),
+                    key,
+                    fmt_pair(r),
+                    "must be [min, max] with min < max",
+                ));
             }
         }
         if s.k == 0 {
@@ -288,11 +312,19 @@ impl Config {
                 &origin("scenario.k"),
                 "scenario.k",
                 s.k,
-                format!("at most {} ground nodes are supported", crate::scenario::MAX_GNS),
+                format!(
+                    "at most {} ground nodes are supported",
+                    crate::scenario::MAX_GNS
+                ),
             ));
         }
         if s.n_u == 0 {
-            return Err(err(&origin("scenario.n_u"), "scenario.n_u", 0, "must be ≥ 1"));
+            return Err(err(
+                &origin("scenario.n_u"),
+                "scenario.n_u",
+                0,
+                "must be ≥ 1",
+            ));
         }
         let inside = |p: [f64; 2]| {
             p[0].is_finite()
@@ -463,7 +495,12 @@ fn merge_table(
                 toml::Value::Integer(_) => "a non-negative integer".to_string(),
                 other => type_name(other).to_string(),
             };
-            return Err(err(source, &key, v, format!("wrong type: expected {expected}")));
+            return Err(err(
+                source,
+                &key,
+                v,
+                format!("wrong type: expected {expected}"),
+            ));
         };
         if let toml::Value::Float(f) = conformed {
             if !f.is_finite() {
@@ -550,7 +587,10 @@ mod tests {
             ("scenario.e_mmax=nan", "scenario.e_mmax"),
             ("scenario.e_mmax=inf", "scenario.e_mmax"),
             ("scenario.k=9", "scenario.gn_layout"),
-            ("scenario.gn_layout=[[0.0, 0.0], [150.0, 0.0]]", "scenario.gn_layout"),
+            (
+                "scenario.gn_layout=[[0.0, 0.0], [150.0, 0.0]]",
+                "scenario.gn_layout",
+            ),
             ("run.backend=tpu", "run.backend"),
         ] {
             let e = set(s).unwrap_err();

@@ -5,6 +5,8 @@
 //! line port, which keeps CPU and GPU results within a few ulp of each other. Accuracy against
 //! f64 is checked in the tests below (relative error ≲ 3e-7 on the ranges the simulator uses).
 
+#![allow(clippy::excessive_precision)] // coefficients are kept as fitted
+
 use std::f32::consts::{FRAC_PI_2, LN_2, LOG2_E};
 
 /// 2^x for x in [-126, 127] (clamped), relative error < 2e-7.
@@ -13,7 +15,7 @@ pub fn exp2(x: f32) -> f32 {
     let x = x.clamp(-126.0, 127.0);
     let n = (x + 0.5).floor();
     let f = x - n; // [-0.5, 0.5)
-    // Near-minimax polynomial for 2^f on [-0.5, 0.5] (degree 6, relative error ~2e-9).
+                   // Near-minimax polynomial for 2^f on [-0.5, 0.5] (degree 6, relative error ~2e-9).
     let p = 1.535_086_5e-4_f32;
     let p = p * f + 1.339_997_4e-3;
     let p = p * f + 9.618_470_2e-3;
@@ -167,7 +169,7 @@ mod tests {
         }
         assert!(worst < 5e-7, "sin_cos worst absolute error {worst}");
         for i in 0..=1000 {
-            let r = -1.5708 + 3.1416 * i as f32 / 1000.0;
+            let r = -FRAC_PI_2 + std::f32::consts::PI * i as f32 / 1000.0;
             let (s, c) = sin_cos_small(r);
             assert!((s as f64 - (r as f64).sin()).abs() < 2e-6);
             assert!((c as f64 - (r as f64).cos()).abs() < 2e-6);

@@ -1,7 +1,14 @@
 //! airis — a batched simulator of a master-UAV-powered, aerial-IRS-assisted IoT network
 //! (SPEC.md), with a CPU backend and a wgpu backend behind one step contract.
 
+pub mod backend;
+pub mod bench;
 pub mod config;
+pub mod env;
 pub mod fastmath;
+pub mod io;
 pub mod physics;
+pub mod policy;
+pub mod rng;
+pub mod rollout;
 pub mod scenario;

@@ -1,1 +1,158 @@
-fn main() {}
+//! The `airis` command line.
+
+use airis::backend::{make_backend, BackendKind};
+use airis::config::{Config, ConfigError};
+use airis::env::BatchSpec;
+use airis::policy::PolicyKind;
+use airis::{bench, io, rollout};
+use anyhow::{Context, Result};
+use clap::{Args, Parser, Subcommand};
+use std::path::PathBuf;
+
+#[derive(Parser)]
+#[command(
+    name = "airis",
+    version,
+    about = "Batched UAV/aerial-IRS network simulator and MADDPOC learner"
+)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+/// Options every simulating command shares.
+#[derive(Args, Clone)]
+struct Common {
+    /// TOML config (defaults to the embedded configs/paper.toml).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Override a config key, e.g. --set scenario.e_mmax=40000 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    sets: Vec<String>,
+    /// cpu | gpu | auto (default: the config's run.backend).
+    #[arg(long)]
+    backend: Option<BackendKind>,
+}
+
+impl Common {
+    fn load(&self) -> Result<(Config, BackendKind)> {
+        let cfg = Config::load(self.config.as_deref(), &self.sets)?;
+        let kind = match self.backend {
+            Some(k) => k,
+            None => cfg.run.backend.parse().map_err(anyhow::Error::msg)?,
+        };
+        Ok((cfg, kind))
+    }
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Roll out a built-in policy; writes trajectory.csv (env 0) and summary.json.
+    Rollout {
+        #[command(flatten)]
+        common: Common,
+        /// heuristic | random
+        #[arg(long, default_value = "heuristic")]
+        policy: PolicyKind,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, default_value_t = 1)]
+        envs: usize,
+        #[arg(long, default_value = "out/rollout")]
+        out: PathBuf,
+    },
+    /// Measure env-steps/s of the batched step with random actions.
+    Bench {
+        #[command(flatten)]
+        common: Common,
+        #[arg(long, default_value_t = 65536)]
+        envs: usize,
+        /// Explicit b-bit IRS gains (0 = closed form).
+        #[arg(long, default_value_t = 0)]
+        irs_bits: u32,
+        /// Timed steps (after warm-up).
+        #[arg(long, default_value_t = 200)]
+        steps: usize,
+        /// CPU worker threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn main() {
+    let cli = Cli::parse();
+    if let Err(e) = run(cli) {
+        // Bad input (configs, overrides) is a usage error: exit code 2, like clap's.
+        let code = if e.downcast_ref::<ConfigError>().is_some() {
+            2
+        } else {
+            1
+        };
+        eprintln!("error: {e:#}");
+        std::process::exit(code);
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.cmd {
+        Cmd::Rollout {
+            common,
+            policy,
+            seed,
+            envs,
+            out,
+        } => {
+            let (cfg, kind) = common.load()?;
+            anyhow::ensure!(envs >= 1, "--envs must be at least 1");
+            let spec = BatchSpec::uniform(&cfg, envs, seed);
+            let mut backend = make_backend(kind, spec)?;
+            let name = backend.name();
+            let res = rollout::run_first_episodes(backend.as_mut(), policy, true)?;
+            let m = res.episodes[0];
+            io::write_atomic(
+                &out.join("trajectory.csv"),
+                rollout::trajectory_csv(&res.trajectory).as_bytes(),
+            )?;
+            let summary = rollout::Summary::new(&m, &res.episodes, policy.name(), &name);
+            io::write_atomic(
+                &out.join("summary.json"),
+                serde_json::to_string_pretty(&summary)?.as_bytes(),
+            )?;
+            io::write_atomic(&out.join("config.toml"), cfg.to_toml().as_bytes())?;
+            eprintln!(
+                "{} on {} ({} envs) -> {}",
+                policy.name(),
+                name,
+                envs,
+                out.display()
+            );
+            eprintln!("{}", rollout::TABLE4_HEADER);
+            println!("{}", rollout::table4_row(&m));
+            Ok(())
+        }
+        Cmd::Bench {
+            common,
+            envs,
+            irs_bits,
+            steps,
+            threads,
+            json,
+        } => {
+            let (mut cfg, kind) = common.load()?;
+            if irs_bits > 0 {
+                cfg.irs.phase_bits = irs_bits;
+                cfg.validate().context("--irs-bits")?;
+            }
+            let r = bench::run(&cfg, kind, envs, steps, threads)?;
+            if json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                println!("{}", r.text());
+            }
+            Ok(())
+        }
+    }
+}

@@ -117,9 +117,16 @@ mod tests {
     #[test]
     fn spec_path_loss_reference_values() {
         let sc = sc();
-        for (d, dh, want) in [(2.0, 2.0, 40.111), (98.0, 98.0, 73.915), (50.0, 30.0, 77.468)] {
+        for (d, dh, want) in [
+            (2.0, 2.0, 40.111),
+            (98.0, 98.0, 73.915),
+            (50.0, 30.0, 77.468),
+        ] {
             let got = path_loss_db(&sc, d, dh);
-            assert!((got - want).abs() < 2e-3, "PL({d}, {dh}) = {got}, SPEC {want}");
+            assert!(
+                (got - want).abs() < 2e-3,
+                "PL({d}, {dh}) = {got}, SPEC {want}"
+            );
         }
     }
 
@@ -129,13 +136,21 @@ mod tests {
         let r1 = rate(
             &sc,
             10.0,
-            LinkGeometry { m: [0.0, -0.5], a: [0.0, 0.0], g: [0.0, -1.0] },
+            LinkGeometry {
+                m: [0.0, -0.5],
+                a: [0.0, 0.0],
+                g: [0.0, -1.0],
+            },
         );
         assert!((r1 - 29.480).abs() < 2e-3, "{r1}");
         let r2 = rate(
             &sc,
             7.0,
-            LinkGeometry { m: [10.0, 20.0], a: [12.0, 25.0], g: [0.0, 0.0] },
+            LinkGeometry {
+                m: [10.0, 20.0],
+                a: [12.0, 25.0],
+                g: [0.0, 0.0],
+            },
         );
         assert!((r2 - 20.005).abs() < 2e-3, "{r2}");
     }

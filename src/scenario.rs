@@ -53,6 +53,8 @@ pub struct Scenario {
     /// Maximum-endurance speed v_mee = argmax v / P(v), the return step v_mee δ and δ P(v_mee).
     pub v_mee: f32,
     pub step_mee: f32,
+    /// Minimum-power speed v_eco = argmin P(v) (≈ 10.21 m/s; the cheapest way to stay aloft).
+    pub v_eco: f32,
     pub e_step_mee: f32,
     pub kappa_th: f32,
     pub kappa_cb: f32,
@@ -64,7 +66,7 @@ pub struct Scenario {
     pub irs_bits: u32,
     pub irs_kx: u32,
     pub irs_kz: u32,
-    pub _pad: [u32; 3],
+    pub _pad: [u32; 2],
 }
 
 /// f64 propulsion power P(v) of SPEC §2.4 (the literal formula), used for derived constants.
@@ -98,6 +100,22 @@ pub fn max_endurance_speed(cfg: &Config) -> f64 {
         let a = hi - g * (hi - lo);
         let b = lo + g * (hi - lo);
         if f(a) < f(b) {
+            lo = a;
+        } else {
+            hi = b;
+        }
+    }
+    0.5 * (lo + hi)
+}
+
+/// v_eco = argmin_v P(v) on [0, v_max] (golden section on a unimodal P, f64).
+pub fn min_power_speed(cfg: &Config) -> f64 {
+    let (mut lo, mut hi) = (0.0, cfg.power.v_max);
+    let g = (5f64.sqrt() - 1.0) / 2.0;
+    for _ in 0..200 {
+        let a = hi - g * (hi - lo);
+        let b = lo + g * (hi - lo);
+        if propulsion_f64(cfg, a) > propulsion_f64(cfg, b) {
             lo = a;
         } else {
             hi = b;
@@ -166,6 +184,7 @@ impl Scenario {
             p_c4: (0.5 * pr.d0 * pr.rho * pr.s * pr.a) as f32,
             v_mee: v_mee as f32,
             step_mee: (v_mee * s.slot) as f32,
+            v_eco: min_power_speed(cfg) as f32,
             e_step_mee: (s.slot * propulsion_f64(cfg, v_mee)) as f32,
             kappa_th: cfg.reward.kappa_th as f32,
             kappa_cb: cfg.reward.kappa_cb as f32,
@@ -175,7 +194,7 @@ impl Scenario {
             irs_bits: cfg.irs.phase_bits,
             irs_kx: cfg.irs.kx,
             irs_kz: cfg.irs.kz,
-            _pad: [0; 3],
+            _pad: [0; 2],
         }
     }
 }
@@ -218,7 +237,11 @@ impl Layout {
         let s = &cfg.scenario;
         let station = [s.station[0] as f32, s.station[1] as f32];
         if !s.gn_layout.is_empty() {
-            let pts = s.gn_layout.iter().map(|p| [p[0] as f32, p[1] as f32]).collect();
+            let pts = s
+                .gn_layout
+                .iter()
+                .map(|p| [p[0] as f32, p[1] as f32])
+                .collect();
             return Layout::new(pts, station);
         }
         Layout::random(s.k as usize, s.gn_seed, station)
@@ -228,7 +251,12 @@ impl Layout {
         use rand::{Rng, SeedableRng};
         let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ 0x6a09_e667_f3bc_c908);
         let pts = (0..k)
-            .map(|_| [rng.gen_range(-90.0f32..=90.0), rng.gen_range(-90.0f32..=90.0)])
+            .map(|_| {
+                [
+                    rng.gen_range(-90.0f32..=90.0),
+                    rng.gen_range(-90.0f32..=90.0),
+                ]
+            })
             .collect();
         Layout::new(pts, station)
     }
@@ -256,6 +284,7 @@ mod tests {
             }
         }
         assert!((vmin - 10.21).abs() < 0.01, "{vmin}");
+        assert!((min_power_speed(&cfg) - vmin).abs() < 0.002);
         assert!((pmin - 126.0).abs() < 0.05, "{pmin}");
     }
 

@@ -1,0 +1,92 @@
+//! `airis bench`: env-steps/s of the batched step with random actions.
+
+use crate::backend::BackendKind;
+use crate::config::Config;
+use crate::env::cpu::CpuBackend;
+use crate::env::{BatchSpec, StepBackend, StepInput, StepOutput, STATE_BYTES_PER_ENV};
+use crate::policy::{PolicyKind, PolicyRunner};
+use anyhow::{bail, Result};
+use serde::Serialize;
+use std::time::Instant;
+
+#[derive(Clone, Debug, Serialize)]
+pub struct BenchResult {
+    pub backend: String,
+    pub envs: usize,
+    pub steps: usize,
+    pub irs_bits: u32,
+    /// Env-steps/s of `step` alone (actions drawn beforehand).
+    pub step_env_steps_per_s: f64,
+    /// Env-steps/s of drawing random actions plus `step`.
+    pub full_env_steps_per_s: f64,
+    pub state_bytes_per_env: usize,
+    /// State + per-env parameters + step inputs and outputs.
+    pub total_bytes_per_env: usize,
+}
+
+impl BenchResult {
+    pub fn text(&self) -> String {
+        format!(
+            "backend {}  envs {}  irs_bits {}  steps {}\n  step only      : {:.3e} env-steps/s\n  random + step  : {:.3e} env-steps/s\n  state {} B/env, with params and step I/O {} B/env",
+            self.backend,
+            self.envs,
+            self.irs_bits,
+            self.steps,
+            self.step_env_steps_per_s,
+            self.full_env_steps_per_s,
+            self.state_bytes_per_env,
+            self.total_bytes_per_env
+        )
+    }
+}
+
+/// Per-env bytes of the step's inputs and outputs (options, actions, obs, rewards, flags).
+pub const IO_BYTES_PER_ENV: usize = 4 + 5 * 4 + 12 * 4 + 4 * 4 + 3 * 4;
+
+pub fn run(
+    cfg: &Config,
+    kind: BackendKind,
+    envs: usize,
+    steps: usize,
+    threads: Option<usize>,
+) -> Result<BenchResult> {
+    if envs == 0 || steps == 0 {
+        bail!("--envs and --steps must be positive");
+    }
+    if kind == BackendKind::Gpu {
+        bail!("the wgpu backend is not part of this build yet");
+    }
+    let spec = BatchSpec::uniform(cfg, envs, 1);
+    let mut be = CpuBackend::new(spec.clone());
+    if let Some(t) = threads {
+        be = be.with_threads(t);
+    }
+    let mut runner = PolicyRunner::new(PolicyKind::Random, &spec);
+    let mut input = StepInput::new(envs);
+    let mut out = StepOutput::new(envs, false);
+    // Warm up (page in buffers, reach a steady mix of options).
+    for _ in 0..10.min(steps) {
+        runner.act(&spec, be.state_ref(), &mut input);
+        be.step(&input, &mut out)?;
+    }
+    let mut t_step = 0.0;
+    let t0 = Instant::now();
+    for _ in 0..steps {
+        runner.act(&spec, be.state_ref(), &mut input);
+        let t1 = Instant::now();
+        be.step(&input, &mut out)?;
+        t_step += t1.elapsed().as_secs_f64();
+    }
+    let t_full = t0.elapsed().as_secs_f64();
+    let work = (envs * steps) as f64;
+    Ok(BenchResult {
+        backend: be.name(),
+        envs,
+        steps,
+        irs_bits: cfg.irs.phase_bits,
+        step_env_steps_per_s: work / t_step,
+        full_env_steps_per_s: work / t_full,
+        state_bytes_per_env: STATE_BYTES_PER_ENV,
+        total_bytes_per_env: STATE_BYTES_PER_ENV + 16 + IO_BYTES_PER_ENV,
+    })
+}

@@ -1,0 +1,148 @@
+//! The CPU backend: the slot kernel over all environments, split across threads in contiguous
+//! chunks. Each environment's result depends only on its own state and inputs, so the split never
+//! changes results (a test checks 1 thread against 2).
+
+use super::slot::{observe, step_env};
+use super::{
+    BatchSpec, BatchState, BatchView, OutputView, StepBackend, StepInput, StepOutput, OBS_DIM,
+};
+use anyhow::ensure;
+
+pub struct CpuBackend {
+    spec: BatchSpec,
+    state: BatchState,
+    threads: usize,
+}
+
+/// Below this many environments per thread, threading costs more than it saves.
+const MIN_ENVS_PER_THREAD: usize = 2048;
+
+impl CpuBackend {
+    pub fn new(spec: BatchSpec) -> CpuBackend {
+        let state = BatchState::new(&spec);
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+        CpuBackend {
+            spec,
+            state,
+            threads,
+        }
+    }
+
+    /// Worker threads for `step` (1 = run on the caller's thread).
+    pub fn with_threads(mut self, threads: usize) -> CpuBackend {
+        self.threads = threads.max(1);
+        self
+    }
+
+    /// The state, without a copy (the CPU backend's state is host memory).
+    pub fn state_ref(&self) -> &BatchState {
+        &self.state
+    }
+}
+
+/// Runs the kernel on a chunk; `lo` is the chunk's first global env index.
+fn step_chunk(
+    spec: &BatchSpec,
+    st: &mut BatchView<'_>,
+    input: &StepInput,
+    out: &mut OutputView<'_>,
+    lo: usize,
+) {
+    let sc = &spec.scenario;
+    let trace = out.trace.is_some();
+    for j in 0..st.len() {
+        let i = lo + j;
+        let p = &spec.params[i];
+        let mut s = st.load(j);
+        let (opt, act) = (input.options[i], input.actions[i]);
+        let o = if trace {
+            step_env::<true>(sc, &spec.layouts, p, &mut s, opt, act)
+        } else {
+            step_env::<false>(sc, &spec.layouts, p, &mut s, opt, act)
+        };
+        st.store(j, &s);
+        out.obs[j] = o.obs;
+        out.reward[j] = o.reward;
+        out.reward_option[j] = o.reward_option;
+        out.rate[j] = o.rate;
+        out.done[j] = o.done as u32;
+        out.valid[j] = o.valid as u32;
+        out.option[j] = o.option;
+        if o.done {
+            out.terminal_obs[j] = o.terminal_obs;
+            out.episode[j] = o.episode;
+        }
+        if let Some(t) = out.trace.as_deref_mut() {
+            t[j] = o.trace;
+        }
+    }
+}
+
+impl StepBackend for CpuBackend {
+    fn spec(&self) -> &BatchSpec {
+        &self.spec
+    }
+
+    fn reset(&mut self) {
+        self.state = BatchState::new(&self.spec);
+    }
+
+    fn observe(&mut self) -> Vec<[f32; OBS_DIM]> {
+        let sp = &self.spec;
+        (0..self.num_envs())
+            .map(|i| {
+                observe(
+                    &sp.scenario,
+                    &sp.layouts,
+                    &sp.params[i],
+                    &self.state.load(i),
+                )
+            })
+            .collect()
+    }
+
+    fn step(&mut self, input: &StepInput, out: &mut StepOutput) -> anyhow::Result<()> {
+        let n = self.num_envs();
+        ensure!(
+            input.options.len() == n && input.actions.len() == n,
+            "step input has {} options and {} actions for {n} environments",
+            input.options.len(),
+            input.actions.len()
+        );
+        ensure!(
+            out.len() == n,
+            "step output sized for {} environments, not {n}",
+            out.len()
+        );
+        let threads = self.threads.min(n / MIN_ENVS_PER_THREAD).max(1);
+        let spec = &self.spec;
+        let mut st = self.state.view();
+        let mut ov = out.view();
+        if threads == 1 {
+            step_chunk(spec, &mut st, input, &mut ov, 0);
+            return Ok(());
+        }
+        let chunk = n.div_ceil(threads);
+        std::thread::scope(|scope| {
+            let mut lo = 0;
+            while lo < n {
+                let take = chunk.min(n - lo);
+                let (mut s_head, s_tail) = st.split_at(take);
+                let (mut o_head, o_tail) = ov.split_at(take);
+                (st, ov) = (s_tail, o_tail);
+                let start = lo;
+                scope.spawn(move || step_chunk(spec, &mut s_head, input, &mut o_head, start));
+                lo += take;
+            }
+        });
+        Ok(())
+    }
+
+    fn state(&mut self) -> BatchState {
+        self.state.clone()
+    }
+
+    fn name(&self) -> String {
+        format!("cpu ({} threads)", self.threads)
+    }
+}

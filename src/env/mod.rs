@@ -1,0 +1,503 @@
+//! The batched environment: struct-of-arrays state for N environments and one `step` contract
+//! ([`StepBackend`]) with a CPU backend ([`cpu::CpuBackend`]) and a wgpu backend behind it.
+//!
+//! Contract of one `step` (SPEC §3–5), for every environment i at once:
+//! * in: `options[i]` ∈ {CHARGE, COMM, TERM} and `actions[i]` = (v_M, az_M, p_t, v_A, az_A) in
+//!   physical units (use [`actions_from_unit`] for actor outputs in [−1, 1]);
+//! * out: the observation of the next decision, the shared reward r, the option reward r_ω,
+//!   done, valid, the rate, the executed option, and on `done` the terminal observation and the
+//!   finished episode's metrics — the environment has already been reset (auto-reset), so
+//!   `obs[i]` is the first observation of the next episode.
+//!
+//! Non-finite action components are replaced by 0 before they touch the state, and counted.
+
+pub mod cpu;
+pub mod slot;
+
+use crate::config::Config;
+use crate::scenario::{Layout, Scenario, MAX_GNS};
+use bytemuck::{Pod, Zeroable};
+
+pub const CHARGE: u32 = 0;
+pub const COMM: u32 = 1;
+pub const TERM: u32 = 2;
+pub const OBS_DIM: usize = 12;
+pub const ACT_DIM: usize = 5;
+
+/// Bits of [`BatchState::flags`].
+pub mod flags {
+    pub const RETURNING: u32 = 1;
+    pub const LANDED_M: u32 = 2;
+    pub const LANDED_A: u32 = 4;
+}
+
+/// Per-environment scenario parameters (sweeps give every environment its own).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
+pub struct EnvParams {
+    pub e_mmax: f32,
+    pub e_amax: f32,
+    /// Index into the layout table.
+    pub layout: u32,
+    pub _pad: u32,
+}
+
+/// Ground-node tours, one fixed-size row of [`MAX_GNS`] points per layout.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LayoutTable {
+    pub tours: Vec<[f32; 2]>,
+    pub k: Vec<u32>,
+}
+
+impl LayoutTable {
+    pub fn new(layouts: &[Layout]) -> LayoutTable {
+        let mut tours = vec![[0.0; 2]; layouts.len() * MAX_GNS];
+        let mut k = Vec::with_capacity(layouts.len());
+        for (i, l) in layouts.iter().enumerate() {
+            assert!(!l.tour.is_empty() && l.tour.len() <= MAX_GNS);
+            tours[i * MAX_GNS..i * MAX_GNS + l.tour.len()].copy_from_slice(&l.tour);
+            k.push(l.tour.len() as u32);
+        }
+        LayoutTable { tours, k }
+    }
+
+    /// The tour of layout `id`.
+    #[inline(always)]
+    pub fn tour(&self, id: u32) -> &[[f32; 2]] {
+        let i = id as usize;
+        &self.tours[i * MAX_GNS..i * MAX_GNS + self.k[i] as usize]
+    }
+
+    /// The GN linked at slot n: `tour[(n / N_u) mod K]`.
+    #[inline(always)]
+    pub fn linked(&self, sc: &Scenario, id: u32, n: u32) -> [f32; 2] {
+        let i = id as usize;
+        let k = self.k[i];
+        self.tours[i * MAX_GNS + ((n / sc.n_u) % k) as usize]
+    }
+
+    pub fn len(&self) -> usize {
+        self.k.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.k.is_empty()
+    }
+}
+
+/// Everything that defines a batch: shared constants, layouts and per-env parameters.
+#[derive(Clone, Debug)]
+pub struct BatchSpec {
+    pub scenario: Scenario,
+    pub layouts: LayoutTable,
+    pub params: Vec<EnvParams>,
+    /// Seed of the per-environment random streams of policies run on this batch.
+    pub seed: u64,
+}
+
+impl BatchSpec {
+    /// N copies of one config's scenario.
+    pub fn uniform(cfg: &Config, n: usize, seed: u64) -> BatchSpec {
+        let p = EnvParams {
+            e_mmax: cfg.scenario.e_mmax as f32,
+            e_amax: cfg.scenario.e_amax as f32,
+            layout: 0,
+            _pad: 0,
+        };
+        BatchSpec {
+            scenario: Scenario::from_config(cfg),
+            layouts: LayoutTable::new(&[Layout::from_config(cfg)]),
+            params: vec![p; n],
+            seed,
+        }
+    }
+
+    pub fn num_envs(&self) -> usize {
+        self.params.len()
+    }
+}
+
+/// Metrics of one finished episode (SPEC §5). `#[repr(C)]`: the GPU writes the same struct.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq, Default)]
+pub struct EpisodeMetrics {
+    pub n_tau: u32,
+    pub charges: u32,
+    pub crashed: u32,
+    pub cross_border: u32,
+    pub invalid: u32,
+    pub nonfinite: u32,
+    pub e_m: f32,
+    pub e_a: f32,
+    pub throughput: f32,
+    pub e_mmax: f32,
+    pub e_amax: f32,
+    pub _pad: u32,
+}
+
+impl EpisodeMetrics {
+    pub fn e_m_pct(&self) -> f64 {
+        100.0 * self.e_m as f64 / self.e_mmax as f64
+    }
+    pub fn e_a_pct(&self) -> f64 {
+        100.0 * self.e_a as f64 / self.e_amax as f64
+    }
+    /// throughput / (E_Mmax + E_Amax) [bit/Hz/J].
+    pub fn energy_efficiency(&self) -> f64 {
+        self.throughput as f64 / (self.e_mmax as f64 + self.e_amax as f64)
+    }
+}
+
+/// Declares the SoA batch state and a borrowed view of it that splits into disjoint chunks
+/// (one per worker thread) without copying.
+macro_rules! soa_state {
+    ($($(#[$m:meta])* $f:ident : $t:ty),* $(,)?) => {
+        /// Struct-of-arrays state of N environments (SPEC §3).
+        #[derive(Clone, Debug, PartialEq, Default)]
+        pub struct BatchState { $($(#[$m])* pub $f: Vec<$t>,)* }
+
+        /// Mutable borrowed chunk of a [`BatchState`].
+        pub struct BatchView<'a> { $(pub $f: &'a mut [$t],)* }
+
+        impl BatchState {
+            pub fn view(&mut self) -> BatchView<'_> {
+                BatchView { $($f: &mut self.$f[..],)* }
+            }
+            fn zeroed(n: usize) -> BatchState {
+                BatchState { $($f: vec![<$t>::default(); n],)* }
+            }
+        }
+
+        impl<'a> BatchView<'a> {
+            /// Splits into [0, mid) and [mid, len).
+            pub fn split_at(self, mid: usize) -> (BatchView<'a>, BatchView<'a>) {
+                $(let $f = self.$f.split_at_mut(mid);)*
+                (BatchView { $($f: $f.0,)* }, BatchView { $($f: $f.1,)* })
+            }
+            pub fn len(&self) -> usize {
+                self.xm.len()
+            }
+            pub fn is_empty(&self) -> bool {
+                self.xm.is_empty()
+            }
+        }
+
+        /// Bytes of state per environment.
+        pub const STATE_BYTES_PER_ENV: usize = 0 $(+ std::mem::size_of::<$t>())*;
+    };
+}
+
+soa_state! {
+    xm: f32,
+    ym: f32,
+    xa: f32,
+    ya: f32,
+    em: f32,
+    ea: f32,
+    /// Slot index n of the next slot.
+    slot: u32,
+    /// Option executed in the previous slot.
+    prev_opt: u32,
+    /// [`flags`] bits.
+    flags: u32,
+    throughput: f32,
+    charges: u32,
+    /// UAV-slots that tried to leave the area.
+    cross: u32,
+    /// COMM slots that were not valid.
+    invalid: u32,
+    /// Decisions whose actions had a non-finite component.
+    nonfinite: u32,
+}
+
+/// One environment's state, loaded from / stored to the SoA arrays around the slot kernel.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EnvState {
+    pub xm: f32,
+    pub ym: f32,
+    pub xa: f32,
+    pub ya: f32,
+    pub em: f32,
+    pub ea: f32,
+    pub slot: u32,
+    pub prev_opt: u32,
+    pub flags: u32,
+    pub throughput: f32,
+    pub charges: u32,
+    pub cross: u32,
+    pub invalid: u32,
+    pub nonfinite: u32,
+}
+
+impl EnvState {
+    /// Start of an episode: both UAVs at the station with full batteries (SPEC §3).
+    pub fn initial(sc: &Scenario, p: &EnvParams) -> EnvState {
+        EnvState {
+            xm: sc.station_x,
+            ym: sc.station_y,
+            xa: sc.station_x,
+            ya: sc.station_y,
+            em: p.e_mmax,
+            ea: p.e_amax,
+            slot: 0,
+            prev_opt: COMM,
+            flags: 0,
+            throughput: 0.0,
+            charges: 0,
+            cross: 0,
+            invalid: 0,
+            nonfinite: 0,
+        }
+    }
+}
+
+/// Loads/stores one environment's [`EnvState`] at index i of an SoA container.
+macro_rules! env_state_access {
+    ($ty:ty) => {
+        impl $ty {
+            #[inline(always)]
+            pub fn load(&self, i: usize) -> EnvState {
+                EnvState {
+                    xm: self.xm[i],
+                    ym: self.ym[i],
+                    xa: self.xa[i],
+                    ya: self.ya[i],
+                    em: self.em[i],
+                    ea: self.ea[i],
+                    slot: self.slot[i],
+                    prev_opt: self.prev_opt[i],
+                    flags: self.flags[i],
+                    throughput: self.throughput[i],
+                    charges: self.charges[i],
+                    cross: self.cross[i],
+                    invalid: self.invalid[i],
+                    nonfinite: self.nonfinite[i],
+                }
+            }
+
+            #[inline(always)]
+            pub fn store(&mut self, i: usize, s: &EnvState) {
+                self.xm[i] = s.xm;
+                self.ym[i] = s.ym;
+                self.xa[i] = s.xa;
+                self.ya[i] = s.ya;
+                self.em[i] = s.em;
+                self.ea[i] = s.ea;
+                self.slot[i] = s.slot;
+                self.prev_opt[i] = s.prev_opt;
+                self.flags[i] = s.flags;
+                self.throughput[i] = s.throughput;
+                self.charges[i] = s.charges;
+                self.cross[i] = s.cross;
+                self.invalid[i] = s.invalid;
+                self.nonfinite[i] = s.nonfinite;
+            }
+        }
+    };
+}
+env_state_access!(BatchState);
+env_state_access!(BatchView<'_>);
+
+impl BatchState {
+    pub fn new(spec: &BatchSpec) -> BatchState {
+        let n = spec.num_envs();
+        let mut s = BatchState::zeroed(n);
+        for i in 0..n {
+            s.store(i, &EnvState::initial(&spec.scenario, &spec.params[i]));
+        }
+        s
+    }
+
+    pub fn len(&self) -> usize {
+        self.xm.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.xm.is_empty()
+    }
+}
+
+/// Host inputs of one step.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct StepInput {
+    pub options: Vec<u32>,
+    pub actions: Vec<[f32; ACT_DIM]>,
+}
+
+impl StepInput {
+    pub fn new(n: usize) -> StepInput {
+        StepInput {
+            options: vec![COMM; n],
+            actions: vec![[0.0; ACT_DIM]; n],
+        }
+    }
+}
+
+/// Outputs of one step (see the module docs). `terminal_obs` and `episode` are meaningful only
+/// where `done[i] == 1`; `trace` (actions as applied, end-of-slot positions and energies) is
+/// filled only when enabled, for trajectory files.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct StepOutput {
+    pub obs: Vec<[f32; OBS_DIM]>,
+    pub reward: Vec<f32>,
+    pub reward_option: Vec<f32>,
+    pub done: Vec<u32>,
+    pub valid: Vec<u32>,
+    pub rate: Vec<f32>,
+    pub option: Vec<u32>,
+    pub terminal_obs: Vec<[f32; OBS_DIM]>,
+    pub episode: Vec<EpisodeMetrics>,
+    pub trace: Option<Vec<SlotTrace>>,
+}
+
+/// What happened in one slot of one environment, for trajectory files and replay tests.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq, Default)]
+pub struct SlotTrace {
+    /// (v_M, az_M, p_t, v_A, az_A) as applied: clipped COMM actions, or the fixed CHARGE/TERM
+    /// policy's speeds and headings (p_t = 0).
+    pub applied: [f32; ACT_DIM],
+    /// x_M, y_M, x_A, y_A, E_M, E_A at the end of the slot (before any auto-reset).
+    pub end: [f32; 6],
+}
+
+impl StepOutput {
+    pub fn new(n: usize, trace: bool) -> StepOutput {
+        StepOutput {
+            obs: vec![[0.0; OBS_DIM]; n],
+            reward: vec![0.0; n],
+            reward_option: vec![0.0; n],
+            done: vec![0; n],
+            valid: vec![0; n],
+            rate: vec![0.0; n],
+            option: vec![0; n],
+            terminal_obs: vec![[0.0; OBS_DIM]; n],
+            episode: vec![EpisodeMetrics::default(); n],
+            trace: trace.then(|| vec![SlotTrace::default(); n]),
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.obs.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.obs.is_empty()
+    }
+
+    pub fn view(&mut self) -> OutputView<'_> {
+        OutputView {
+            obs: &mut self.obs,
+            reward: &mut self.reward,
+            reward_option: &mut self.reward_option,
+            done: &mut self.done,
+            valid: &mut self.valid,
+            rate: &mut self.rate,
+            option: &mut self.option,
+            terminal_obs: &mut self.terminal_obs,
+            episode: &mut self.episode,
+            trace: self.trace.as_deref_mut(),
+        }
+    }
+
+    /// Indices of the environments that finished an episode in this step.
+    pub fn finished(&self) -> impl Iterator<Item = usize> + '_ {
+        self.done
+            .iter()
+            .enumerate()
+            .filter(|(_, d)| **d != 0)
+            .map(|(i, _)| i)
+    }
+}
+
+/// Mutable borrowed chunk of a [`StepOutput`].
+pub struct OutputView<'a> {
+    pub obs: &'a mut [[f32; OBS_DIM]],
+    pub reward: &'a mut [f32],
+    pub reward_option: &'a mut [f32],
+    pub done: &'a mut [u32],
+    pub valid: &'a mut [u32],
+    pub rate: &'a mut [f32],
+    pub option: &'a mut [u32],
+    pub terminal_obs: &'a mut [[f32; OBS_DIM]],
+    pub episode: &'a mut [EpisodeMetrics],
+    pub trace: Option<&'a mut [SlotTrace]>,
+}
+
+impl<'a> OutputView<'a> {
+    pub fn split_at(self, mid: usize) -> (OutputView<'a>, OutputView<'a>) {
+        let (obs0, obs1) = self.obs.split_at_mut(mid);
+        let (r0, r1) = self.reward.split_at_mut(mid);
+        let (ro0, ro1) = self.reward_option.split_at_mut(mid);
+        let (d0, d1) = self.done.split_at_mut(mid);
+        let (v0, v1) = self.valid.split_at_mut(mid);
+        let (ra0, ra1) = self.rate.split_at_mut(mid);
+        let (o0, o1) = self.option.split_at_mut(mid);
+        let (t0, t1) = self.terminal_obs.split_at_mut(mid);
+        let (e0, e1) = self.episode.split_at_mut(mid);
+        let (tr0, tr1) = match self.trace {
+            Some(t) => {
+                let (a, b) = t.split_at_mut(mid);
+                (Some(a), Some(b))
+            }
+            None => (None, None),
+        };
+        (
+            OutputView {
+                obs: obs0,
+                reward: r0,
+                reward_option: ro0,
+                done: d0,
+                valid: v0,
+                rate: ra0,
+                option: o0,
+                terminal_obs: t0,
+                episode: e0,
+                trace: tr0,
+            },
+            OutputView {
+                obs: obs1,
+                reward: r1,
+                reward_option: ro1,
+                done: d1,
+                valid: v1,
+                rate: ra1,
+                option: o1,
+                terminal_obs: t1,
+                episode: e1,
+                trace: tr1,
+            },
+        )
+    }
+}
+
+/// Maps actor outputs u ∈ [−1, 1] to physical actions (SPEC §4).
+#[inline(always)]
+pub fn actions_from_unit(sc: &Scenario, u: [f32; ACT_DIM]) -> [f32; ACT_DIM] {
+    let pi = std::f32::consts::PI;
+    [
+        (u[0] + 1.0) * 0.5 * sc.v_max,
+        pi * u[1],
+        (u[2] + 1.0) * 0.5 * sc.p_tmax,
+        (u[3] + 1.0) * 0.5 * sc.v_max,
+        pi * u[4],
+    ]
+}
+
+/// The step contract shared by the CPU and GPU backends.
+pub trait StepBackend {
+    fn spec(&self) -> &BatchSpec;
+    fn num_envs(&self) -> usize {
+        self.spec().num_envs()
+    }
+    /// Puts every environment at the start of an episode.
+    fn reset(&mut self);
+    /// Current observations (for the first decision after `reset`).
+    fn observe(&mut self) -> Vec<[f32; OBS_DIM]>;
+    /// One slot for every environment.
+    fn step(&mut self, input: &StepInput, out: &mut StepOutput) -> anyhow::Result<()>;
+    /// A copy of the full state (a download for the GPU backend).
+    fn state(&mut self) -> BatchState;
+    /// Human-readable name ("cpu", "gpu: <adapter>").
+    fn name(&self) -> String;
+}

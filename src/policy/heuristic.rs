@@ -1,0 +1,161 @@
+//! The hand-written planner — the baseline every learned policy must beat.
+//!
+//! * **Where to fly.** The link schedule is known: GN `tour[(n / N_u) mod K]` for slot n. During a
+//!   window the MUAV flies into the linked GN's coverage disc (radius l_min, less a margin) by the
+//!   shortest way, then crosses it toward the *exit point*: the disc point nearest to the next
+//!   GN, so the next transit is as short as it can be. Path loss to the GN barely changes across
+//!   the disc (≈ 0.4 dB at 24 m off-centre), so nothing is lost by waiting at the exit.
+//! * **Energy.** P(v) is lowest near v_eco ≈ 10.2 m/s, not at hover: inside the disc the UAVs
+//!   move at v_eco and, once at the exit point, dither between it and a point v_eco·δ further in
+//!   (126 W instead of 168.5 W for hovering). Transit runs at v_max.
+//! * **The AUAV** rides with the MUAV: co-located in P2 (d_MA = H_M − H_A, the best α_MR, and
+//!   y_M = y_A satisfies the P2 same-side rule), 0.3 m toward the far side of the GN in P1, where
+//!   the rule is strict.
+//! * **Transmit power**: always p_tmax (the rate gain outweighs the 5 J/slot it costs).
+//! * **Charging** (P2) in bursts: charge when the AUAV can take a full transfer without hitting
+//!   E_Amax and the transfer raises min(slots the MUAV can afford, slots the AUAV can afford) —
+//!   the smaller of the two ends the episode, so charging pays exactly when it lifts it. When the
+//!   battery is small (E_Amax close to one transfer) it charges what fits, just before the AUAV
+//!   would have to turn home.
+//! * **Termination** just in time: TERM when the planned COMM slot would leave either UAV with
+//!   conditional leftover energy E_l ≤ 0 (in P1 the environment's safety rule does it).
+
+use crate::env::slot::leftover;
+use crate::env::{flags, EnvParams, EnvState, LayoutTable, ACT_DIM, CHARGE, COMM, TERM};
+use crate::physics::propulsion_power;
+use crate::scenario::Scenario;
+
+/// Stay this far inside the coverage disc [m].
+const DISC_MARGIN: f32 = 1.0;
+/// P1: the AUAV sits this far beyond the MUAV, away from the GN, so the same-side rule holds.
+const P1_SIDE_OFFSET: f32 = 0.3;
+/// Charge before a full transfer fits once the AUAV can afford fewer than this many more slots.
+const CHARGE_RESERVE_SLOTS: f32 = 4.0;
+/// Energy kept in hand when deciding to terminate or charge [J] (covers f32 rounding).
+const ENERGY_MARGIN: f32 = 1.0;
+
+/// Velocity (speed, heading) that moves from `from` toward `to`, at most `vmax`, in one slot.
+#[inline(always)]
+fn steer(sc: &Scenario, from: [f32; 2], to: [f32; 2], vmax: f32) -> (f32, f32) {
+    let (dx, dy) = (to[0] - from[0], to[1] - from[1]);
+    let d = (dx * dx + dy * dy).sqrt();
+    if d == 0.0 {
+        return (0.0, 0.0);
+    }
+    ((d / sc.dt).min(vmax), dy.atan2(dx))
+}
+
+#[inline(always)]
+fn advance(sc: &Scenario, from: [f32; 2], v: f32, az: f32) -> [f32; 2] {
+    [
+        from[0] + v * sc.dt * az.cos(),
+        from[1] + v * sc.dt * az.sin(),
+    ]
+}
+
+/// Where the MUAV wants to be at the end of this slot.
+#[inline(always)]
+fn muav_target(sc: &Scenario, layouts: &LayoutTable, p: &EnvParams, s: &EnvState) -> [f32; 2] {
+    let g = layouts.linked(sc, p.layout, s.slot);
+    let g_next = layouts.linked(sc, p.layout, s.slot + sc.n_u - s.slot % sc.n_u);
+    let r_in = (sc.l_min - DISC_MARGIN).max(0.0);
+    let (ux, uy) = (g_next[0] - g[0], g_next[1] - g[1]);
+    let un = (ux * ux + uy * uy).sqrt();
+    let exit = if un > 0.0 {
+        [g[0] + r_in * ux / un, g[1] + r_in * uy / un]
+    } else {
+        g
+    };
+    let m = [s.xm, s.ym];
+    let (gx, gy) = (m[0] - g[0], m[1] - g[1]);
+    let dg = (gx * gx + gy * gy).sqrt();
+    let step_max = sc.v_max * sc.dt;
+    if dg > r_in {
+        // Outside the disc: shortest way in (toward the GN), at most v_max.
+        let go = (dg - r_in + 1e-3).min(step_max);
+        return [m[0] - gx / dg * go, m[1] - gy / dg * go];
+    }
+    let (ex, ey) = (exit[0] - m[0], exit[1] - m[1]);
+    let de = (ex * ex + ey * ey).sqrt();
+    let step_eco = sc.v_eco * sc.dt;
+    if de > 1e-3 {
+        // Toward the exit at (at most) the minimum-power speed.
+        let go = de.min(step_eco);
+        [m[0] + ex / de * go, m[1] + ey / de * go]
+    } else if dg > 1e-3 {
+        // At the exit: step inward, to come back next slot (cheaper than hovering).
+        let go = step_eco.min(dg);
+        [m[0] - gx / dg * go, m[1] - gy / dg * go]
+    } else {
+        m
+    }
+}
+
+/// The heuristic decision for one environment: (option, physical actions).
+#[inline(always)]
+pub fn act(
+    sc: &Scenario,
+    layouts: &LayoutTable,
+    p: &EnvParams,
+    s: &EnvState,
+) -> (u32, [f32; ACT_DIM]) {
+    if s.flags & flags::RETURNING != 0 {
+        return (TERM, [0.0; ACT_DIM]);
+    }
+    let m = [s.xm, s.ym];
+    let a = [s.xa, s.ya];
+    let tm = muav_target(sc, layouts, p, s);
+    let (v_m, az_m) = steer(sc, m, tm, sc.v_max);
+    let nm = advance(sc, m, v_m, az_m);
+    let g = layouts.linked(sc, p.layout, s.slot);
+    let ta = if sc.charging == 0 {
+        let away = if g[1] >= nm[1] { -1.0 } else { 1.0 };
+        [nm[0], nm[1] + away * P1_SIDE_OFFSET]
+    } else {
+        nm
+    };
+    let (v_a, az_a) = if sc.charging != 0 && m == a {
+        (v_m, az_m) // identical motion keeps them bit-for-bit co-located
+    } else {
+        steer(sc, a, ta, sc.v_max)
+    };
+    let na = advance(sc, a, v_a, az_a);
+    let action = [v_m, az_m, sc.p_tmax, v_a, az_a];
+    if sc.charging == 0 {
+        return (COMM, action);
+    }
+
+    // Terminate just in time: would the planned COMM slot leave a UAV unable to return?
+    let em_next = s.em - sc.dt * (propulsion_power(sc, v_m) + sc.p_tmax);
+    let ea_next = s.ea - sc.dt * propulsion_power(sc, v_a);
+    if leftover(sc, nm[0], nm[1], em_next) <= ENERGY_MARGIN
+        || leftover(sc, na[0], na[1], ea_next) <= ENERGY_MARGIN
+    {
+        return (TERM, action);
+    }
+
+    // Charge in bursts when it moves energy to the bottleneck UAV.
+    let (dx, dy) = (s.xa - s.xm, s.ya - s.ym);
+    let d_h = (dx * dx + dy * dy).sqrt();
+    if d_h <= 2.0 * sc.step_mee {
+        let speed = d_h / (2.0 * sc.dt);
+        let move_cost = sc.dt * propulsion_power(sc, speed);
+        let room = p.e_amax - s.ea >= sc.harvest - move_cost;
+        let lm = leftover(sc, s.xm, s.ym, s.em);
+        let la = leftover(sc, s.xa, s.ya, s.ea);
+        let lm_after = lm - sc.charge_cost - move_cost;
+        let ea_after = (s.ea - move_cost + sc.harvest).min(p.e_amax);
+        let la_after = la + (ea_after - s.ea);
+        // Slots each UAV could still fly at cruise cost; the smaller one ends the episode.
+        let cost_m = sc.dt * (propulsion_power(sc, sc.v_eco) + sc.p_tmax);
+        let cost_a = sc.dt * propulsion_power(sc, sc.v_eco);
+        let before = (lm / cost_m).min(la / cost_a);
+        let after = (lm_after / cost_m).min(la_after / cost_a);
+        // Wait for room for a full transfer unless the AUAV is about to be forced home.
+        let urgent = la < CHARGE_RESERVE_SLOTS * cost_a;
+        if (room || urgent) && lm_after > ENERGY_MARGIN && after > before {
+            return (CHARGE, action);
+        }
+    }
+    (COMM, action)
+}

@@ -1,0 +1,221 @@
+//! Policy rollouts over a batch: run every environment to the end of its first episode, keeping
+//! env 0's slot-by-slot trajectory (SPEC §5 metrics, the paper's Table-4 row).
+
+use crate::env::{
+    BatchSpec, EpisodeMetrics, LayoutTable, SlotTrace, StepBackend, StepInput, StepOutput,
+};
+use crate::policy::{PolicyKind, PolicyRunner};
+use anyhow::{bail, Result};
+use serde::Serialize;
+use std::fmt::Write as _;
+
+/// One slot of env 0, as written to `trajectory.csv`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TrajectoryRow {
+    pub slot: u32,
+    pub option: u32,
+    pub trace: SlotTrace,
+    pub gn: [f32; 2],
+    pub rate: f32,
+    pub valid: bool,
+    pub reward: f32,
+    pub reward_option: f32,
+}
+
+pub const TRAJECTORY_HEADER: &str = "slot,option,v_m,az_m,p_t,v_a,az_a,x_m,y_m,x_a,y_a,e_m,e_a,gn_x,gn_y,rate,valid,reward,reward_option";
+
+pub fn trajectory_csv(rows: &[TrajectoryRow]) -> String {
+    let mut s = String::with_capacity(rows.len() * 160);
+    s.push_str(TRAJECTORY_HEADER);
+    s.push('\n');
+    for r in rows {
+        let a = r.trace.applied;
+        let e = r.trace.end;
+        // `{}` prints the shortest string that parses back to the same f32.
+        let _ = writeln!(
+            s,
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            r.slot,
+            r.option,
+            a[0],
+            a[1],
+            a[2],
+            a[3],
+            a[4],
+            e[0],
+            e[1],
+            e[2],
+            e[3],
+            e[4],
+            e[5],
+            r.gn[0],
+            r.gn[1],
+            r.rate,
+            r.valid as u32,
+            r.reward,
+            r.reward_option
+        );
+    }
+    s
+}
+
+/// The `summary.json` of a rollout (SPEC §5 metrics of env 0, plus batch statistics).
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct Summary {
+    pub n_tau: u32,
+    pub charges: u32,
+    pub e_m_pct: f64,
+    pub e_a_pct: f64,
+    pub throughput: f64,
+    pub energy_efficiency: f64,
+    pub crashed: bool,
+    pub cross_border: u32,
+    pub invalid_slots: u32,
+    pub nonfinite_actions: u32,
+    pub e_mmax: f64,
+    pub e_amax: f64,
+    pub policy: String,
+    pub backend: String,
+    pub envs: usize,
+    pub batch: BatchStats,
+}
+
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct BatchStats {
+    pub throughput_mean: f64,
+    pub throughput_min: f64,
+    pub throughput_max: f64,
+    pub crash_rate: f64,
+    pub n_tau_mean: f64,
+}
+
+impl Summary {
+    pub fn new(m: &EpisodeMetrics, all: &[EpisodeMetrics], policy: &str, backend: &str) -> Summary {
+        let t: Vec<f64> = all.iter().map(|e| e.throughput as f64).collect();
+        let n = all.len().max(1) as f64;
+        Summary {
+            n_tau: m.n_tau,
+            charges: m.charges,
+            e_m_pct: m.e_m_pct(),
+            e_a_pct: m.e_a_pct(),
+            throughput: m.throughput as f64,
+            energy_efficiency: m.energy_efficiency(),
+            crashed: m.crashed != 0,
+            cross_border: m.cross_border,
+            invalid_slots: m.invalid,
+            nonfinite_actions: m.nonfinite,
+            e_mmax: m.e_mmax as f64,
+            e_amax: m.e_amax as f64,
+            policy: policy.to_string(),
+            backend: backend.to_string(),
+            envs: all.len(),
+            batch: BatchStats {
+                throughput_mean: t.iter().sum::<f64>() / n,
+                throughput_min: t.iter().cloned().fold(f64::INFINITY, f64::min),
+                throughput_max: t.iter().cloned().fold(f64::NEG_INFINITY, f64::max),
+                crash_rate: all.iter().filter(|e| e.crashed != 0).count() as f64 / n,
+                n_tau_mean: all.iter().map(|e| e.n_tau as f64).sum::<f64>() / n,
+            },
+        }
+    }
+}
+
+/// The paper's Table 4 columns for one episode:
+/// `| E_Mmax | E_Amax | N_τ | charges | E_M[N_τ] % | E_A[N_τ] % | throughput | EE |`.
+pub fn table4_row(m: &EpisodeMetrics) -> String {
+    format!(
+        "| {:.0} | {:.0} | {} | {} | {:.2}% | {:.2}% | {:.0} | {:.4} |{}",
+        m.e_mmax,
+        m.e_amax,
+        m.n_tau,
+        m.charges,
+        m.e_m_pct(),
+        m.e_a_pct(),
+        m.throughput,
+        m.energy_efficiency(),
+        if m.crashed != 0 { " crashed" } else { "" }
+    )
+}
+
+pub const TABLE4_HEADER: &str =
+    "| E_Mmax (J) | E_Amax (J) | N_tau | Charging count | E_M[N_tau] | E_A[N_tau] | Throughput (bit/Hz) | Energy efficiency (bit/Hz/J) |";
+
+/// Result of [`run_first_episodes`].
+pub struct RolloutResult {
+    /// Env 0's slots, in order (if requested).
+    pub trajectory: Vec<TrajectoryRow>,
+    /// The first finished episode of every environment.
+    pub episodes: Vec<EpisodeMetrics>,
+}
+
+/// Upper bound on an episode's length: the MUAV pays at least δ·min P(v) every flying slot.
+pub fn max_episode_slots(spec: &BatchSpec) -> u64 {
+    let sc = &spec.scenario;
+    let e_max = spec
+        .params
+        .iter()
+        .map(|p| p.e_mmax.max(p.e_amax))
+        .fold(0.0f32, f32::max);
+    let p_min = crate::physics::propulsion_power(sc, sc.v_eco);
+    let area = ((sc.x_max - sc.x_min).powi(2) + (sc.y_max - sc.y_min).powi(2)).sqrt();
+    (e_max / (sc.dt * p_min)) as u64 + (area / sc.step_mee) as u64 + 16
+}
+
+/// Runs the host-side policy on any backend until every environment finished one episode.
+pub fn run_first_episodes(
+    backend: &mut dyn StepBackend,
+    policy: PolicyKind,
+    trace_env0: bool,
+) -> Result<RolloutResult> {
+    let spec = backend.spec().clone();
+    let n = spec.num_envs();
+    backend.reset();
+    let mut input = StepInput::new(n);
+    let mut out = StepOutput::new(n, trace_env0);
+    let mut finished: Vec<Option<EpisodeMetrics>> = vec![None; n];
+    let mut left = n;
+    let mut trajectory = Vec::new();
+    let limit = max_episode_slots(&spec);
+    let mut slot = 0u64;
+    let mut runner = PolicyRunner::new(policy, &spec);
+    while left > 0 {
+        if slot > limit {
+            bail!("{left} environments did not finish within {limit} slots");
+        }
+        let state = backend.state();
+        let env0_slot = state.slot[0];
+        runner.act(&spec, &state, &mut input);
+        backend.step(&input, &mut out)?;
+        if trace_env0 && finished[0].is_none() {
+            let t = out.trace.as_ref().expect("trace enabled")[0];
+            trajectory.push(TrajectoryRow {
+                slot: env0_slot,
+                option: out.option[0],
+                trace: t,
+                gn: linked(&spec.layouts, &spec, env0_slot),
+                rate: out.rate[0],
+                valid: out.valid[0] != 0,
+                reward: out.reward[0],
+                reward_option: out.reward_option[0],
+            });
+        }
+        for i in out.finished() {
+            if finished[i].is_none() {
+                finished[i] = Some(out.episode[i]);
+                left -= 1;
+            }
+        }
+        slot += 1;
+    }
+    Ok(RolloutResult {
+        trajectory,
+        episodes: finished
+            .into_iter()
+            .map(|e| e.expect("all finished"))
+            .collect(),
+    })
+}
+
+fn linked(layouts: &LayoutTable, spec: &BatchSpec, slot: u32) -> [f32; 2] {
+    layouts.linked(&spec.scenario, spec.params[0].layout, slot)
+}
