@@ -2,7 +2,8 @@
 
 use crate::env::cpu::CpuBackend;
 use crate::env::{BatchSpec, StepBackend};
-use anyhow::{bail, Result};
+use crate::gpu::{AdapterChoice, GpuBackend};
+use anyhow::Result;
 use std::str::FromStr;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -26,10 +27,24 @@ impl FromStr for BackendKind {
     }
 }
 
+/// The GPU backend `kind` asks for, if any: `gpu` takes any adapter (lavapipe included) and
+/// fails without one; `auto` takes a real (non-CPU) GPU when one exists, else `None` (the CPU
+/// backend); `cpu` is always `None`.
+pub fn make_gpu_backend(kind: BackendKind, spec: &BatchSpec) -> Result<Option<GpuBackend>> {
+    match kind {
+        BackendKind::Cpu => Ok(None),
+        BackendKind::Gpu => Ok(Some(GpuBackend::new(spec.clone(), AdapterChoice::Any)?)),
+        BackendKind::Auto => match crate::gpu::pick_adapter(AdapterChoice::RealGpu) {
+            Some(a) => Ok(Some(GpuBackend::with_adapter(spec.clone(), &a)?)),
+            None => Ok(None),
+        },
+    }
+}
+
 /// Builds the backend. `auto` takes a real (non-CPU) GPU adapter when one exists, else the CPU.
 pub fn make_backend(kind: BackendKind, spec: BatchSpec) -> Result<Box<dyn StepBackend>> {
-    match kind {
-        BackendKind::Cpu | BackendKind::Auto => Ok(Box::new(CpuBackend::new(spec))),
-        BackendKind::Gpu => bail!("the wgpu backend is not part of this build yet"),
-    }
+    Ok(match make_gpu_backend(kind, &spec)? {
+        Some(g) => Box::new(g),
+        None => Box::new(CpuBackend::new(spec)),
+    })
 }

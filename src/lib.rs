@@ -6,6 +6,7 @@ pub mod bench;
 pub mod config;
 pub mod env;
 pub mod fastmath;
+pub mod gpu;
 pub mod io;
 pub mod physics;
 pub mod policy;

@@ -1,6 +1,6 @@
 //! The `airis` command line.
 
-use airis::backend::{make_backend, BackendKind};
+use airis::backend::BackendKind;
 use airis::config::{Config, ConfigError};
 use airis::env::BatchSpec;
 use airis::policy::PolicyKind;
@@ -108,9 +108,7 @@ fn run(cli: Cli) -> Result<()> {
             let (cfg, kind) = common.load()?;
             anyhow::ensure!(envs >= 1, "--envs must be at least 1");
             let spec = BatchSpec::uniform(&cfg, envs, seed);
-            let mut backend = make_backend(kind, spec)?;
-            let name = backend.name();
-            let res = rollout::run_first_episodes(backend.as_mut(), policy, true)?;
+            let (res, name) = rollout::run_first_episodes_on(kind, spec, policy, true)?;
             let m = res.episodes[0];
             io::write_atomic(
                 &out.join("trajectory.csv"),

@@ -161,6 +161,29 @@ pub fn max_episode_slots(spec: &BatchSpec) -> u64 {
     (e_max / (sc.dt * p_min)) as u64 + (area / sc.step_mee) as u64 + 16
 }
 
+/// Runs `policy` until every environment finished one episode on the backend `kind` selects: on
+/// the GPU the policy runs fused on the device ([`crate::gpu::GpuBackend::run_first_episodes`],
+/// env 0's trajectory recorded on the device too), else on the host with the CPU backend.
+/// Returns the result and the backend's name.
+pub fn run_first_episodes_on(
+    kind: crate::backend::BackendKind,
+    spec: BatchSpec,
+    policy: PolicyKind,
+    trace_env0: bool,
+) -> Result<(RolloutResult, String)> {
+    match crate::backend::make_gpu_backend(kind, &spec)? {
+        Some(mut g) => {
+            let name = format!("{} (fused)", g.name());
+            Ok((g.run_first_episodes(policy, trace_env0)?, name))
+        }
+        None => {
+            let mut cpu = crate::env::cpu::CpuBackend::new(spec);
+            let name = cpu.name();
+            Ok((run_first_episodes(&mut cpu, policy, trace_env0)?, name))
+        }
+    }
+}
+
 /// Runs the host-side policy on any backend until every environment finished one episode.
 pub fn run_first_episodes(
     backend: &mut dyn StepBackend,

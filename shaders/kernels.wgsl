@@ -1,0 +1,114 @@
+// Entry points: `step` (host-provided options/actions, the StepBackend contract) and `fused`
+// (the built-in policy evaluated on the GPU, k of these dispatched in one compute pass).
+
+const WG_SIZE: u32 = 64u;
+
+@compute @workgroup_size(64)
+fn step_kernel(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = env_index(gid);
+    if (i >= ctl.n_envs) {
+        return;
+    }
+    let p = params[i];
+    var s = load_env(i);
+    let b = i * 6u;
+    let act = array<f32, 5>(inp[b + 1u], inp[b + 2u], inp[b + 3u], inp[b + 4u], inp[b + 5u]);
+    let r = step_env(p, &s, bitcast<u32>(inp[b]), act, ctl.trace != 0u);
+    if (ctl.trace != 0u) {
+        let t = i * TRACE_WORDS;
+        trc[t] = r.ap0;
+        trc[t + 1u] = r.ap1;
+        trc[t + 2u] = r.ap2;
+        trc[t + 3u] = r.ap3;
+        trc[t + 4u] = r.ap4;
+        trc[t + 5u] = s.xm;
+        trc[t + 6u] = s.ym;
+        trc[t + 7u] = s.xa;
+        trc[t + 8u] = s.ya;
+        trc[t + 9u] = s.em;
+        trc[t + 10u] = s.ea;
+    }
+    if (r.done) {
+        let tobs = observe(p, s);
+        let met = metrics(p, s, r.crashed);
+        let tb = i * TERM_WORDS;
+        for (var j = 0u; j < 12u; j = j + 1u) {
+            term[tb + j] = bitcast<u32>(tobs[j]);
+            term[tb + 12u + j] = met[j];
+        }
+        s = initial_env(p);
+    }
+    let obs = observe(p, s);
+    let o = i * OUT_WORDS;
+    for (var j = 0u; j < 12u; j = j + 1u) {
+        outb[o + j] = obs[j];
+    }
+    outb[o + 12u] = r.reward;
+    outb[o + 13u] = r.reward_option;
+    outb[o + 14u] = r.rate;
+    outb[o + 15u] = bitcast<f32>(u32(r.done));
+    outb[o + 16u] = bitcast<f32>(u32(r.valid));
+    outb[o + 17u] = bitcast<f32>(r.option);
+    store_env(i, s);
+}
+
+@compute @workgroup_size(64)
+fn fused_kernel(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = env_index(gid);
+    if (i >= ctl.n_envs) {
+        return;
+    }
+    let p = params[i];
+    var s = load_env(i);
+    var d: Decision;
+    if (ctl.policy == 0u) {
+        d = heuristic_act(p, s);
+    } else {
+        var rng = Pcg(ld(F_RNG_STATE, i), ld(F_RNG_INC, i));
+        d = random_act(s, &rng);
+        sto(F_RNG_STATE, i, rng.state);
+    }
+    let slot0 = s.slot;
+    let n_fin_idx = ctl.n_envs * MET_WORDS + i;
+    let n_fin = acc[n_fin_idx];
+    // Env 0's first-episode trajectory (the rollout's trajectory.csv), one row per slot.
+    let row = i == 0u && ctl.trace != 0u && n_fin == 0u && slot0 < ctl.trace_cap;
+    let r = step_env(p, &s, d.option, d.a, row);
+    if (row) {
+        let t = slot0 * ROW_WORDS;
+        let g = linked(p.lay_id, slot0);
+        trc[t] = bitcast<f32>(slot0);
+        trc[t + 1u] = bitcast<f32>(r.option);
+        trc[t + 2u] = r.ap0;
+        trc[t + 3u] = r.ap1;
+        trc[t + 4u] = r.ap2;
+        trc[t + 5u] = r.ap3;
+        trc[t + 6u] = r.ap4;
+        trc[t + 7u] = s.xm;
+        trc[t + 8u] = s.ym;
+        trc[t + 9u] = s.xa;
+        trc[t + 10u] = s.ya;
+        trc[t + 11u] = s.em;
+        trc[t + 12u] = s.ea;
+        trc[t + 13u] = g.x;
+        trc[t + 14u] = g.y;
+        trc[t + 15u] = r.rate;
+        trc[t + 16u] = bitcast<f32>(u32(r.valid));
+        trc[t + 17u] = r.reward;
+        trc[t + 18u] = r.reward_option;
+        trc[t + 19u] = 0.0;
+    }
+    if (r.done) {
+        if (n_fin == 0u) {
+            let met = metrics(p, s, r.crashed);
+            for (var j = 0u; j < 12u; j = j + 1u) {
+                acc[i * MET_WORDS + j] = met[j];
+            }
+        }
+        acc[n_fin_idx] = n_fin + 1u;
+        let thr_idx = ctl.n_envs * (MET_WORDS + 1u) + i;
+        acc[thr_idx] = bitcast<u32>(bitcast<f32>(acc[thr_idx]) + s.throughput);
+        s = initial_env(p);
+    }
+    store_env(i, s);
+}

@@ -1,0 +1,235 @@
+//! Device buffers of the wgpu backend and their bind group (bindings as in
+//! `shaders/common.wgsl`).
+
+use crate::env::BatchSpec;
+use crate::scenario::MAX_GNS;
+use anyhow::{bail, Result};
+use bytemuck::{Pod, Zeroable};
+use wgpu::util::DeviceExt;
+
+/// Words of SoA state per env: the 14 `BatchState` fields, then the policy's PCG32 state and
+/// increment.
+pub const STATE_FIELDS: usize = 16;
+/// Step inputs per env: option bits and 5 actions.
+pub const INPUT_WORDS: usize = 6;
+/// Step outputs per env: obs[12], reward, reward_option, rate, done, valid, option.
+pub const OUT_WORDS: usize = 18;
+/// Terminal record per env: terminal obs[12], `EpisodeMetrics` (12 words).
+pub const TERM_WORDS: usize = 24;
+/// `SlotTrace` per env.
+pub const TRACE_WORDS: usize = 11;
+/// One row of env 0's fused trajectory.
+pub const ROW_WORDS: usize = 20;
+/// Fused accumulators per env: first-episode metrics (12), finished count, throughput sum.
+pub const ACC_WORDS: usize = 14;
+
+/// The per-dispatch control uniform (`Control` in common.wgsl).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub struct Control {
+    pub n_envs: u32,
+    pub row: u32,
+    pub trace: u32,
+    pub policy: u32,
+    pub trace_cap: u32,
+    pub _pad: [u32; 3],
+}
+
+pub struct Buffers {
+    pub scenario: wgpu::Buffer,
+    pub control: wgpu::Buffer,
+    pub state: wgpu::Buffer,
+    pub params: wgpu::Buffer,
+    pub layouts: wgpu::Buffer,
+    pub input: wgpu::Buffer,
+    pub out: wgpu::Buffer,
+    pub term: wgpu::Buffer,
+    pub trace: wgpu::Buffer,
+    pub acc: wgpu::Buffer,
+    /// Host-mappable copy target for every download.
+    pub readback: wgpu::Buffer,
+}
+
+/// Size of the largest buffer for n environments (the readback buffer).
+pub fn largest_buffer_bytes(n: usize) -> u64 {
+    (n * (OUT_WORDS + TERM_WORDS + TRACE_WORDS).max(STATE_FIELDS) * 4) as u64
+}
+
+fn storage(
+    device: &wgpu::Device,
+    label: &str,
+    bytes: u64,
+    extra: wgpu::BufferUsages,
+) -> wgpu::Buffer {
+    device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(label),
+        size: bytes.max(16).next_multiple_of(4),
+        usage: wgpu::BufferUsages::STORAGE
+            | wgpu::BufferUsages::COPY_SRC
+            | wgpu::BufferUsages::COPY_DST
+            | extra,
+        mapped_at_creation: false,
+    })
+}
+
+impl Buffers {
+    pub fn new(
+        device: &wgpu::Device,
+        spec: &BatchSpec,
+        trace_rows: usize,
+        limits: &wgpu::Limits,
+    ) -> Result<Buffers> {
+        let n = spec.num_envs();
+        super::check_fits(n, limits)?;
+        if trace_rows * ROW_WORDS * 4 > limits.max_storage_buffer_binding_size as usize {
+            bail!("trajectory buffer of {trace_rows} rows exceeds the adapter's limits");
+        }
+        let none = wgpu::BufferUsages::empty();
+        let w = |words: usize| (words * 4) as u64;
+        let scenario = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("airis.scenario"),
+            contents: bytemuck::bytes_of(&spec.scenario),
+            usage: wgpu::BufferUsages::UNIFORM,
+        });
+        let control = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("airis.control"),
+            size: std::mem::size_of::<Control>() as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let params = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("airis.params"),
+            contents: bytemuck::cast_slice(&spec.params),
+            usage: wgpu::BufferUsages::STORAGE,
+        });
+        // Layout rows: (K as bits, 0), then MAX_GNS tour points.
+        let mut lay = Vec::with_capacity(spec.layouts.len() * (MAX_GNS + 1));
+        for id in 0..spec.layouts.len() {
+            lay.push([f32::from_bits(spec.layouts.k[id]), 0.0]);
+            lay.extend_from_slice(&spec.layouts.tours[id * MAX_GNS..(id + 1) * MAX_GNS]);
+        }
+        let layouts = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("airis.layouts"),
+            contents: bytemuck::cast_slice(&lay),
+            usage: wgpu::BufferUsages::STORAGE,
+        });
+        Ok(Buffers {
+            scenario,
+            control,
+            state: storage(device, "airis.state", w(n * STATE_FIELDS), none),
+            params,
+            layouts,
+            input: storage(device, "airis.input", w(n * INPUT_WORDS), none),
+            out: storage(device, "airis.out", w(n * OUT_WORDS), none),
+            term: storage(device, "airis.term", w(n * TERM_WORDS), none),
+            trace: storage(
+                device,
+                "airis.trace",
+                w((n * TRACE_WORDS).max(trace_rows * ROW_WORDS)),
+                none,
+            ),
+            acc: storage(device, "airis.acc", w(n * ACC_WORDS), none),
+            readback: device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("airis.readback"),
+                size: largest_buffer_bytes(n)
+                    .max(w(trace_rows * ROW_WORDS))
+                    .max(16),
+                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            }),
+        })
+    }
+
+    /// Every buffer, readback included.
+    pub fn total_bytes(&self) -> u64 {
+        self.resident_bytes() + self.readback.size()
+    }
+
+    /// Every buffer the kernels bind (the GPU-resident part).
+    pub fn resident_bytes(&self) -> u64 {
+        [
+            &self.scenario,
+            &self.control,
+            &self.state,
+            &self.params,
+            &self.layouts,
+            &self.input,
+            &self.out,
+            &self.term,
+            &self.trace,
+            &self.acc,
+        ]
+        .iter()
+        .map(|b| b.size())
+        .sum()
+    }
+
+    pub fn bind_group(
+        &self,
+        device: &wgpu::Device,
+        layout: &wgpu::BindGroupLayout,
+    ) -> wgpu::BindGroup {
+        let bufs = [
+            &self.scenario,
+            &self.control,
+            &self.state,
+            &self.params,
+            &self.layouts,
+            &self.input,
+            &self.out,
+            &self.term,
+            &self.trace,
+            &self.acc,
+        ];
+        let entries: Vec<wgpu::BindGroupEntry> = bufs
+            .iter()
+            .enumerate()
+            .map(|(i, b)| wgpu::BindGroupEntry {
+                binding: i as u32,
+                resource: b.as_entire_binding(),
+            })
+            .collect();
+        device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("airis"),
+            layout,
+            entries: &entries,
+        })
+    }
+}
+
+pub fn bind_group_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
+    // (binding, kind): 0/1 uniform, then storage with read-only flags as in common.wgsl.
+    let kinds = [
+        None,
+        None,
+        Some(false),
+        Some(true),
+        Some(true),
+        Some(true),
+        Some(false),
+        Some(false),
+        Some(false),
+        Some(false),
+    ];
+    let entries: Vec<wgpu::BindGroupLayoutEntry> = kinds
+        .iter()
+        .enumerate()
+        .map(|(i, k)| wgpu::BindGroupLayoutEntry {
+            binding: i as u32,
+            visibility: wgpu::ShaderStages::COMPUTE,
+            ty: wgpu::BindingType::Buffer {
+                ty: match k {
+                    None => wgpu::BufferBindingType::Uniform,
+                    Some(ro) => wgpu::BufferBindingType::Storage { read_only: *ro },
+                },
+                has_dynamic_offset: false,
+                min_binding_size: None,
+            },
+            count: None,
+        })
+        .collect();
+    device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+        label: Some("airis"),
+        entries: &entries,
+    })
+}
