@@ -20,12 +20,36 @@ pub struct BenchResult {
     /// Env-steps/s of drawing random actions plus `step`.
     pub full_env_steps_per_s: f64,
     pub state_bytes_per_env: usize,
-    /// State + per-env parameters + step inputs and outputs.
+    /// State + per-env parameters + step inputs and outputs (GPU: every kernel-bound buffer).
     pub total_bytes_per_env: usize,
+    /// GPU backend only: fused-rollout and timestamp numbers, device memory.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gpu: Option<crate::gpu::bench::GpuBenchInfo>,
 }
 
 impl BenchResult {
     pub fn text(&self) -> String {
+        if let Some(g) = &self.gpu {
+            return format!(
+                "backend {}  envs {}  irs_bits {}  grid {}x{} workgroups\n  fused random + step ({} slots, one submission): {:.3e} env-steps/s wall, {}\n  step contract (host policy, upload, readback; {} steps): {:.3e} env-steps/s, step alone {:.3e}\n  device memory {:.0} B/env ({:.0} B/env bound by the kernels, the rest readback)",
+                self.backend,
+                self.envs,
+                self.irs_bits,
+                g.grid.0,
+                g.grid.1,
+                g.fused_steps,
+                g.fused_wall_env_steps_per_s,
+                match g.fused_gpu_env_steps_per_s {
+                    Some(v) => format!("{v:.3e} env-steps/s GPU time (timestamp queries)"),
+                    None => "no timestamp queries on this adapter".to_string(),
+                },
+                g.step_contract_steps,
+                g.step_contract_env_steps_per_s,
+                self.step_env_steps_per_s,
+                g.device_bytes_per_env,
+                g.resident_bytes_per_env,
+            );
+        }
         format!(
             "backend {}  envs {}  irs_bits {}  steps {}\n  step only      : {:.3e} env-steps/s\n  random + step  : {:.3e} env-steps/s\n  state {} B/env, with params and step I/O {} B/env",
             self.backend,
@@ -53,8 +77,16 @@ pub fn run(
     if envs == 0 || steps == 0 {
         bail!("--envs and --steps must be positive");
     }
-    if kind == BackendKind::Gpu {
-        bail!("the wgpu backend is not part of this build yet");
+    match kind {
+        BackendKind::Gpu => {
+            return crate::gpu::bench::run(cfg, crate::gpu::AdapterChoice::Any, envs, steps)
+        }
+        BackendKind::Auto
+            if crate::gpu::pick_adapter(crate::gpu::AdapterChoice::RealGpu).is_some() =>
+        {
+            return crate::gpu::bench::run(cfg, crate::gpu::AdapterChoice::RealGpu, envs, steps)
+        }
+        _ => {}
     }
     let spec = BatchSpec::uniform(cfg, envs, 1);
     let mut be = CpuBackend::new(spec.clone());
@@ -88,5 +120,6 @@ pub fn run(
         full_env_steps_per_s: work / t_full,
         state_bytes_per_env: STATE_BYTES_PER_ENV,
         total_bytes_per_env: STATE_BYTES_PER_ENV + 16 + IO_BYTES_PER_ENV,
+        gpu: None,
     })
 }

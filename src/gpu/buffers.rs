@@ -50,9 +50,14 @@ pub struct Buffers {
     pub readback: wgpu::Buffer,
 }
 
-/// Size of the largest buffer for n environments (the readback buffer).
-pub fn largest_buffer_bytes(n: usize) -> u64 {
+/// Size of the readback buffer for n environments (one step's outputs, or the whole state).
+pub fn readback_bytes(n: usize) -> u64 {
     (n * (OUT_WORDS + TERM_WORDS + TRACE_WORDS).max(STATE_FIELDS) * 4) as u64
+}
+
+/// Size of the largest storage binding for n environments (the terminal records).
+pub fn largest_binding_bytes(n: usize) -> u64 {
+    (n * TERM_WORDS.max(STATE_FIELDS).max(ACC_WORDS).max(OUT_WORDS) * 4) as u64
 }
 
 fn storage(
@@ -131,9 +136,7 @@ impl Buffers {
             acc: storage(device, "airis.acc", w(n * ACC_WORDS), none),
             readback: device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some("airis.readback"),
-                size: largest_buffer_bytes(n)
-                    .max(w(trace_rows * ROW_WORDS))
-                    .max(16),
+                size: readback_bytes(n).max(w(trace_rows * ROW_WORDS)).max(16),
                 usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
                 mapped_at_creation: false,
             }),

@@ -17,6 +17,7 @@
 //!   accumulated on the GPU and read back once ([`GpuBackend::read_accumulators`]). Env 0's
 //!   first-episode trajectory can be recorded too ([`GpuBackend::read_trajectory`]).
 
+pub mod bench;
 pub mod buffers;
 
 use crate::env::slot::observe;
@@ -238,6 +239,11 @@ impl GpuBackend {
 
     pub fn adapter_info(&self) -> &wgpu::AdapterInfo {
         &self.info
+    }
+
+    /// Workgroups (x, y) of one dispatch.
+    pub fn grid(&self) -> (u32, u32) {
+        self.groups
     }
 
     /// Whether `step_many` reports GPU time from timestamp queries.
@@ -619,17 +625,21 @@ impl StepBackend for GpuBackend {
 
 /// Fails with a clear message when `n` environments cannot fit the adapter's limits.
 pub fn check_fits(n: usize, limits: &wgpu::Limits) -> Result<()> {
-    let biggest = buffers::largest_buffer_bytes(n);
-    if biggest
-        > limits
-            .max_storage_buffer_binding_size
-            .min(limits.max_buffer_size)
-    {
+    let binding = buffers::largest_binding_bytes(n);
+    let max_binding = limits
+        .max_storage_buffer_binding_size
+        .min(limits.max_buffer_size);
+    if binding > max_binding {
         bail!(
-            "{n} environments need a {biggest}-byte buffer; the adapter allows {}",
-            limits
-                .max_storage_buffer_binding_size
-                .min(limits.max_buffer_size)
+            "{n} environments need a {binding}-byte storage binding; the adapter allows {max_binding} (at most {} envs)",
+            max_binding / (binding / n as u64).max(1)
+        );
+    }
+    let readback = buffers::readback_bytes(n);
+    if readback > limits.max_buffer_size {
+        bail!(
+            "{n} environments need a {readback}-byte readback buffer; the adapter allows {}",
+            limits.max_buffer_size
         );
     }
     Ok(())

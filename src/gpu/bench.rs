@@ -1,0 +1,94 @@
+//! `airis bench --backend gpu`: the fused random rollout (policy and step on the device, one
+//! submission of `steps` dispatches) and the host-loop `step` contract path.
+
+use super::{AdapterChoice, GpuBackend};
+use crate::bench::BenchResult;
+use crate::config::Config;
+use crate::env::{BatchSpec, StepBackend, StepInput, StepOutput};
+use crate::policy::{PolicyKind, PolicyRunner};
+use anyhow::Result;
+use serde::Serialize;
+use std::time::Instant;
+
+/// GPU-specific bench numbers.
+#[derive(Clone, Debug, Serialize)]
+pub struct GpuBenchInfo {
+    pub adapter: String,
+    pub device_type: String,
+    /// Whether the adapter has TIMESTAMP_QUERY (then `fused_gpu_env_steps_per_s` is set).
+    pub timestamp_query: bool,
+    /// Fused random policy + step, wall clock from submit to completion.
+    pub fused_wall_env_steps_per_s: f64,
+    /// Fused random policy + step, GPU time from timestamp queries.
+    pub fused_gpu_env_steps_per_s: Option<f64>,
+    pub fused_steps: usize,
+    /// Host-loop `step` contract with the policy on the host: download the state, draw random
+    /// actions, upload them, one dispatch, read every output back (env-steps/s).
+    pub step_contract_env_steps_per_s: f64,
+    pub step_contract_steps: usize,
+    /// Every buffer the backend allocated (readback included) / N.
+    pub device_bytes_per_env: f64,
+    /// Buffers bound by the kernels (no readback) / N.
+    pub resident_bytes_per_env: f64,
+    /// Workgroups (x, y) of one dispatch (64 invocations each).
+    pub grid: (u32, u32),
+}
+
+/// Host-loop `step` calls timed (each reads back ~170 B/env, so fewer than the fused steps).
+const CONTRACT_STEPS: usize = 10;
+
+pub fn run(cfg: &Config, choice: AdapterChoice, envs: usize, steps: usize) -> Result<BenchResult> {
+    let spec = BatchSpec::uniform(cfg, envs, 1);
+    let mut be = GpuBackend::new(spec.clone(), choice)?;
+    // Warm-up: pipelines compiled, buffers touched, a steady mix of options reached.
+    be.step_many(10.min(steps as u32), PolicyKind::Random, false)?;
+    let t = be.step_many(steps as u32, PolicyKind::Random, false)?;
+    let work = (envs * steps) as f64;
+    let fused_wall = work / t.wall_s;
+    let fused_gpu = t.gpu_s.filter(|s| *s > 0.0).map(|s| work / s);
+
+    // The contract path: random actions drawn on the host from the downloaded state.
+    let n_contract = CONTRACT_STEPS.min(steps);
+    let mut runner = PolicyRunner::new(PolicyKind::Random, &spec);
+    let mut input = StepInput::new(envs);
+    let mut out = StepOutput::new(envs, false);
+    be.reset();
+    // One untimed call: the first submission of the step pipeline pays for its compilation.
+    runner.act(&spec, &be.state(), &mut input);
+    be.step(&input, &mut out)?;
+    let mut t_step = 0.0;
+    let t0 = Instant::now();
+    for _ in 0..n_contract {
+        let st = be.state();
+        runner.act(&spec, &st, &mut input);
+        let t1 = Instant::now();
+        be.step(&input, &mut out)?;
+        t_step += t1.elapsed().as_secs_f64();
+    }
+    let t_full = t0.elapsed().as_secs_f64();
+    let contract = (envs * n_contract) as f64;
+    let info = be.adapter_info().clone();
+    Ok(BenchResult {
+        backend: be.name(),
+        envs,
+        steps,
+        irs_bits: cfg.irs.phase_bits,
+        step_env_steps_per_s: contract / t_step,
+        full_env_steps_per_s: fused_wall,
+        state_bytes_per_env: super::buffers::STATE_FIELDS * 4,
+        total_bytes_per_env: be.resident_bytes_per_env().round() as usize,
+        gpu: Some(GpuBenchInfo {
+            adapter: info.name.clone(),
+            device_type: format!("{:?}", info.device_type),
+            timestamp_query: be.has_timestamps(),
+            fused_wall_env_steps_per_s: fused_wall,
+            fused_gpu_env_steps_per_s: fused_gpu,
+            fused_steps: steps,
+            step_contract_env_steps_per_s: contract / t_full,
+            step_contract_steps: n_contract,
+            device_bytes_per_env: be.device_bytes_per_env(),
+            resident_bytes_per_env: be.resident_bytes_per_env(),
+            grid: be.grid(),
+        }),
+    })
+}
