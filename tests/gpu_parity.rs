@@ -554,3 +554,43 @@ fn two_d_grid_covers_every_env() {
     assert_eq!(diff.discrete, 0, "first: {}", diff.first_discrete);
     assert!(diff.max_rel <= TOL, "worst: {}", diff.worst);
 }
+
+/// Both measured layouts of the explicit IRS sum (`src/gpu/irs_layouts.rs`) compute the CPU's
+/// `physics::irs_array_power`: the per-env loop in the CPU's order (so within a few ulp of the
+/// 128 rounded additions), the per-element tree reduction in a different order (each of the
+/// 128 terms has |·| ≤ 1, so the sums differ by at most ~128 ulp(128) ≈ 1e-3 in amplitude,
+/// 0.3 in |Σ|² ≤ 16384: bound 1 (absolute) used).
+#[test]
+fn irs_layouts_match_the_cpu_sum() {
+    use airis::physics::irs_array_power;
+    let mut r = airis::rng::Pcg32::for_env(11, 0);
+    let geo: Vec<[f32; 2]> = (0..256)
+        .map(|_| [r.symmetric(), -1.0 - r.uniform()])
+        .collect();
+    for bits in 1..=3 {
+        let runs = match airis::gpu::irs_layouts::run(AdapterChoice::Any, &geo, bits, 1) {
+            Ok(r) => r,
+            Err(e) => {
+                assert!(!ci(), "CI: no wgpu adapter: {e:#}");
+                eprintln!("\n*** SKIPPED: no wgpu adapter ({e:#}) ***\n");
+                return;
+            }
+        };
+        for run in &runs {
+            for (i, g) in geo.iter().enumerate() {
+                let want = irs_array_power(8, 16, bits, g[0], g[1]);
+                let got = run.gain[i];
+                let tol = if run.name == "per_env" {
+                    2e-6 * want.max(1.0)
+                } else {
+                    1.0
+                };
+                assert!(
+                    (got - want).abs() <= tol,
+                    "{} bits {bits} env {i}: gpu {got} cpu {want}",
+                    run.name
+                );
+            }
+        }
+    }
+}

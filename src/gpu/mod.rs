@@ -19,6 +19,7 @@
 
 pub mod bench;
 pub mod buffers;
+pub mod irs_layouts;
 
 use crate::env::slot::observe;
 use crate::env::{

@@ -1,0 +1,41 @@
+//! GPU measurements that are not part of `airis bench` (plain `main`, no criterion):
+//! the two layouts of the explicit 8 × 16 IRS sum (`src/gpu/irs_layouts.rs`).
+//!
+//! `WGPU_BACKEND=vulkan cargo bench --bench gpu [-- N [BITS [REPS]]]`
+
+use airis::gpu::irs_layouts;
+use airis::gpu::AdapterChoice;
+use airis::rng::Pcg32;
+
+fn main() {
+    let args: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| !a.starts_with("--"))
+        .collect();
+    let n: usize = args.first().and_then(|s| s.parse().ok()).unwrap_or(65536);
+    let bits: u32 = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(2);
+    let reps: u32 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(20);
+    let mut r = Pcg32::for_env(7, 0);
+    // Direction differences of random geometry: components of two unit vectors' difference.
+    let geo: Vec<[f32; 2]> = (0..n)
+        .map(|_| [r.symmetric(), -1.0 - r.uniform()])
+        .collect();
+    match irs_layouts::run(AdapterChoice::Any, &geo, bits, reps) {
+        Ok(runs) => {
+            for l in &runs {
+                println!(
+                    "irs layout {:<12} envs {n} bits {bits}: {:.3e} envs/s ({} s per dispatch, {})",
+                    l.name,
+                    n as f64 / l.seconds_per_dispatch,
+                    l.seconds_per_dispatch,
+                    if l.timed_by_gpu {
+                        "timestamp queries"
+                    } else {
+                        "wall clock"
+                    }
+                );
+            }
+        }
+        Err(e) => eprintln!("no GPU measurement: {e:#}"),
+    }
+}
