@@ -45,7 +45,10 @@ pub fn irs_array_power(kx: u32, kz: u32, bits: u32, a: f32, c: f32) -> f32 {
     }
     let levels = (1u32 << bits) as f32;
     let delta = std::f32::consts::TAU / levels;
-    let (mut re, mut im) = (0.0f32, 0.0f32);
+    // Eight independent partial sums (element m1 goes to accumulator m1 mod 8): the order of
+    // summation is fixed (the GPU sums the same way) and the inner loop is SIMD-shaped.
+    let mut re = [0.0f32; 8];
+    let mut im = [0.0f32; 8];
     for m2 in 0..kz {
         // −β / 2π = −(m1 a + m2 c) / 2.
         let zc = -0.5 * m2 as f32 * c;
@@ -54,10 +57,12 @@ pub fn irs_array_power(kx: u32, kz: u32, bits: u32, a: f32, c: f32) -> f32 {
             let f = (t - t.floor()) * levels;
             let r = delta * ((f + 0.5).floor() - f);
             let (s, co) = fastmath::sin_cos_small(r);
-            re += co;
-            im += s;
+            re[(m1 % 8) as usize] += co;
+            im[(m1 % 8) as usize] += s;
         }
     }
+    let sum = |v: [f32; 8]| ((v[0] + v[1]) + (v[2] + v[3])) + ((v[4] + v[5]) + (v[6] + v[7]));
+    let (re, im) = (sum(re), sum(im));
     re * re + im * im
 }
 
@@ -73,22 +78,57 @@ pub struct LinkGeometry {
 /// element sum, by the scenario's IRS mode).
 #[inline(always)]
 pub fn rate(sc: &Scenario, p_t: f32, geo: LinkGeometry) -> f32 {
+    if sc.irs_explicit == 0 {
+        rate_closed_form(sc, p_t, geo)
+    } else {
+        rate_explicit(sc, p_t, geo)
+    }
+}
+
+/// Distances and path gains of the two hops (MUAV→IRS, IRS→GN).
+struct Hops {
+    /// p_M − p_A (horizontal part) and p_G − p_A (horizontal part).
+    m: [f32; 2],
+    g: [f32; 2],
+    d_ma: f32,
+    d_ag: f32,
+    gain: f32,
+}
+
+#[inline(always)]
+fn hops(sc: &Scenario, geo: LinkGeometry) -> Hops {
     let dh_ma = sc.h_m - sc.h_a;
     let (mx, my) = (geo.m[0] - geo.a[0], geo.m[1] - geo.a[1]);
     let (gx, gy) = (geo.g[0] - geo.a[0], geo.g[1] - geo.a[1]);
     let d_ma = (mx * mx + my * my + dh_ma * dh_ma).sqrt();
     let d_ag = (gx * gx + gy * gy + sc.h_a * sc.h_a).sqrt();
-    let a_mr = path_gain(sc, d_ma, dh_ma);
-    let a_rg = path_gain(sc, d_ag, sc.h_a);
-    let snr_k = if sc.irs_explicit == 0 {
-        sc.snr_closed
-    } else {
-        // u_RM = (p_M − p_A)/d_MA, u_RG = (p_G − p_A)/d_AG with the GN at height 0.
-        let a = gx / d_ag - mx / d_ma;
-        let c = -sc.h_a / d_ag - dh_ma / d_ma;
-        sc.s_m_over_sigma2 * irs_array_power(sc.irs_kx, sc.irs_kz, sc.irs_bits, a, c)
-    };
-    fastmath::log2(1.0 + p_t * a_mr * a_rg * snr_k)
+    let gain = path_gain(sc, d_ma, dh_ma) * path_gain(sc, d_ag, sc.h_a);
+    Hops {
+        m: [mx, my],
+        g: [gx, gy],
+        d_ma,
+        d_ag,
+        gain,
+    }
+}
+
+/// Closed form with ideal IRS phases: G = α_MR α_RG S_R² S_M.
+#[inline(always)]
+pub fn rate_closed_form(sc: &Scenario, p_t: f32, geo: LinkGeometry) -> f32 {
+    let h = hops(sc, geo);
+    fastmath::log2(1.0 + p_t * h.gain * sc.snr_closed)
+}
+
+/// Explicit 8×16 element sum: G = α_MR α_RG S_M |Σ exp(j(β + φ_q))|².
+#[inline(always)]
+pub fn rate_explicit(sc: &Scenario, p_t: f32, geo: LinkGeometry) -> f32 {
+    let h = hops(sc, geo);
+    let dh_ma = sc.h_m - sc.h_a;
+    // u_RM = (p_M − p_A)/d_MA, u_RG = (p_G − p_A)/d_AG with the GN at height 0.
+    let a = h.g[0] / h.d_ag - h.m[0] / h.d_ma;
+    let c = -sc.h_a / h.d_ag - dh_ma / h.d_ma;
+    let snr_k = sc.s_m_over_sigma2 * irs_array_power(sc.irs_kx, sc.irs_kz, sc.irs_bits, a, c);
+    fastmath::log2(1.0 + p_t * h.gain * snr_k)
 }
 
 /// Energy of the slotted straight return over horizontal distance d (SPEC §3, E_r):

@@ -2,6 +2,7 @@
 //! chunks. Each environment's result depends only on its own state and inputs, so the split never
 //! changes results (a test checks 1 thread against 2).
 
+use super::lanes::{step_lanes, LANES};
 use super::slot::{observe, step_env};
 use super::{
     BatchSpec, BatchState, BatchView, OutputView, StepBackend, StepInput, StepOutput, OBS_DIM,
@@ -40,7 +41,8 @@ impl CpuBackend {
     }
 }
 
-/// Runs the kernel on a chunk; `lo` is the chunk's first global env index.
+/// Runs the kernel on a chunk, with AVX2 (floor, vector sqrt/div) where the CPU has it. FP
+/// contraction is never enabled in Rust, so both versions give bit-identical results.
 fn step_chunk(
     spec: &BatchSpec,
     st: &mut BatchView<'_>,
@@ -48,33 +50,96 @@ fn step_chunk(
     out: &mut OutputView<'_>,
     lo: usize,
 ) {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2 (checked just above).
+        unsafe { step_chunk_avx2(spec, st, input, out, lo) };
+        return;
+    }
+    step_chunk_generic(spec, st, input, out, lo)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn step_chunk_avx2(
+    spec: &BatchSpec,
+    st: &mut BatchView<'_>,
+    input: &StepInput,
+    out: &mut OutputView<'_>,
+    lo: usize,
+) {
+    step_chunk_generic(spec, st, input, out, lo)
+}
+
+/// The kernel over a chunk; `lo` is the chunk's first global env index. Blocks of
+/// [`LANES`] go through the vectorised fast path; the lanes it hands back, the remainder, and
+/// traced steps run the scalar kernel.
+#[inline(always)]
+fn step_chunk_generic(
+    spec: &BatchSpec,
+    st: &mut BatchView<'_>,
+    input: &StepInput,
+    out: &mut OutputView<'_>,
+    lo: usize,
+) {
+    let n = st.len();
+    if out.trace.is_some() {
+        for j in 0..n {
+            step_one(spec, st, input, out, lo, j);
+        }
+        return;
+    }
+    let blocks = n / LANES;
+    for b in 0..blocks {
+        let j0 = b * LANES;
+        let slow = step_lanes(spec, st, input, out, lo, j0);
+        if slow != 0 {
+            for l in 0..LANES {
+                if slow & (1u64 << l) != 0 {
+                    step_one(spec, st, input, out, lo, j0 + l);
+                }
+            }
+        }
+    }
+    for j in blocks * LANES..n {
+        step_one(spec, st, input, out, lo, j);
+    }
+}
+
+/// The scalar kernel for env j of the chunk.
+#[inline(always)]
+fn step_one(
+    spec: &BatchSpec,
+    st: &mut BatchView<'_>,
+    input: &StepInput,
+    out: &mut OutputView<'_>,
+    lo: usize,
+    j: usize,
+) {
     let sc = &spec.scenario;
-    let trace = out.trace.is_some();
-    for j in 0..st.len() {
-        let i = lo + j;
-        let p = &spec.params[i];
-        let mut s = st.load(j);
-        let (opt, act) = (input.options[i], input.actions[i]);
-        let o = if trace {
-            step_env::<true>(sc, &spec.layouts, p, &mut s, opt, act)
-        } else {
-            step_env::<false>(sc, &spec.layouts, p, &mut s, opt, act)
-        };
-        st.store(j, &s);
-        out.obs[j] = o.obs;
-        out.reward[j] = o.reward;
-        out.reward_option[j] = o.reward_option;
-        out.rate[j] = o.rate;
-        out.done[j] = o.done as u32;
-        out.valid[j] = o.valid as u32;
-        out.option[j] = o.option;
-        if o.done {
-            out.terminal_obs[j] = o.terminal_obs;
-            out.episode[j] = o.episode;
-        }
-        if let Some(t) = out.trace.as_deref_mut() {
-            t[j] = o.trace;
-        }
+    let i = lo + j;
+    let p = &spec.params[i];
+    let mut s = st.load(j);
+    let (opt, act) = (input.options[i], input.actions[i]);
+    let o = if out.trace.is_some() {
+        step_env::<true>(sc, &spec.layouts, p, &mut s, opt, act)
+    } else {
+        step_env::<false>(sc, &spec.layouts, p, &mut s, opt, act)
+    };
+    st.store(j, &s);
+    out.obs[j] = o.obs;
+    out.reward[j] = o.reward;
+    out.reward_option[j] = o.reward_option;
+    out.rate[j] = o.rate;
+    out.done[j] = o.done as u32;
+    out.valid[j] = o.valid as u32;
+    out.option[j] = o.option;
+    if o.done {
+        out.terminal_obs[j] = o.terminal_obs;
+        out.episode[j] = o.episode;
+    }
+    if let Some(t) = out.trace.as_deref_mut() {
+        t[j] = o.trace;
     }
 }
 

@@ -88,11 +88,12 @@ fn heading(dx: f32, dy: f32) -> f32 {
     }
 }
 
-/// Wraps an angle into [−π, π] (exact for |az| ≤ π) so sin/cos stay accurate.
+/// Wraps an angle into [−π, π) (exact for |az| < π) so sin/cos stay accurate. `floor`, not
+/// `round`: it vectorises, and WGSL's `round` differs (half to even).
 #[inline(always)]
-fn wrap_angle(az: f32) -> f32 {
+pub fn wrap_angle(az: f32) -> f32 {
     let tau = std::f32::consts::TAU;
-    az - tau * (az / tau).round()
+    az - tau * (az / tau + 0.5).floor()
 }
 
 /// One slot. `TRACE` additionally fills the headings of the fixed policies in `trace.applied`.

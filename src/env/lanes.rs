@@ -1,0 +1,299 @@
+//! The vectorisable fast path of the CPU backend: blocks of 64 environments through the
+//! common slots (COMM, and CHARGE that does not end the episode), as branch-free loops over
+//! lanes in local struct-of-arrays so LLVM turns them into AVX2 code (blocks of 64, not 8: a
+//! loop of 8 is unrolled before the loop vectoriser sees it).
+//!
+//! It is not a second model: each lane evaluates the very same expressions as
+//! [`super::slot::step_env`], in the same order, with branches turned into selects; every lane
+//! that leaves the fast path (TERM, returning, a crash, P1's safety rule, non-finite actions, an
+//! out-of-range option) is redone by the scalar kernel from its untouched state. A test checks
+//! that both paths agree bit for bit.
+
+use super::slot::{leftover, wrap_angle};
+use super::{flags, BatchSpec, BatchView, EnvState, OutputView, StepInput, CHARGE, COMM};
+use crate::fastmath;
+use crate::physics::{self, LinkGeometry};
+
+pub const LANES: usize = 64;
+type F = [f32; LANES];
+type U = [u32; LANES];
+
+/// Linked-GN index `(n / N_u) mod K` without integer division (which does not vectorise);
+/// exact for n < [`FAST_SLOT_LIMIT`]: the float quotient stays ≥ 0.5/N_u from an integer.
+#[inline(always)]
+fn linked_index(n: u32, inv_nu: f32, k: u32) -> u32 {
+    let q = ((n as f32 + 0.5) * inv_nu).floor();
+    let kf = k as f32;
+    (q - kf * ((q + 0.5) / kf).floor()) as u32
+}
+
+/// Largest slot index the fast path accepts (see [`linked_index`]).
+pub const FAST_SLOT_LIMIT: u32 = 1 << 20;
+
+/// Processes envs [j0, j0 + LANES) of the chunk (global index `lo + j0`). Returns a bit mask of
+/// the lanes the caller must redo with the scalar kernel (their state and outputs untouched).
+#[inline(always)]
+pub fn step_lanes(
+    spec: &BatchSpec,
+    st: &mut BatchView<'_>,
+    input: &StepInput,
+    out: &mut OutputView<'_>,
+    lo: usize,
+    j0: usize,
+) -> u64 {
+    let sc = &spec.scenario;
+    let inv_nu = 1.0 / sc.n_u as f32;
+    let charging = sc.charging != 0;
+
+    // ---- gather (scalar) ----
+    let (mut xm, mut ym, mut xa, mut ya, mut em, mut ea): (F, F, F, F, F, F) = (
+        [0.0; LANES],
+        [0.0; LANES],
+        [0.0; LANES],
+        [0.0; LANES],
+        [0.0; LANES],
+        [0.0; LANES],
+    );
+    let (mut a0, mut a1, mut a2, mut a3, mut a4): (F, F, F, F, F) = (
+        [0.0; LANES],
+        [0.0; LANES],
+        [0.0; LANES],
+        [0.0; LANES],
+        [0.0; LANES],
+    );
+    let (mut gx, mut gy, mut nx, mut ny, mut mmax, mut amax): (F, F, F, F, F, F) = (
+        [0.0; LANES],
+        [0.0; LANES],
+        [0.0; LANES],
+        [0.0; LANES],
+        [0.0; LANES],
+        [0.0; LANES],
+    );
+    let (mut prev, mut is_charge): (U, U) = ([0; LANES], [0; LANES]);
+    let mut slow = 0u64;
+    for l in 0..LANES {
+        let (i, j) = (lo + j0 + l, j0 + l);
+        xm[l] = st.xm[j];
+        ym[l] = st.ym[j];
+        xa[l] = st.xa[j];
+        ya[l] = st.ya[j];
+        em[l] = st.em[j];
+        ea[l] = st.ea[j];
+        prev[l] = st.prev_opt[j];
+        let a = input.actions[i];
+        [a0[l], a1[l], a2[l], a3[l], a4[l]] = a;
+        let opt = input.options[i];
+        is_charge[l] = (charging && opt == CHARGE) as u32;
+        let p = &spec.params[i];
+        mmax[l] = p.e_mmax;
+        amax[l] = p.e_amax;
+        let row = p.layout as usize * crate::scenario::MAX_GNS;
+        let k = spec.layouts.k[p.layout as usize];
+        let n = st.slot[j];
+        let g = spec.layouts.tours[row + linked_index(n.min(FAST_SLOT_LIMIT), inv_nu, k) as usize];
+        let gn = spec.layouts.tours
+            [row + linked_index((n + 1).min(FAST_SLOT_LIMIT), inv_nu, k) as usize];
+        (gx[l], gy[l], nx[l], ny[l]) = (g[0], g[1], gn[0], gn[1]);
+        // P1 executes COMM whatever the option; P2's fast path takes COMM and CHARGE.
+        let fast_option = !charging || opt == COMM || opt == CHARGE;
+        if st.flags[j] & flags::RETURNING != 0
+            || !fast_option
+            || !a.iter().all(|v| v.is_finite())
+            || n >= FAST_SLOT_LIMIT
+        {
+            slow |= 1u64 << l;
+        }
+    }
+    if slow == u64::MAX {
+        return slow;
+    }
+
+    // ---- COMM motion and energy (as in step_env) ----
+    let (mut cxm, mut cym, mut cxa, mut cya, mut cem, mut cea, mut p_t): (F, F, F, F, F, F, F) = (
+        [0.0; LANES],
+        [0.0; LANES],
+        [0.0; LANES],
+        [0.0; LANES],
+        [0.0; LANES],
+        [0.0; LANES],
+        [0.0; LANES],
+    );
+    let mut crossings: U = [0; LANES];
+    for l in 0..LANES {
+        let v_m = a0[l].clamp(0.0, sc.v_max);
+        let az_m = wrap_angle(a1[l]);
+        p_t[l] = a2[l].clamp(0.0, sc.p_tmax);
+        let v_a = a3[l].clamp(0.0, sc.v_max);
+        let az_a = wrap_angle(a4[l]);
+        let (sm, cm) = fastmath::sin_cos(az_m);
+        let (sa, ca) = fastmath::sin_cos(az_a);
+        let x1 = xm[l] + v_m * sc.dt * cm;
+        let y1 = ym[l] + v_m * sc.dt * sm;
+        let x2 = xa[l] + v_a * sc.dt * ca;
+        let y2 = ya[l] + v_a * sc.dt * sa;
+        let out_m = (x1 < sc.x_min) | (x1 > sc.x_max) | (y1 < sc.y_min) | (y1 > sc.y_max);
+        let out_a = (x2 < sc.x_min) | (x2 > sc.x_max) | (y2 < sc.y_min) | (y2 > sc.y_max);
+        crossings[l] = out_m as u32 + out_a as u32;
+        cxm[l] = x1.clamp(sc.x_min, sc.x_max);
+        cym[l] = y1.clamp(sc.y_min, sc.y_max);
+        cxa[l] = x2.clamp(sc.x_min, sc.x_max);
+        cya[l] = y2.clamp(sc.y_min, sc.y_max);
+        cem[l] = em[l] - sc.dt * (physics::propulsion_power(sc, v_m) + p_t[l]);
+        cea[l] = ea[l] - sc.dt * physics::propulsion_power(sc, v_a);
+    }
+
+    // ---- rate (closed form vectorises; the explicit sum vectorises over elements) ----
+    let mut rate: F = [0.0; LANES];
+    if sc.irs_explicit == 0 {
+        for l in 0..LANES {
+            let geo = LinkGeometry {
+                m: [cxm[l], cym[l]],
+                a: [cxa[l], cya[l]],
+                g: [gx[l], gy[l]],
+            };
+            rate[l] = physics::rate_closed_form(sc, p_t[l], geo);
+        }
+    } else {
+        // The element sum dominates: skip it where the rate is not used.
+        for l in 0..LANES {
+            if is_charge[l] == 0 && slow & (1u64 << l) == 0 {
+                let geo = LinkGeometry {
+                    m: [cxm[l], cym[l]],
+                    a: [cxa[l], cya[l]],
+                    g: [gx[l], gy[l]],
+                };
+                rate[l] = physics::rate_explicit(sc, p_t[l], geo);
+            }
+        }
+    }
+
+    // ---- rewards, CHARGE, selection, observation terms ----
+    let (mut rew, mut rew_o, mut lm, mut la, mut thr_add): (F, F, F, F, F) = (
+        [0.0; LANES],
+        [0.0; LANES],
+        [0.0; LANES],
+        [0.0; LANES],
+        [0.0; LANES],
+    );
+    let (mut valid_u, mut leave, mut cross_add, mut invalid_add, mut charge_add): (U, U, U, U, U) =
+        ([0; LANES], [0; LANES], [0; LANES], [0; LANES], [0; LANES]);
+    for l in 0..LANES {
+        let charge = is_charge[l] != 0;
+        let comm = !charge;
+        let side = (cym[l] - cya[l]) * (gy[l] - cya[l]);
+        let side_ok = if charging { side >= 0.0 } else { side > 0.0 };
+        let (dgx, dgy) = (cxm[l] - gx[l], cym[l] - gy[l]);
+        let valid = side_ok & (dgx * dgx + dgy * dgy <= sc.l_min * sc.l_min);
+        let r = rate[l];
+        let r_th = if valid & (r > 0.0) {
+            fastmath::exp2(sc.kappa_th * fastmath::log2(r))
+        } else {
+            0.0
+        };
+        let c_reward = r_th + sc.kappa_cb * crossings[l] as f32;
+
+        let (dx, dy) = (xa[l] - xm[l], ya[l] - ym[l]);
+        let d_h = (dx * dx + dy * dy).sqrt();
+        let meet = d_h <= 2.0 * sc.step_mee;
+        let speed = d_h / (2.0 * sc.dt);
+        let move_cost = sc.dt * physics::propulsion_power(sc, speed);
+        let (mx, my) = (0.5 * (xm[l] + xa[l]), 0.5 * (ym[l] + ya[l]));
+        let f = sc.step_mee / d_h;
+        let h_xm = if meet { mx } else { xm[l] + dx * f };
+        let h_ym = if meet { my } else { ym[l] + dy * f };
+        let h_xa = if meet { mx } else { xa[l] - dx * f };
+        let h_ya = if meet { my } else { ya[l] - dy * f };
+        let h_em = if meet {
+            em[l] - move_cost - sc.charge_cost
+        } else {
+            em[l] - sc.e_step_mee
+        };
+        let h_ea = if meet {
+            (ea[l] - move_cost + sc.harvest).min(amax[l])
+        } else {
+            ea[l] - sc.e_step_mee
+        };
+
+        // The selected end-of-slot state is written back into the COMM arrays.
+        cxm[l] = if charge { h_xm } else { cxm[l] };
+        cym[l] = if charge { h_ym } else { cym[l] };
+        cxa[l] = if charge { h_xa } else { cxa[l] };
+        cya[l] = if charge { h_ya } else { cya[l] };
+        cem[l] = if charge { h_em } else { cem[l] };
+        cea[l] = if charge { h_ea } else { cea[l] };
+        lm[l] = leftover(sc, cxm[l], cym[l], cem[l]);
+        la[l] = leftover(sc, cxa[l], cya[l], cea[l]);
+        // A crash (done, reset) or P1's safety rule (a TERM instead) leaves the fast path.
+        let unsafe_p1 = !charging & ((lm[l] <= 0.0) | (la[l] <= 0.0));
+        leave[l] = ((cem[l] <= 0.0) | (cea[l] <= 0.0) | unsafe_p1) as u32;
+
+        charge_add[l] = (charge & (prev[l] != CHARGE)) as u32;
+        cross_add[l] = if comm { crossings[l] } else { 0 };
+        invalid_add[l] = (comm & !valid) as u32;
+        thr_add[l] = if comm & valid { sc.dt * r } else { 0.0 };
+        valid_u[l] = (comm & valid) as u32;
+        rew[l] = if comm { c_reward } else { 0.0 };
+        let dc = if charge & (prev[l] == COMM) {
+            sc.kappa_dc
+        } else {
+            0.0
+        };
+        rew_o[l] = rew[l] + dc;
+        rate[l] = if comm { r } else { 0.0 };
+    }
+
+    // ---- scatter (scalar) ----
+    for l in 0..LANES {
+        if slow & (1u64 << l) != 0 || leave[l] != 0 {
+            slow |= 1u64 << l;
+            continue;
+        }
+        let j = j0 + l;
+        let s: EnvState = st.load(j);
+        st.store(
+            j,
+            &EnvState {
+                xm: cxm[l],
+                ym: cym[l],
+                xa: cxa[l],
+                ya: cya[l],
+                em: cem[l],
+                ea: cea[l],
+                slot: s.slot + 1,
+                prev_opt: if is_charge[l] != 0 { CHARGE } else { COMM },
+                flags: s.flags,
+                // Same rounding as the scalar kernel: added only on valid slots.
+                throughput: if valid_u[l] != 0 {
+                    s.throughput + thr_add[l]
+                } else {
+                    s.throughput
+                },
+                charges: s.charges + charge_add[l],
+                cross: s.cross + cross_add[l],
+                invalid: s.invalid + invalid_add[l],
+                nonfinite: s.nonfinite,
+            },
+        );
+        out.obs[j] = [
+            cxm[l] * 0.01,
+            cym[l] * 0.01,
+            sc.h_m * 0.01,
+            cxa[l] * 0.01,
+            cya[l] * 0.01,
+            sc.h_a * 0.01,
+            nx[l] * 0.01,
+            ny[l] * 0.01,
+            cem[l] / mmax[l],
+            cea[l] / amax[l],
+            lm[l] / mmax[l],
+            la[l] / amax[l],
+        ];
+        out.reward[j] = rew[l];
+        out.reward_option[j] = rew_o[l];
+        out.rate[j] = rate[l];
+        out.done[j] = 0;
+        out.valid[j] = valid_u[l];
+        out.option[j] = if is_charge[l] != 0 { CHARGE } else { COMM };
+    }
+    slow
+}

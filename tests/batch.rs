@@ -1,0 +1,242 @@
+//! Invariants of the batched CPU environment: determinism, thread and fast-path independence,
+//! energy and bounds, auto-reset with the terminal observation, NaN actions, per-env
+//! parameters, and the heuristic's targets.
+
+use airis::config::Config;
+use airis::env::cpu::CpuBackend;
+use airis::env::{
+    BatchSpec, EnvParams, StepBackend, StepInput, StepOutput, CHARGE, COMM, OBS_DIM, TERM,
+};
+use airis::policy::{PolicyKind, PolicyRunner};
+use airis::rollout::run_first_episodes;
+
+fn cfg(sets: &[&str]) -> Config {
+    let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+    Config::load(None, &sets).unwrap()
+}
+
+/// Steps `slots` slots with a policy, returning every output.
+fn run(be: &mut CpuBackend, kind: PolicyKind, slots: usize, trace: bool) -> Vec<StepOutput> {
+    let spec = be.spec().clone();
+    let n = spec.num_envs();
+    let mut pol = PolicyRunner::new(kind, &spec);
+    let mut input = StepInput::new(n);
+    let mut outs = vec![];
+    for _ in 0..slots {
+        pol.act(&spec, be.state_ref(), &mut input);
+        let mut out = StepOutput::new(n, trace);
+        be.step(&input, &mut out).unwrap();
+        outs.push(out);
+    }
+    outs
+}
+
+fn strip_trace(mut o: StepOutput) -> StepOutput {
+    o.trace = None;
+    o
+}
+
+#[test]
+fn same_seed_same_results_and_threads_do_not_matter() {
+    for sets in [
+        &[][..],
+        &["scenario.charging=false"][..],
+        &["irs.phase_bits=2"][..],
+    ] {
+        let c = cfg(sets);
+        let spec = BatchSpec::uniform(&c, 5000, 9);
+        let mut a = CpuBackend::new(spec.clone()).with_threads(1);
+        let mut b = CpuBackend::new(spec.clone()).with_threads(2);
+        let mut c2 = CpuBackend::new(spec).with_threads(3);
+        let oa = run(&mut a, PolicyKind::Random, 300, false);
+        let ob = run(&mut b, PolicyKind::Random, 300, false);
+        let oc = run(&mut c2, PolicyKind::Random, 300, false);
+        assert_eq!(oa, ob, "{sets:?}");
+        assert_eq!(oa, oc, "{sets:?}");
+        assert_eq!(a.state(), b.state());
+    }
+}
+
+/// The vectorised fast path (taken when no trace is requested) and the scalar kernel (taken
+/// with a trace) must agree exactly.
+#[test]
+fn fast_path_matches_scalar_kernel_bit_for_bit() {
+    for sets in [
+        &[][..],
+        &["scenario.charging=false"][..],
+        &["irs.phase_bits=1"][..],
+    ] {
+        for kind in [PolicyKind::Random, PolicyKind::Heuristic] {
+            let c = cfg(sets);
+            let spec = BatchSpec::uniform(&c, 1000, 3);
+            let mut fast = CpuBackend::new(spec.clone()).with_threads(1);
+            let mut slow = CpuBackend::new(spec).with_threads(1);
+            let of = run(&mut fast, kind, 500, false);
+            let os: Vec<_> = run(&mut slow, kind, 500, true)
+                .into_iter()
+                .map(strip_trace)
+                .collect();
+            for (t, (x, y)) in of.iter().zip(os.iter()).enumerate() {
+                assert_eq!(x, y, "{sets:?} {kind:?} slot {t}");
+            }
+            assert_eq!(fast.state(), slow.state());
+        }
+    }
+}
+
+#[test]
+fn energy_and_bounds_invariants() {
+    let c = cfg(&[]);
+    let spec = BatchSpec::uniform(&c, 2000, 5);
+    let sc = spec.scenario;
+    let mut be = CpuBackend::new(spec.clone());
+    let mut pol = PolicyRunner::new(PolicyKind::Random, &spec);
+    let mut input = StepInput::new(2000);
+    let mut out = StepOutput::new(2000, true);
+    let mut prev = be.state();
+    for _ in 0..600 {
+        pol.act(&spec, be.state_ref(), &mut input);
+        be.step(&input, &mut out).unwrap();
+        let t = out.trace.as_ref().unwrap();
+        for (i, ti) in t.iter().enumerate() {
+            let e = ti.end;
+            assert!(e[0] >= sc.x_min && e[0] <= sc.x_max && e[1] >= sc.y_min && e[1] <= sc.y_max);
+            assert!(e[2] >= sc.x_min && e[2] <= sc.x_max && e[3] >= sc.y_min && e[3] <= sc.y_max);
+            // The MUAV never gains energy; the AUAV gains only by charging, never past E_Amax.
+            assert!(
+                e[4] < prev.em[i] || (e[4] == prev.em[i] && out.option[i] == TERM),
+                "env {i}: E_M {} -> {} (option {}, flags {})",
+                prev.em[i],
+                e[4],
+                out.option[i],
+                prev.flags[i]
+            );
+            assert!(e[5] <= c.scenario.e_amax as f32);
+            if out.option[i] != CHARGE {
+                assert!(e[5] <= prev.ea[i]);
+            }
+            if out.valid[i] != 0 {
+                assert_eq!(out.option[i], COMM);
+                assert!(out.rate[i] > 0.0);
+            }
+            assert!(out.obs[i].iter().all(|x| x.is_finite()));
+        }
+        prev = be.state();
+    }
+}
+
+#[test]
+fn auto_reset_exposes_terminal_observation_and_metrics() {
+    let c = cfg(&[]);
+    let spec = BatchSpec::uniform(&c, 64, 1);
+    let mut be = CpuBackend::new(spec.clone());
+    let first = be.observe()[0];
+    let mut input = StepInput::new(64);
+    let mut out = StepOutput::new(64, false);
+    input.options.fill(TERM); // immediate return from the station: done in one slot
+    be.step(&input, &mut out).unwrap();
+    assert!(out.done.iter().all(|&d| d == 1));
+    assert_eq!(out.episode[0].n_tau, 1);
+    assert_eq!(out.episode[0].crashed, 0);
+    // Terminal obs: at the station, full batteries; next obs = first obs of the new episode.
+    assert_eq!(out.obs[0], first);
+    assert_eq!(out.terminal_obs[0][..OBS_DIM - 4], first[..OBS_DIM - 4]);
+    assert_eq!(be.state().slot[0], 0);
+    // TERM right away costs the COMM→TERM switch penalty.
+    assert_eq!(out.reward_option[0], c.reward.kappa_dc as f32);
+}
+
+#[test]
+fn non_finite_actions_never_reach_the_state() {
+    let c = cfg(&[]);
+    let spec = BatchSpec::uniform(&c, 16, 1);
+    let mut be = CpuBackend::new(spec.clone());
+    let mut input = StepInput::new(16);
+    let mut out = StepOutput::new(16, false);
+    for t in 0..50 {
+        for i in 0..16 {
+            input.options[i] = COMM;
+            let bad = [f32::NAN, f32::INFINITY, f32::NEG_INFINITY][(i + t) % 3];
+            input.actions[i] = [bad, bad, 5.0, 10.0, bad];
+        }
+        be.step(&input, &mut out).unwrap();
+        let s = be.state();
+        for i in 0..16 {
+            assert!(s.xm[i].is_finite() && s.xa[i].is_finite() && s.em[i].is_finite());
+            assert!(out.obs[i].iter().all(|x| x.is_finite()) && out.reward[i].is_finite());
+        }
+    }
+    assert_eq!(be.state().nonfinite[0], 50);
+    // NaN speed → 0 (hover); the AUAV flew at 10 m/s along az = 0 (the NaN heading).
+    let s = be.state();
+    assert_eq!(s.xm[0], c.scenario.station[0] as f32);
+    assert!((s.xa[0] - (c.scenario.station[0] as f32 + 250.0)).abs() < 1e-3 || s.xa[0] == 100.0);
+}
+
+#[test]
+fn per_env_parameters_match_single_env_runs() {
+    // One batch sweeping E_Mmax/E_Amax equals separate runs of each config.
+    let grid = [
+        (30000.0, 15000.0),
+        (35000.0, 15000.0),
+        (45000.0, 7500.0),
+        (45000.0, 5000.0),
+    ];
+    let base = cfg(&[]);
+    let mut spec = BatchSpec::uniform(&base, grid.len(), 0);
+    for (p, (m, a)) in spec.params.iter_mut().zip(grid) {
+        *p = EnvParams {
+            e_mmax: m,
+            e_amax: a,
+            layout: 0,
+            _pad: 0,
+        };
+    }
+    let mut be = CpuBackend::new(spec);
+    let batch = run_first_episodes(&mut be, PolicyKind::Heuristic, false).unwrap();
+    for (i, (m, a)) in grid.iter().enumerate() {
+        let c = cfg(&[
+            &format!("scenario.e_mmax={m}"),
+            &format!("scenario.e_amax={a}"),
+        ]);
+        let mut one = CpuBackend::new(BatchSpec::uniform(&c, 1, 0));
+        let single = run_first_episodes(&mut one, PolicyKind::Heuristic, false).unwrap();
+        assert_eq!(batch.episodes[i], single.episodes[0], "{m}/{a}");
+    }
+}
+
+#[test]
+fn heuristic_meets_its_targets() {
+    let mut be = CpuBackend::new(BatchSpec::uniform(&cfg(&[]), 1, 0));
+    let m = run_first_episodes(&mut be, PolicyKind::Heuristic, false)
+        .unwrap()
+        .episodes[0];
+    assert_eq!(m.crashed, 0);
+    assert!(
+        m.throughput >= 4400.0,
+        "heuristic throughput {}",
+        m.throughput
+    );
+    // No crash anywhere on the paper's Table 4 grid, in both scenarios.
+    let mut grid: Vec<(f32, f32)> = (0..7)
+        .map(|i| (30000.0 + 2500.0 * i as f32, 15000.0))
+        .collect();
+    grid.extend([12500.0, 10000.0, 7500.0, 5000.0].map(|a| (45000.0, a)));
+    for charging in [true, false] {
+        let c = cfg(&[&format!("scenario.charging={charging}")]);
+        let mut spec = BatchSpec::uniform(&c, grid.len(), 0);
+        for (p, &(m, a)) in spec.params.iter_mut().zip(&grid) {
+            (p.e_mmax, p.e_amax) = (m, a);
+        }
+        let mut be = CpuBackend::new(spec);
+        let r = run_first_episodes(&mut be, PolicyKind::Heuristic, false).unwrap();
+        for (e, g) in r.episodes.iter().zip(&grid) {
+            assert_eq!(e.crashed, 0, "charging={charging} {g:?}");
+            assert!(
+                e.throughput > 500.0,
+                "charging={charging} {g:?}: {}",
+                e.throughput
+            );
+        }
+    }
+}

@@ -1,0 +1,181 @@
+//! End-to-end behaviour of the `airis` binary.
+
+use std::path::Path;
+use std::process::Command;
+
+fn airis(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_airis"))
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("airis runs")
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+#[test]
+fn rollout_writes_trajectory_summary_and_table_row() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let o = airis(&[
+        "rollout",
+        "--policy",
+        "heuristic",
+        "--backend",
+        "cpu",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let row = text(&o.stdout);
+    // | E_Mmax | E_Amax | N_tau | charges | E_M % | E_A % | throughput | EE |
+    let cells: Vec<&str> = row
+        .trim()
+        .trim_matches('|')
+        .split('|')
+        .map(str::trim)
+        .collect();
+    assert_eq!(cells.len(), 8, "{row}");
+    assert_eq!(cells[0], "35000");
+    assert_eq!(cells[1], "15000");
+    assert!(cells[4].ends_with('%') && cells[5].ends_with('%'));
+    let csv = std::fs::read_to_string(out.join("trajectory.csv")).unwrap();
+    let mut lines = csv.lines();
+    assert_eq!(
+        lines.next().unwrap(),
+        "slot,option,v_m,az_m,p_t,v_a,az_a,x_m,y_m,x_a,y_a,e_m,e_a,gn_x,gn_y,rate,valid,reward,reward_option"
+    );
+    let rows: Vec<Vec<f64>> = lines
+        .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
+        .collect();
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    for key in [
+        "n_tau",
+        "charges",
+        "e_m_pct",
+        "e_a_pct",
+        "throughput",
+        "energy_efficiency",
+        "crashed",
+    ] {
+        assert!(summary.get(key).is_some(), "summary.json lacks {key}");
+    }
+    assert_eq!(rows.len() as u64, summary["n_tau"].as_u64().unwrap());
+    assert_eq!(cells[2], summary["n_tau"].to_string());
+    let thr: f64 = rows
+        .iter()
+        .filter(|r| r[16] == 1.0)
+        .map(|r| 0.5 * r[15])
+        .sum();
+    assert!((thr - summary["throughput"].as_f64().unwrap()).abs() < 0.05 * 1e-2 * thr);
+    assert_eq!(summary["crashed"], false);
+    assert!(summary["throughput"].as_f64().unwrap() >= 4400.0);
+}
+
+#[test]
+fn rollout_random_with_overrides_and_p1_config() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("r");
+    let o = airis(&[
+        "rollout",
+        "--config",
+        "configs/p1.toml",
+        "--policy",
+        "random",
+        "--seed",
+        "3",
+        "--envs",
+        "8",
+        "--set",
+        "scenario.e_mmax=40000",
+        "--set",
+        "irs.phase_bits=2",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    assert!(text(&o.stdout).starts_with("| 40000 | 15000 |"));
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(s["envs"], 8);
+    assert_eq!(s["charges"], 0, "P1 never charges");
+}
+
+#[test]
+fn bad_config_is_refused_with_exit_2_and_writes_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.toml");
+    let out = dir.path().join("never");
+    for (contents, key, value) in [
+        ("[scenario]\ne_mmax = -5.0\n", "scenario.e_mmax", "-5"),
+        ("[scenario]\nk = 3\n", "scenario.gn_layout", "[10 points]"),
+        ("[scenario]\nh_a = 120.0\n", "scenario.h_m", "100"),
+        ("[power]\nvmax = 20.0\n", "power.vmax", "20"),
+        (
+            "[scenario]\ncharging = \"yes\"\n",
+            "scenario.charging",
+            "\"yes\"",
+        ),
+    ] {
+        std::fs::write(&bad, contents).unwrap();
+        let o = airis(&[
+            "rollout",
+            "--config",
+            bad.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert_eq!(o.status.code(), Some(2), "{contents}: {}", text(&o.stderr));
+        let err = text(&o.stderr);
+        assert!(err.contains("bad.toml"), "names the file: {err}");
+        assert!(err.contains(key), "names the key {key}: {err}");
+        assert!(err.contains(value), "names the value {value}: {err}");
+        assert!(!Path::new(&out).exists(), "nothing written");
+    }
+    let o = airis(&[
+        "rollout",
+        "--set",
+        "scenario.k=0",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o.stderr).contains("--set scenario.k=0"));
+    let o = airis(&["rollout", "--config", "/nonexistent.toml"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o.stderr).contains("/nonexistent.toml"));
+}
+
+#[test]
+fn bench_prints_json() {
+    let o = airis(&[
+        "bench",
+        "--backend",
+        "cpu",
+        "--envs",
+        "4096",
+        "--steps",
+        "5",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let v: serde_json::Value = serde_json::from_str(text(&o.stdout).trim()).unwrap();
+    assert!(v["step_env_steps_per_s"].as_f64().unwrap() > 0.0);
+    assert_eq!(v["envs"], 4096);
+    let o = airis(&[
+        "bench",
+        "--backend",
+        "cpu",
+        "--envs",
+        "1024",
+        "--steps",
+        "2",
+        "--irs-bits",
+        "2",
+    ]);
+    assert!(o.status.success());
+    assert!(text(&o.stdout).contains("irs_bits 2"));
+}

@@ -1,0 +1,5 @@
+//! Shared test helpers: an independent f64 implementation of SPEC.md written from the text (it
+//! shares no code with the crate), used to replay trajectories slot by slot.
+#![allow(dead_code)]
+
+pub mod reference;
