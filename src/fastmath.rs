@@ -9,6 +9,13 @@
 
 use std::f32::consts::{FRAC_PI_2, LN_2, LOG2_E};
 
+/// x limited to [lo, hi] for finite x (`f32::clamp` asserts lo ≤ hi, a branch that blocks
+/// vectorisation).
+#[inline(always)]
+pub fn clip(x: f32, lo: f32, hi: f32) -> f32 {
+    x.max(lo).min(hi)
+}
+
 /// 2^x for x in [-126, 127] (clamped), relative error < 2e-7.
 #[inline(always)]
 pub fn exp2(x: f32) -> f32 {

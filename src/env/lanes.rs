@@ -10,7 +10,7 @@
 //! that both paths agree bit for bit.
 
 use super::slot::{leftover, wrap_angle};
-use super::{flags, BatchSpec, BatchView, EnvState, OutputView, StepInput, CHARGE, COMM};
+use super::{flags, BatchSpec, BatchView, OutputView, StepInput, CHARGE, COMM};
 use crate::fastmath;
 use crate::physics::{self, LinkGeometry};
 
@@ -45,15 +45,28 @@ pub fn step_lanes(
     let inv_nu = 1.0 / sc.n_u as f32;
     let charging = sc.charging != 0;
 
-    // ---- gather (scalar) ----
-    let (mut xm, mut ym, mut xa, mut ya, mut em, mut ea): (F, F, F, F, F, F) = (
-        [0.0; LANES],
-        [0.0; LANES],
-        [0.0; LANES],
-        [0.0; LANES],
-        [0.0; LANES],
-        [0.0; LANES],
-    );
+    // ---- gather ----
+    let r = j0..j0 + LANES;
+    let ri = lo + j0..lo + j0 + LANES;
+    let mut xm: F = [0.0; LANES];
+    let mut ym: F = [0.0; LANES];
+    let mut xa: F = [0.0; LANES];
+    let mut ya: F = [0.0; LANES];
+    let mut em: F = [0.0; LANES];
+    let mut ea: F = [0.0; LANES];
+    let mut prev: U = [0; LANES];
+    xm.copy_from_slice(&st.xm[r.clone()]);
+    ym.copy_from_slice(&st.ym[r.clone()]);
+    xa.copy_from_slice(&st.xa[r.clone()]);
+    ya.copy_from_slice(&st.ya[r.clone()]);
+    em.copy_from_slice(&st.em[r.clone()]);
+    ea.copy_from_slice(&st.ea[r.clone()]);
+    prev.copy_from_slice(&st.prev_opt[r.clone()]);
+    let slots = &st.slot[r.clone()];
+    let fl = &st.flags[r.clone()];
+    let actions = &input.actions[ri.clone()];
+    let options = &input.options[ri.clone()];
+    let params = &spec.params[ri.clone()];
     let (mut a0, mut a1, mut a2, mut a3, mut a4): (F, F, F, F, F) = (
         [0.0; LANES],
         [0.0; LANES],
@@ -69,40 +82,28 @@ pub fn step_lanes(
         [0.0; LANES],
         [0.0; LANES],
     );
-    let (mut prev, mut is_charge): (U, U) = ([0; LANES], [0; LANES]);
+    let mut is_charge: U = [0; LANES];
     let mut slow = 0u64;
     for l in 0..LANES {
-        let (i, j) = (lo + j0 + l, j0 + l);
-        xm[l] = st.xm[j];
-        ym[l] = st.ym[j];
-        xa[l] = st.xa[j];
-        ya[l] = st.ya[j];
-        em[l] = st.em[j];
-        ea[l] = st.ea[j];
-        prev[l] = st.prev_opt[j];
-        let a = input.actions[i];
+        let a = actions[l];
         [a0[l], a1[l], a2[l], a3[l], a4[l]] = a;
-        let opt = input.options[i];
+        let opt = options[l];
         is_charge[l] = (charging && opt == CHARGE) as u32;
-        let p = &spec.params[i];
+        let p = &params[l];
         mmax[l] = p.e_mmax;
         amax[l] = p.e_amax;
         let row = p.layout as usize * crate::scenario::MAX_GNS;
         let k = spec.layouts.k[p.layout as usize];
-        let n = st.slot[j];
+        let n = slots[l];
         let g = spec.layouts.tours[row + linked_index(n.min(FAST_SLOT_LIMIT), inv_nu, k) as usize];
         let gn = spec.layouts.tours
             [row + linked_index((n + 1).min(FAST_SLOT_LIMIT), inv_nu, k) as usize];
         (gx[l], gy[l], nx[l], ny[l]) = (g[0], g[1], gn[0], gn[1]);
         // P1 executes COMM whatever the option; P2's fast path takes COMM and CHARGE.
         let fast_option = !charging || opt == COMM || opt == CHARGE;
-        if st.flags[j] & flags::RETURNING != 0
-            || !fast_option
-            || !a.iter().all(|v| v.is_finite())
-            || n >= FAST_SLOT_LIMIT
-        {
-            slow |= 1u64 << l;
-        }
+        let finite = a.iter().all(|v| v.is_finite());
+        let returning = fl[l] & flags::RETURNING != 0;
+        slow |= ((returning || !fast_option || !finite || n >= FAST_SLOT_LIMIT) as u64) << l;
     }
     if slow == u64::MAX {
         return slow;
@@ -120,10 +121,10 @@ pub fn step_lanes(
     );
     let mut crossings: U = [0; LANES];
     for l in 0..LANES {
-        let v_m = a0[l].clamp(0.0, sc.v_max);
+        let v_m = fastmath::clip(a0[l], 0.0, sc.v_max);
         let az_m = wrap_angle(a1[l]);
-        p_t[l] = a2[l].clamp(0.0, sc.p_tmax);
-        let v_a = a3[l].clamp(0.0, sc.v_max);
+        p_t[l] = fastmath::clip(a2[l], 0.0, sc.p_tmax);
+        let v_a = fastmath::clip(a3[l], 0.0, sc.v_max);
         let az_a = wrap_angle(a4[l]);
         let (sm, cm) = fastmath::sin_cos(az_m);
         let (sa, ca) = fastmath::sin_cos(az_a);
@@ -134,10 +135,10 @@ pub fn step_lanes(
         let out_m = (x1 < sc.x_min) | (x1 > sc.x_max) | (y1 < sc.y_min) | (y1 > sc.y_max);
         let out_a = (x2 < sc.x_min) | (x2 > sc.x_max) | (y2 < sc.y_min) | (y2 > sc.y_max);
         crossings[l] = out_m as u32 + out_a as u32;
-        cxm[l] = x1.clamp(sc.x_min, sc.x_max);
-        cym[l] = y1.clamp(sc.y_min, sc.y_max);
-        cxa[l] = x2.clamp(sc.x_min, sc.x_max);
-        cya[l] = y2.clamp(sc.y_min, sc.y_max);
+        cxm[l] = fastmath::clip(x1, sc.x_min, sc.x_max);
+        cym[l] = fastmath::clip(y1, sc.y_min, sc.y_max);
+        cxa[l] = fastmath::clip(x2, sc.x_min, sc.x_max);
+        cya[l] = fastmath::clip(y2, sc.y_min, sc.y_max);
         cem[l] = em[l] - sc.dt * (physics::propulsion_power(sc, v_m) + p_t[l]);
         cea[l] = ea[l] - sc.dt * physics::propulsion_power(sc, v_a);
     }
@@ -242,39 +243,51 @@ pub fn step_lanes(
         rate[l] = if comm { r } else { 0.0 };
     }
 
-    // ---- scatter (scalar) ----
+    // ---- scatter ----
+    // State is written only for lanes that stay on the fast path (the scalar kernel re-reads
+    // the others); outputs are written for all lanes and overwritten by the scalar kernel.
+    let mut keep = [false; LANES];
     for l in 0..LANES {
-        if slow & (1u64 << l) != 0 || leave[l] != 0 {
-            slow |= 1u64 << l;
-            continue;
+        keep[l] = slow & (1u64 << l) == 0 && leave[l] == 0;
+        slow |= (!keep[l] as u64) << l;
+    }
+    macro_rules! put {
+        ($field:ident, $val:expr) => {{
+            let dst = &mut st.$field[r.clone()];
+            let val = $val;
+            for l in 0..LANES {
+                dst[l] = if keep[l] { val[l] } else { dst[l] };
+            }
+        }};
+    }
+    let add_u = |dst: &mut [u32], add: &U| {
+        for l in 0..LANES {
+            dst[l] += if keep[l] { add[l] } else { 0 };
         }
-        let j = j0 + l;
-        let s: EnvState = st.load(j);
-        st.store(
-            j,
-            &EnvState {
-                xm: cxm[l],
-                ym: cym[l],
-                xa: cxa[l],
-                ya: cya[l],
-                em: cem[l],
-                ea: cea[l],
-                slot: s.slot + 1,
-                prev_opt: if is_charge[l] != 0 { CHARGE } else { COMM },
-                flags: s.flags,
-                // Same rounding as the scalar kernel: added only on valid slots.
-                throughput: if valid_u[l] != 0 {
-                    s.throughput + thr_add[l]
-                } else {
-                    s.throughput
-                },
-                charges: s.charges + charge_add[l],
-                cross: s.cross + cross_add[l],
-                invalid: s.invalid + invalid_add[l],
-                nonfinite: s.nonfinite,
-            },
-        );
-        out.obs[j] = [
+    };
+    add_u(&mut st.charges[r.clone()], &charge_add);
+    add_u(&mut st.cross[r.clone()], &cross_add);
+    add_u(&mut st.invalid[r.clone()], &invalid_add);
+    add_u(&mut st.slot[r.clone()], &[1; LANES]);
+    put!(xm, cxm);
+    put!(ym, cym);
+    put!(xa, cxa);
+    put!(ya, cya);
+    put!(em, cem);
+    put!(ea, cea);
+    let new_prev: U = is_charge.map(|c| if c != 0 { CHARGE } else { COMM });
+    put!(prev_opt, new_prev);
+    {
+        // Same rounding as the scalar kernel: added only on valid slots.
+        let dst = &mut st.throughput[r.clone()];
+        for l in 0..LANES {
+            let add = keep[l] & (valid_u[l] != 0);
+            dst[l] = if add { dst[l] + thr_add[l] } else { dst[l] };
+        }
+    }
+    let obs = &mut out.obs[r.clone()];
+    for l in 0..LANES {
+        obs[l] = [
             cxm[l] * 0.01,
             cym[l] * 0.01,
             sc.h_m * 0.01,
@@ -288,12 +301,12 @@ pub fn step_lanes(
             lm[l] / mmax[l],
             la[l] / amax[l],
         ];
-        out.reward[j] = rew[l];
-        out.reward_option[j] = rew_o[l];
-        out.rate[j] = rate[l];
-        out.done[j] = 0;
-        out.valid[j] = valid_u[l];
-        out.option[j] = if is_charge[l] != 0 { CHARGE } else { COMM };
     }
+    out.reward[r.clone()].copy_from_slice(&rew);
+    out.reward_option[r.clone()].copy_from_slice(&rew_o);
+    out.rate[r.clone()].copy_from_slice(&rate);
+    out.done[r.clone()].fill(0);
+    out.valid[r.clone()].copy_from_slice(&valid_u);
+    out.option[r.clone()].copy_from_slice(&new_prev);
     slow
 }

@@ -135,10 +135,10 @@ pub fn step_env<const TRACE: bool>(
     let (mut reward, mut rate, mut valid) = (0.0f32, 0.0f32, false);
 
     if option == COMM {
-        let v_m = a[0].clamp(0.0, sc.v_max);
+        let v_m = fastmath::clip(a[0], 0.0, sc.v_max);
         let az_m = wrap_angle(a[1]);
-        let p_t = a[2].clamp(0.0, sc.p_tmax);
-        let v_a = a[3].clamp(0.0, sc.v_max);
+        let p_t = fastmath::clip(a[2], 0.0, sc.p_tmax);
+        let v_a = fastmath::clip(a[3], 0.0, sc.v_max);
         let az_a = wrap_angle(a[4]);
         let (sm, cm) = fastmath::sin_cos(az_m);
         let (sa, ca) = fastmath::sin_cos(az_a);
@@ -148,10 +148,10 @@ pub fn step_env<const TRACE: bool>(
         let cya = s.ya + v_a * sc.dt * sa;
         let out_m = cxm < sc.x_min || cxm > sc.x_max || cym < sc.y_min || cym > sc.y_max;
         let out_a = cxa < sc.x_min || cxa > sc.x_max || cya < sc.y_min || cya > sc.y_max;
-        let nxm = cxm.clamp(sc.x_min, sc.x_max);
-        let nym = cym.clamp(sc.y_min, sc.y_max);
-        let nxa = cxa.clamp(sc.x_min, sc.x_max);
-        let nya = cya.clamp(sc.y_min, sc.y_max);
+        let nxm = fastmath::clip(cxm, sc.x_min, sc.x_max);
+        let nym = fastmath::clip(cym, sc.y_min, sc.y_max);
+        let nxa = fastmath::clip(cxa, sc.x_min, sc.x_max);
+        let nya = fastmath::clip(cya, sc.y_min, sc.y_max);
         let nem = s.em - sc.dt * (physics::propulsion_power(sc, v_m) + p_t);
         let nea = s.ea - sc.dt * physics::propulsion_power(sc, v_a);
         // P1 safety: a COMM slot after which a UAV could no longer return is not executed.
