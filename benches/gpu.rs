@@ -8,13 +8,16 @@ use airis::gpu::AdapterChoice;
 use airis::rng::Pcg32;
 
 fn main() {
+    // `cargo test --all-targets` runs this binary without `--bench`: a small smoke run only.
+    let bench = std::env::args().any(|a| a == "--bench");
     let args: Vec<String> = std::env::args()
         .skip(1)
         .filter(|a| !a.starts_with("--"))
         .collect();
-    let n: usize = args.first().and_then(|s| s.parse().ok()).unwrap_or(65536);
+    let (n0, reps0) = if bench { (65536, 20) } else { (256, 1) };
+    let n: usize = args.first().and_then(|s| s.parse().ok()).unwrap_or(n0);
     let bits: u32 = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(2);
-    let reps: u32 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(20);
+    let reps: u32 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(reps0);
     let mut r = Pcg32::for_env(7, 0);
     // Direction differences of random geometry: components of two unit vectors' difference.
     let geo: Vec<[f32; 2]> = (0..n)

@@ -21,13 +21,12 @@ fn copysign_f(x: f32, y: f32) -> f32 {
     return bitcast<f32>((bitcast<u32>(x) & 0x7fffffffu) | (bitcast<u32>(y) & 0x80000000u));
 }
 
-// f32::round: half away from zero (WGSL `round` is half to even). x − trunc(x) is exact.
-fn round_away(x: f32) -> f32 {
-    let t = trunc(x);
-    return select(t, t + sign(x), abs(x - t) >= 0.5);
+// fastmath::clip: x limited to [lo, hi] (finite x), max then min as on the CPU.
+fn clip(x: f32, lo: f32, hi: f32) -> f32 {
+    return min(max(x, lo), hi);
 }
 
-// Rust f32::clamp for non-NaN input.
+// f32::clamp for non-NaN x (used where the CPU calls `clamp`).
 fn clampf(x: f32, lo: f32, hi: f32) -> f32 {
     return select(select(x, hi, x > hi), lo, x < lo);
 }

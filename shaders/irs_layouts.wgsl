@@ -25,7 +25,8 @@ fn element_phasor(m1: u32, m2: u32, a: f32, c: f32, levels: f32, delta: f32) -> 
     return fm_sin_cos_small(r);
 }
 
-// Layout A (the one the slot kernel uses): one invocation per env sums its 128 elements.
+// Layout A (the one the slot kernel uses): one invocation per env sums its 128 elements, in
+// eight partial sums (element m1 into m1 mod 8) added pairwise, the CPU's order.
 @compute @workgroup_size(64)
 fn per_env(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = gid.y * ictl.row + gid.x;
@@ -35,16 +36,18 @@ fn per_env(@builtin(global_invocation_id) gid: vec3<u32>) {
     let g = geo[i];
     let levels = f32(1u << ictl.bits);
     let delta = F_TAU / levels;
-    var re = 0.0f;
-    var im = 0.0f;
+    var re = array<f32, 8>(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    var im = array<f32, 8>(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
     for (var m2 = 0u; m2 < KZ; m2 = m2 + 1u) {
         for (var m1 = 0u; m1 < KX; m1 = m1 + 1u) {
             let p = element_phasor(m1, m2, g.x, g.y, levels, delta);
-            re = re + p.y;
-            im = im + p.x;
+            re[m1] = re[m1] + p.y;
+            im[m1] = im[m1] + p.x;
         }
     }
-    gain[i] = re * re + im * im;
+    let sre = ((re[0] + re[1]) + (re[2] + re[3])) + ((re[4] + re[5]) + (re[6] + re[7]));
+    let sim = ((im[0] + im[1]) + (im[2] + im[3])) + ((im[4] + im[5]) + (im[6] + im[7]));
+    gain[i] = sre * sre + sim * sim;
 }
 
 var<workgroup> red_re: array<f32, 128>;

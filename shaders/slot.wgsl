@@ -48,8 +48,9 @@ fn heading(dx: f32, dy: f32) -> f32 {
     return fm_atan2(dy, dx);
 }
 
+// [−π, π) as the CPU's `wrap_angle`: floor(x + ½), never WGSL's half-to-even `round`.
 fn wrap_angle(az: f32) -> f32 {
-    return az - F_TAU * round_away(az / F_TAU);
+    return az - F_TAU * floor(az / F_TAU + 0.5);
 }
 
 fn out_of_area(x: f32, y: f32) -> bool {
@@ -91,10 +92,10 @@ fn step_env(p: EnvParams, s: ptr<function, Env>, option_in: u32, action: array<f
     var res = SlotRes(0.0, 0.0, 0.0, false, false, false, option, 0.0, 0.0, 0.0, 0.0, 0.0);
 
     if (option == COMM) {
-        let v_m = clampf(a[0], 0.0, sc.v_max);
+        let v_m = clip(a[0], 0.0, sc.v_max);
         let az_m = wrap_angle(a[1]);
-        let p_t = clampf(a[2], 0.0, sc.p_tmax);
-        let v_a = clampf(a[3], 0.0, sc.v_max);
+        let p_t = clip(a[2], 0.0, sc.p_tmax);
+        let v_a = clip(a[3], 0.0, sc.v_max);
         let az_a = wrap_angle(a[4]);
         let scm = fm_sin_cos(az_m);
         let sca = fm_sin_cos(az_a);
@@ -104,10 +105,10 @@ fn step_env(p: EnvParams, s: ptr<function, Env>, option_in: u32, action: array<f
         let cya = s0.ya + v_a * sc.dt * sca.x;
         let out_m = out_of_area(cxm, cym);
         let out_a = out_of_area(cxa, cya);
-        let nxm = clampf(cxm, sc.x_min, sc.x_max);
-        let nym = clampf(cym, sc.y_min, sc.y_max);
-        let nxa = clampf(cxa, sc.x_min, sc.x_max);
-        let nya = clampf(cya, sc.y_min, sc.y_max);
+        let nxm = clip(cxm, sc.x_min, sc.x_max);
+        let nym = clip(cym, sc.y_min, sc.y_max);
+        let nxa = clip(cxa, sc.x_min, sc.x_max);
+        let nya = clip(cya, sc.y_min, sc.y_max);
         let nem = s0.em - sc.dt * (propulsion_power(v_m) + p_t);
         let nea = s0.ea - sc.dt * propulsion_power(v_a);
         let unsafe_slot = sc.charging == 0u

@@ -293,11 +293,11 @@ fn parity_explicit_irs_bits() {
     );
 }
 
-/// Edge inputs of the COMM clipping: headings at odd multiples of π (where `az / 2π` is exactly
-/// ±0.5, ±1.5: Rust's `round` goes away from zero, WGSL's `round` to even — the GPU must use the
-/// former), speeds and powers outside their ranges, zero speed.
+/// Edge inputs of the COMM clipping: headings at odd multiples of π, where `az / 2π + ½` is an
+/// integer (the CPU wraps with `floor(x + ½)`; WGSL's `round` would go half to even and turn π
+/// into +π instead of −π), speeds and powers outside their ranges, zero speed.
 #[test]
-fn wrap_angle_rounds_half_away_from_zero_like_the_cpu() {
+fn wrap_angle_at_odd_multiples_of_pi_matches_the_cpu() {
     let cfg = cfg("configs/paper.toml", &[]);
     let pi = std::f32::consts::PI;
     let cases: Vec<[f32; ACT_DIM]> = vec![
@@ -556,10 +556,10 @@ fn two_d_grid_covers_every_env() {
 }
 
 /// Both measured layouts of the explicit IRS sum (`src/gpu/irs_layouts.rs`) compute the CPU's
-/// `physics::irs_array_power`: the per-env loop in the CPU's order (so within a few ulp of the
-/// 128 rounded additions), the per-element tree reduction in a different order (each of the
-/// 128 terms has |·| ≤ 1, so the sums differ by at most ~128 ulp(128) ≈ 1e-3 in amplitude,
-/// 0.3 in |Σ|² ≤ 16384: bound 1 (absolute) used).
+/// `physics::irs_array_power`: the per-env loop in the CPU's order (eight partial sums added
+/// pairwise; bound 2e-6 relative for the few-ulp differences of the phasors), the per-element
+/// tree reduction in a different order (each of the 128 terms has |·| ≤ 1, so the sums differ by
+/// at most ~128 ulp(128) ≈ 1e-3 in amplitude, 0.3 in |Σ|² ≤ 16384: bound 1, absolute).
 #[test]
 fn irs_layouts_match_the_cpu_sum() {
     use airis::physics::irs_array_power;
