@@ -1,8 +1,10 @@
 //! GPU measurements that are not part of `airis bench` (plain `main`, no criterion):
-//! the two layouts of the explicit 8 × 16 IRS sum (`src/gpu/irs_layouts.rs`).
+//! the two layouts of the explicit 8 × 16 IRS sum (`src/gpu/irs_layouts.rs`), and the fused
+//! rollout with 1 vs 16 slots per invocation (same results, different memory traffic).
 //!
 //! `WGPU_BACKEND=vulkan cargo bench --bench gpu [-- N [BITS [REPS]]]`
 
+use airis::env::StepBackend;
 use airis::gpu::irs_layouts;
 use airis::gpu::AdapterChoice;
 use airis::rng::Pcg32;
@@ -39,6 +41,29 @@ fn main() {
                 );
             }
         }
-        Err(e) => eprintln!("no GPU measurement: {e:#}"),
+        Err(e) => {
+            eprintln!("no GPU measurement: {e:#}");
+            return;
+        }
+    }
+    let cfg = airis::config::Config::default_paper();
+    let spec = airis::env::BatchSpec::uniform(&cfg, n, 1);
+    let mut be = airis::gpu::GpuBackend::new(spec, AdapterChoice::Any).expect("GPU backend");
+    let slots = if bench { 64 } else { 2 };
+    // Interleaved, twice each, so a change in machine load hits both.
+    for round in 0..2 {
+        for inner in [1u32, 16] {
+            be.set_fused_inner(inner);
+            be.reset();
+            let t = be
+                .step_many(slots, airis::policy::PolicyKind::Random, false)
+                .expect("step_many");
+            let s = t.gpu_s.unwrap_or(t.wall_s);
+            println!(
+                "fused random closed form envs {n} slots {slots} inner {inner:>2} (round {round}): {:.3e} env-steps/s ({})",
+                (n as f64 * slots as f64) / s,
+                if t.gpu_s.is_some() { "timestamp queries" } else { "wall clock" }
+            );
+        }
     }
 }

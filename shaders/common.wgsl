@@ -28,7 +28,8 @@ struct Control {
     policy: u32,
     // Capacity (rows) of the fused trajectory buffer.
     trace_cap: u32,
-    _pad0: u32,
+    // Fused kernel: slots each invocation runs, state held in registers in between.
+    inner: u32,
     _pad1: u32,
     _pad2: u32,
 }

@@ -52,6 +52,9 @@ fn step_kernel(@builtin(global_invocation_id) gid: vec3<u32>) {
     store_env(i, s);
 }
 
+// `ctl.inner` slots of one env per invocation: the state is loaded once, kept in registers
+// across the slots and stored once (the envs are independent, so this is the same sequence as
+// `inner` single-slot dispatches).
 @compute @workgroup_size(64)
 fn fused_kernel(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = env_index(gid);
@@ -60,55 +63,62 @@ fn fused_kernel(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let p = params[i];
     var s = load_env(i);
-    var d: Decision;
-    if (ctl.policy == 0u) {
-        d = heuristic_act(p, s);
-    } else {
-        var rng = Pcg(ld(F_RNG_STATE, i), ld(F_RNG_INC, i));
-        d = random_act(s, &rng);
-        sto(F_RNG_STATE, i, rng.state);
-    }
-    let slot0 = s.slot;
+    var rng = Pcg(ld(F_RNG_STATE, i), ld(F_RNG_INC, i));
     let n_fin_idx = ctl.n_envs * MET_WORDS + i;
-    let n_fin = acc[n_fin_idx];
-    // Env 0's first-episode trajectory (the rollout's trajectory.csv), one row per slot.
-    let row = i == 0u && ctl.trace != 0u && n_fin == 0u && slot0 < ctl.trace_cap;
-    let r = step_env(p, &s, d.option, d.a, row);
-    if (row) {
-        let t = slot0 * ROW_WORDS;
-        let g = linked(p.lay_id, slot0);
-        trc[t] = bitcast<f32>(slot0);
-        trc[t + 1u] = bitcast<f32>(r.option);
-        trc[t + 2u] = r.ap0;
-        trc[t + 3u] = r.ap1;
-        trc[t + 4u] = r.ap2;
-        trc[t + 5u] = r.ap3;
-        trc[t + 6u] = r.ap4;
-        trc[t + 7u] = s.xm;
-        trc[t + 8u] = s.ym;
-        trc[t + 9u] = s.xa;
-        trc[t + 10u] = s.ya;
-        trc[t + 11u] = s.em;
-        trc[t + 12u] = s.ea;
-        trc[t + 13u] = g.x;
-        trc[t + 14u] = g.y;
-        trc[t + 15u] = r.rate;
-        trc[t + 16u] = bitcast<f32>(u32(r.valid));
-        trc[t + 17u] = r.reward;
-        trc[t + 18u] = r.reward_option;
-        trc[t + 19u] = 0.0;
-    }
-    if (r.done) {
-        if (n_fin == 0u) {
-            let met = metrics(p, s, r.crashed);
-            for (var j = 0u; j < 12u; j = j + 1u) {
-                acc[i * MET_WORDS + j] = met[j];
-            }
+    let thr_idx = ctl.n_envs * (MET_WORDS + 1u) + i;
+    var n_fin = acc[n_fin_idx];
+    var thr_sum = bitcast<f32>(acc[thr_idx]);
+    for (var t = 0u; t < ctl.inner; t = t + 1u) {
+        var d: Decision;
+        if (ctl.policy == 0u) {
+            d = heuristic_act(p, s);
+        } else {
+            d = random_act(s, &rng);
         }
-        acc[n_fin_idx] = n_fin + 1u;
-        let thr_idx = ctl.n_envs * (MET_WORDS + 1u) + i;
-        acc[thr_idx] = bitcast<u32>(bitcast<f32>(acc[thr_idx]) + s.throughput);
-        s = initial_env(p);
+        let slot0 = s.slot;
+        // Env 0's first-episode trajectory (the rollout's trajectory.csv), one row per slot.
+        let row = i == 0u && ctl.trace != 0u && n_fin == 0u && slot0 < ctl.trace_cap;
+        let r = step_env(p, &s, d.option, d.a, row);
+        if (row) {
+            let b = slot0 * ROW_WORDS;
+            let g = linked(p.lay_id, slot0);
+            trc[b] = bitcast<f32>(slot0);
+            trc[b + 1u] = bitcast<f32>(r.option);
+            trc[b + 2u] = r.ap0;
+            trc[b + 3u] = r.ap1;
+            trc[b + 4u] = r.ap2;
+            trc[b + 5u] = r.ap3;
+            trc[b + 6u] = r.ap4;
+            trc[b + 7u] = s.xm;
+            trc[b + 8u] = s.ym;
+            trc[b + 9u] = s.xa;
+            trc[b + 10u] = s.ya;
+            trc[b + 11u] = s.em;
+            trc[b + 12u] = s.ea;
+            trc[b + 13u] = g.x;
+            trc[b + 14u] = g.y;
+            trc[b + 15u] = r.rate;
+            trc[b + 16u] = bitcast<f32>(u32(r.valid));
+            trc[b + 17u] = r.reward;
+            trc[b + 18u] = r.reward_option;
+            trc[b + 19u] = 0.0;
+        }
+        if (r.done) {
+            if (n_fin == 0u) {
+                let met = metrics(p, s, r.crashed);
+                for (var j = 0u; j < 12u; j = j + 1u) {
+                    acc[i * MET_WORDS + j] = met[j];
+                }
+            }
+            n_fin = n_fin + 1u;
+            thr_sum = thr_sum + s.throughput;
+            s = initial_env(p);
+        }
+    }
+    acc[n_fin_idx] = n_fin;
+    acc[thr_idx] = bitcast<u32>(thr_sum);
+    if (ctl.policy != 0u) {
+        sto(F_RNG_STATE, i, rng.state);
     }
     store_env(i, s);
 }

@@ -334,13 +334,17 @@ fn wrap_angle_at_odd_multiples_of_pi_matches_the_cpu() {
 }
 
 /// Two GPU runs of the same batch give identical bytes: the fused random rollout (state, random
-/// streams and accumulators) and the step path's outputs.
+/// streams, accumulators, env 0's trajectory; with 16 and with 1 slot per invocation) and the
+/// step path's outputs.
 #[test]
 fn gpu_runs_are_deterministic() {
     let cfg = cfg("configs/paper.toml", &["irs.phase_bits=2"]);
     let spec = varied_spec(&cfg, 3000, 9);
     let Some(mut a) = gpu(&spec) else { return };
     let mut b = gpu(&spec).unwrap();
+    // b runs one slot per dispatch, a 16 per invocation (150 = 9·16 + 6: the tail dispatch too);
+    // the results must not depend on it.
+    b.set_fused_inner(1);
     for be in [&mut a, &mut b] {
         be.step_many(150, PolicyKind::Random, true).unwrap();
     }

@@ -32,12 +32,15 @@ pub struct Control {
     pub trace: u32,
     pub policy: u32,
     pub trace_cap: u32,
-    pub _pad: [u32; 3],
+    pub inner: u32,
+    pub _pad: [u32; 2],
 }
 
 pub struct Buffers {
     pub scenario: wgpu::Buffer,
     pub control: wgpu::Buffer,
+    /// A second control uniform for the last, shorter fused dispatch of a `step_many`.
+    pub control_tail: wgpu::Buffer,
     pub state: wgpu::Buffer,
     pub params: wgpu::Buffer,
     pub layouts: wgpu::Buffer,
@@ -96,12 +99,16 @@ impl Buffers {
             contents: bytemuck::bytes_of(&spec.scenario),
             usage: wgpu::BufferUsages::UNIFORM,
         });
-        let control = device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("airis.control"),
-            size: std::mem::size_of::<Control>() as u64,
-            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
+        let uniform = |label| {
+            device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size: std::mem::size_of::<Control>() as u64,
+                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            })
+        };
+        let control = uniform("airis.control");
+        let control_tail = uniform("airis.control.tail");
         let params = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("airis.params"),
             contents: bytemuck::cast_slice(&spec.params),
@@ -121,6 +128,7 @@ impl Buffers {
         Ok(Buffers {
             scenario,
             control,
+            control_tail,
             state: storage(device, "airis.state", w(n * STATE_FIELDS), none),
             params,
             layouts,
@@ -153,6 +161,7 @@ impl Buffers {
         [
             &self.scenario,
             &self.control,
+            &self.control_tail,
             &self.state,
             &self.params,
             &self.layouts,
@@ -167,14 +176,16 @@ impl Buffers {
         .sum()
     }
 
+    /// The bind group with `control` as the control uniform.
     pub fn bind_group(
         &self,
         device: &wgpu::Device,
         layout: &wgpu::BindGroupLayout,
+        control: &wgpu::Buffer,
     ) -> wgpu::BindGroup {
         let bufs = [
             &self.scenario,
-            &self.control,
+            control,
             &self.state,
             &self.params,
             &self.layouts,

@@ -12,8 +12,9 @@
 //!   outputs (observations, rewards, done, valid, rate, option, terminal observations and episode
 //!   metrics, and on request the per-env [`SlotTrace`]). Auto-reset happens on the GPU.
 //! * **[`GpuBackend::step_many`]** runs k slots with the built-in heuristic or random policy
-//!   evaluated on the GPU (`shaders/policy.wgsl`): one submission of k dispatches, no host round
-//!   trip per slot; first-episode metrics, finished-episode counts and summed throughput are
+//!   evaluated on the GPU (`shaders/policy.wgsl`): one submission of ⌈k / 16⌉ dispatches, each
+//!   invocation running 16 slots of its env with the state in registers, no host round trip per
+//!   slot; first-episode metrics, finished-episode counts and summed throughput are
 //!   accumulated on the GPU and read back once ([`GpuBackend::read_accumulators`]). Env 0's
 //!   first-episode trajectory can be recorded too ([`GpuBackend::read_trajectory`]).
 
@@ -43,6 +44,10 @@ pub const SHADER_SOURCE: &str = concat!(
     include_str!("../../shaders/policy.wgsl"),
     include_str!("../../shaders/kernels.wgsl"),
 );
+
+/// Slots one invocation of the fused kernel runs with the env's state in registers; a
+/// `step_many(k)` is ⌊k / FUSED_INNER⌋ such dispatches plus one for the rest, in one submission.
+pub const FUSED_INNER: u32 = 16;
 
 /// Slots per fused submission in [`GpuBackend::run_first_episodes`].
 pub const ROLLOUT_CHUNK: u32 = 64;
@@ -106,10 +111,12 @@ pub struct GpuBackend {
     step_pipe: wgpu::ComputePipeline,
     fused_pipe: wgpu::ComputePipeline,
     bind: wgpu::BindGroup,
+    bind_tail: wgpu::BindGroup,
     buf: Buffers,
     groups: (u32, u32),
     timestamps: Option<(wgpu::QuerySet, wgpu::Buffer, wgpu::Buffer)>,
     trace_cap: u32,
+    fused_inner: u32,
 }
 
 impl GpuBackend {
@@ -195,7 +202,8 @@ impl GpuBackend {
         };
         let step_pipe = pipe("step_kernel");
         let fused_pipe = pipe("fused_kernel");
-        let bind = buf.bind_group(&device, &bgl);
+        let bind = buf.bind_group(&device, &bgl, &buf.control);
+        let bind_tail = buf.bind_group(&device, &bgl, &buf.control_tail);
         let groups_total = (n as u64).div_ceil(WG_SIZE as u64);
         let max_dim = limits.max_compute_workgroups_per_dimension as u64;
         let gx = groups_total.min(max_dim).min(max_groups_x.max(1) as u64);
@@ -229,10 +237,12 @@ impl GpuBackend {
             step_pipe,
             fused_pipe,
             bind,
+            bind_tail,
             buf,
             groups: (gx as u32, gy as u32),
             timestamps,
             trace_cap,
+            fused_inner: FUSED_INNER,
         };
         be.reset();
         Ok(be)
@@ -240,6 +250,12 @@ impl GpuBackend {
 
     pub fn adapter_info(&self) -> &wgpu::AdapterInfo {
         &self.info
+    }
+
+    /// Slots per invocation of the fused kernel (default [`FUSED_INNER`]; 1 = one dispatch per
+    /// slot, the state going through memory every slot). Results do not depend on it.
+    pub fn set_fused_inner(&mut self, inner: u32) {
+        self.fused_inner = inner.max(1);
     }
 
     /// Workgroups (x, y) of one dispatch.
@@ -263,8 +279,8 @@ impl GpuBackend {
         self.buf.resident_bytes() as f64 / self.num_envs() as f64
     }
 
-    fn write_control(&self, trace: bool, policy: PolicyKind) {
-        let c = Control {
+    fn control(&self, trace: bool, policy: PolicyKind, inner: u32) -> Control {
+        Control {
             n_envs: self.num_envs() as u32,
             row: self.groups.0 * WG_SIZE,
             trace: trace as u32,
@@ -273,10 +289,13 @@ impl GpuBackend {
                 PolicyKind::Random => 1,
             },
             trace_cap: self.trace_cap,
-            _pad: [0; 3],
-        };
-        self.queue
-            .write_buffer(&self.buf.control, 0, bytemuck::bytes_of(&c));
+            inner,
+            _pad: [0; 2],
+        }
+    }
+
+    fn write_control(&self, buffer: &wgpu::Buffer, c: Control) {
+        self.queue.write_buffer(buffer, 0, bytemuck::bytes_of(&c));
     }
 
     /// Blocks until `buffer[..size]` is mapped and returns a copy of its bytes.
@@ -309,14 +328,19 @@ impl GpuBackend {
     }
 
     /// Runs `k` slots of every environment with `policy` evaluated on the GPU: one submission of
-    /// k dispatches. With `trace_env0`, env 0's slots of its first episode are recorded.
+    /// ⌈k / inner⌉ dispatches, each running up to `inner` slots per invocation
+    /// ([`GpuBackend::set_fused_inner`]). With `trace_env0`, env 0's slots of its first episode are recorded.
     pub fn step_many(
         &mut self,
         k: u32,
         policy: PolicyKind,
         trace_env0: bool,
     ) -> Result<FusedTiming> {
-        self.write_control(trace_env0, policy);
+        let inner = self.fused_inner;
+        let (full, tail) = (k / inner, k % inner);
+        let c = self.control(trace_env0, policy, inner);
+        self.write_control(&self.buf.control, c);
+        self.write_control(&self.buf.control_tail, Control { inner: tail, ..c });
         let mut enc = self.device.create_command_encoder(&Default::default());
         {
             let tw = self
@@ -333,7 +357,11 @@ impl GpuBackend {
             });
             pass.set_pipeline(&self.fused_pipe);
             pass.set_bind_group(0, &self.bind, &[]);
-            for _ in 0..k {
+            for _ in 0..full {
+                pass.dispatch_workgroups(self.groups.0, self.groups.1, 1);
+            }
+            if tail > 0 {
+                pass.set_bind_group(0, &self.bind_tail, &[]);
                 pass.dispatch_workgroups(self.groups.0, self.groups.1, 1);
             }
         }
@@ -531,7 +559,10 @@ impl StepBackend for GpuBackend {
         }
         self.queue
             .write_buffer(&self.buf.input, 0, bytemuck::cast_slice(&w));
-        self.write_control(trace, PolicyKind::Heuristic);
+        self.write_control(
+            &self.buf.control,
+            self.control(trace, PolicyKind::Heuristic, 1),
+        );
         let (o_sz, t_sz, r_sz) = (
             (n * OUT_WORDS * 4) as u64,
             (n * TERM_WORDS * 4) as u64,
