@@ -598,3 +598,17 @@ fn irs_layouts_match_the_cpu_sum() {
         }
     }
 }
+
+/// Regression: the GPU heuristic first used the driver's `atan2`/`cos`/`sin` builtins. Lavapipe's
+/// atan2 is ~50 ulp off std's, which moved env 0 of the paper scenario from 384 to 389 slots and
+/// 1.4 % more throughput. With `fm_atan2`/`fm_sin_cos` the fused heuristic episode is the CPU's.
+#[test]
+fn regression_driver_atan2_moved_the_heuristic_episode() {
+    let cfg = cfg("configs/paper.toml", &[]);
+    let spec = BatchSpec::uniform(&cfg, 1, 0);
+    let Some(mut g) = gpu(&spec) else { return };
+    let rg = g.run_first_episodes(PolicyKind::Heuristic, true).unwrap();
+    let rc = run_first_episodes(&mut CpuBackend::new(spec), PolicyKind::Heuristic, true).unwrap();
+    assert_eq!(rc.episodes[0].n_tau, rg.episodes[0].n_tau);
+    compare_rollouts("paper heuristic env 0", &rc, &rg, 1.0);
+}
