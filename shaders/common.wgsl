@@ -47,22 +47,23 @@ struct EnvParams {
 // SoA state: field f of env i at word f·n + i (fields: see the F_* constants).
 @group(0) @binding(2) var<storage, read_write> st: array<u32>;
 @group(0) @binding(3) var<storage, read> params: array<EnvParams>;
-// Layout table: row r is 1 + MAX_GNS entries, entry 0 = (bitcast K, 0), then the tour.
-@group(0) @binding(4) var<storage, read> lay: array<vec2<f32>>;
-// Step inputs: 6 words per env, (option bits, v_M, az_M, p_t, v_A, az_A).
-@group(0) @binding(5) var<storage, read> inp: array<f32>;
+// Layout table: row r is LAY_ROW words, K then the tour's (x, y) as f32 bits. Everything that is
+// not a typed float is kept in u32 arrays so no driver can canonicalise a bit pattern.
+@group(0) @binding(4) var<storage, read> lay: array<u32>;
+// Step inputs: 6 words per env, (option, then v_M, az_M, p_t, v_A, az_A as f32 bits).
+@group(0) @binding(5) var<storage, read> inp: array<u32>;
 // Step outputs: OUT_WORDS per env: obs[12], reward, reward_option, rate, done, valid, option.
-@group(0) @binding(6) var<storage, read_write> outb: array<f32>;
+@group(0) @binding(6) var<storage, read_write> outb: array<u32>;
 // Terminal record: TERM_WORDS per env: terminal_obs[12], EpisodeMetrics (12 words).
 @group(0) @binding(7) var<storage, read_write> term: array<u32>;
 // Step kernel: SlotTrace (11 words) per env. Fused kernel: env 0's trajectory, ROW_WORDS per slot.
-@group(0) @binding(8) var<storage, read_write> trc: array<f32>;
+@group(0) @binding(8) var<storage, read_write> trc: array<u32>;
 // Fused accumulators: EpisodeMetrics of the first finished episode (12 words per env, AoS),
 // then n finished-episode counts, then n summed throughputs (f32 bits).
 @group(0) @binding(9) var<storage, read_write> acc: array<u32>;
 
 const MAX_GNS: u32 = 32u;
-const LAY_ROW: u32 = 33u;
+const LAY_ROW: u32 = 65u;
 const OUT_WORDS: u32 = 18u;
 const TERM_WORDS: u32 = 24u;
 const TRACE_WORDS: u32 = 11u;
@@ -145,8 +146,9 @@ fn initial_env(p: EnvParams) -> Env {
 // The GN linked at slot n: tour[(n / N_u) mod K].
 fn linked(lay_id: u32, n: u32) -> vec2<f32> {
     let base = lay_id * LAY_ROW;
-    let k = bitcast<u32>(lay[base].x);
-    return lay[base + 1u + (n / sc.n_u) % k];
+    let k = lay[base];
+    let j = base + 1u + 2u * ((n / sc.n_u) % k);
+    return vec2<f32>(bitcast<f32>(lay[j]), bitcast<f32>(lay[j + 1u]));
 }
 
 // Environment index of an invocation of the 2-D grid.

@@ -12,21 +12,24 @@ fn step_kernel(@builtin(global_invocation_id) gid: vec3<u32>) {
     let p = params[i];
     var s = load_env(i);
     let b = i * 6u;
-    let act = array<f32, 5>(inp[b + 1u], inp[b + 2u], inp[b + 3u], inp[b + 4u], inp[b + 5u]);
-    let r = step_env(p, &s, bitcast<u32>(inp[b]), act, ctl.trace != 0u);
+    let act = array<f32, 5>(
+        bitcast<f32>(inp[b + 1u]), bitcast<f32>(inp[b + 2u]), bitcast<f32>(inp[b + 3u]),
+        bitcast<f32>(inp[b + 4u]), bitcast<f32>(inp[b + 5u]),
+    );
+    let r = step_env(p, &s, inp[b], act, ctl.trace != 0u);
     if (ctl.trace != 0u) {
         let t = i * TRACE_WORDS;
-        trc[t] = r.ap0;
-        trc[t + 1u] = r.ap1;
-        trc[t + 2u] = r.ap2;
-        trc[t + 3u] = r.ap3;
-        trc[t + 4u] = r.ap4;
-        trc[t + 5u] = s.xm;
-        trc[t + 6u] = s.ym;
-        trc[t + 7u] = s.xa;
-        trc[t + 8u] = s.ya;
-        trc[t + 9u] = s.em;
-        trc[t + 10u] = s.ea;
+        trc[t] = bitcast<u32>(r.ap0);
+        trc[t + 1u] = bitcast<u32>(r.ap1);
+        trc[t + 2u] = bitcast<u32>(r.ap2);
+        trc[t + 3u] = bitcast<u32>(r.ap3);
+        trc[t + 4u] = bitcast<u32>(r.ap4);
+        trc[t + 5u] = bitcast<u32>(s.xm);
+        trc[t + 6u] = bitcast<u32>(s.ym);
+        trc[t + 7u] = bitcast<u32>(s.xa);
+        trc[t + 8u] = bitcast<u32>(s.ya);
+        trc[t + 9u] = bitcast<u32>(s.em);
+        trc[t + 10u] = bitcast<u32>(s.ea);
     }
     if (r.done) {
         let tobs = observe(p, s);
@@ -41,14 +44,14 @@ fn step_kernel(@builtin(global_invocation_id) gid: vec3<u32>) {
     let obs = observe(p, s);
     let o = i * OUT_WORDS;
     for (var j = 0u; j < 12u; j = j + 1u) {
-        outb[o + j] = obs[j];
+        outb[o + j] = bitcast<u32>(obs[j]);
     }
-    outb[o + 12u] = r.reward;
-    outb[o + 13u] = r.reward_option;
-    outb[o + 14u] = r.rate;
-    outb[o + 15u] = bitcast<f32>(u32(r.done));
-    outb[o + 16u] = bitcast<f32>(u32(r.valid));
-    outb[o + 17u] = bitcast<f32>(r.option);
+    outb[o + 12u] = bitcast<u32>(r.reward);
+    outb[o + 13u] = bitcast<u32>(r.reward_option);
+    outb[o + 14u] = bitcast<u32>(r.rate);
+    outb[o + 15u] = u32(r.done);
+    outb[o + 16u] = u32(r.valid);
+    outb[o + 17u] = r.option;
     store_env(i, s);
 }
 
@@ -82,26 +85,26 @@ fn fused_kernel(@builtin(global_invocation_id) gid: vec3<u32>) {
         if (row) {
             let b = slot0 * ROW_WORDS;
             let g = linked(p.lay_id, slot0);
-            trc[b] = bitcast<f32>(slot0);
-            trc[b + 1u] = bitcast<f32>(r.option);
-            trc[b + 2u] = r.ap0;
-            trc[b + 3u] = r.ap1;
-            trc[b + 4u] = r.ap2;
-            trc[b + 5u] = r.ap3;
-            trc[b + 6u] = r.ap4;
-            trc[b + 7u] = s.xm;
-            trc[b + 8u] = s.ym;
-            trc[b + 9u] = s.xa;
-            trc[b + 10u] = s.ya;
-            trc[b + 11u] = s.em;
-            trc[b + 12u] = s.ea;
-            trc[b + 13u] = g.x;
-            trc[b + 14u] = g.y;
-            trc[b + 15u] = r.rate;
-            trc[b + 16u] = bitcast<f32>(u32(r.valid));
-            trc[b + 17u] = r.reward;
-            trc[b + 18u] = r.reward_option;
-            trc[b + 19u] = 0.0;
+            trc[b] = slot0;
+            trc[b + 1u] = r.option;
+            trc[b + 2u] = bitcast<u32>(r.ap0);
+            trc[b + 3u] = bitcast<u32>(r.ap1);
+            trc[b + 4u] = bitcast<u32>(r.ap2);
+            trc[b + 5u] = bitcast<u32>(r.ap3);
+            trc[b + 6u] = bitcast<u32>(r.ap4);
+            trc[b + 7u] = bitcast<u32>(s.xm);
+            trc[b + 8u] = bitcast<u32>(s.ym);
+            trc[b + 9u] = bitcast<u32>(s.xa);
+            trc[b + 10u] = bitcast<u32>(s.ya);
+            trc[b + 11u] = bitcast<u32>(s.em);
+            trc[b + 12u] = bitcast<u32>(s.ea);
+            trc[b + 13u] = bitcast<u32>(g.x);
+            trc[b + 14u] = bitcast<u32>(g.y);
+            trc[b + 15u] = bitcast<u32>(r.rate);
+            trc[b + 16u] = u32(r.valid);
+            trc[b + 17u] = bitcast<u32>(r.reward);
+            trc[b + 18u] = bitcast<u32>(r.reward_option);
+            trc[b + 19u] = 0u;
         }
         if (r.done) {
             if (n_fin == 0u) {

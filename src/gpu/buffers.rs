@@ -114,11 +114,13 @@ impl Buffers {
             contents: bytemuck::cast_slice(&spec.params),
             usage: wgpu::BufferUsages::STORAGE,
         });
-        // Layout rows: (K as bits, 0), then MAX_GNS tour points.
-        let mut lay = Vec::with_capacity(spec.layouts.len() * (MAX_GNS + 1));
+        // Layout rows: K, then MAX_GNS tour points as (x, y) f32 bits (LAY_ROW in common.wgsl).
+        let mut lay: Vec<u32> = Vec::with_capacity(spec.layouts.len() * (2 * MAX_GNS + 1));
         for id in 0..spec.layouts.len() {
-            lay.push([f32::from_bits(spec.layouts.k[id]), 0.0]);
-            lay.extend_from_slice(&spec.layouts.tours[id * MAX_GNS..(id + 1) * MAX_GNS]);
+            lay.push(spec.layouts.k[id]);
+            for p in &spec.layouts.tours[id * MAX_GNS..(id + 1) * MAX_GNS] {
+                lay.extend_from_slice(&[p[0].to_bits(), p[1].to_bits()]);
+            }
         }
         let layouts = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("airis.layouts"),
