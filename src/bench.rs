@@ -19,6 +19,9 @@ pub struct BenchResult {
     pub step_env_steps_per_s: f64,
     /// Env-steps/s of drawing random actions plus `step`.
     pub full_env_steps_per_s: f64,
+    /// Share of executed CHARGE / COMM / TERM slots in the timed steps (the random policy's mix
+    /// decides how much of the work is the rate evaluation).
+    pub option_mix: [f64; 3],
     pub state_bytes_per_env: usize,
     /// State + per-env parameters + step inputs and outputs.
     pub total_bytes_per_env: usize,
@@ -27,13 +30,16 @@ pub struct BenchResult {
 impl BenchResult {
     pub fn text(&self) -> String {
         format!(
-            "backend {}  envs {}  irs_bits {}  steps {}\n  step only      : {:.3e} env-steps/s\n  random + step  : {:.3e} env-steps/s\n  state {} B/env, with params and step I/O {} B/env",
+            "backend {}  envs {}  irs_bits {}  steps {}\n  step only      : {:.3e} env-steps/s\n  random + step  : {:.3e} env-steps/s\n  option mix     : CHARGE {:.2} COMM {:.2} TERM {:.2}\n  state {} B/env, with params and step I/O {} B/env",
             self.backend,
             self.envs,
             self.irs_bits,
             self.steps,
             self.step_env_steps_per_s,
             self.full_env_steps_per_s,
+            self.option_mix[0],
+            self.option_mix[1],
+            self.option_mix[2],
             self.state_bytes_per_env,
             self.total_bytes_per_env
         )
@@ -70,14 +76,22 @@ pub fn run(
         be.step(&input, &mut out)?;
     }
     let mut t_step = 0.0;
+    let mut t_count = 0.0;
+    let mut mix = [0u64; 3];
     let t0 = Instant::now();
     for _ in 0..steps {
         runner.act(&spec, be.state_ref(), &mut input);
         let t1 = Instant::now();
         be.step(&input, &mut out)?;
         t_step += t1.elapsed().as_secs_f64();
+        let t2 = Instant::now();
+        for &o in &out.option {
+            mix[o.min(2) as usize] += 1;
+        }
+        t_count += t2.elapsed().as_secs_f64();
     }
-    let t_full = t0.elapsed().as_secs_f64();
+    let t_full = t0.elapsed().as_secs_f64() - t_count;
+    let total = mix.iter().sum::<u64>().max(1) as f64;
     let work = (envs * steps) as f64;
     Ok(BenchResult {
         backend: be.name(),
@@ -86,6 +100,7 @@ pub fn run(
         irs_bits: cfg.irs.phase_bits,
         step_env_steps_per_s: work / t_step,
         full_env_steps_per_s: work / t_full,
+        option_mix: mix.map(|m| m as f64 / total),
         state_bytes_per_env: STATE_BYTES_PER_ENV,
         total_bytes_per_env: STATE_BYTES_PER_ENV + 16 + IO_BYTES_PER_ENV,
     })
