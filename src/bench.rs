@@ -34,7 +34,7 @@ impl BenchResult {
     pub fn text(&self) -> String {
         if let Some(g) = &self.gpu {
             return format!(
-                "backend {}  envs {}  irs_bits {}  grid {}x{} workgroups\n  fused random + step ({} slots, one submission): {:.3e} env-steps/s wall, {}\n  step contract (host policy, upload, readback; {} steps): {:.3e} env-steps/s, step alone {:.3e}\n  device memory {:.0} B/env ({:.0} B/env bound by the kernels, the rest readback)",
+                "backend {}  envs {}  irs_bits {}  grid {}x{} workgroups\n  fused random + step ({} slots, one submission): {:.3e} env-steps/s wall, {}\n  step contract (host policy, upload, readback; {} steps): {:.3e} env-steps/s, step alone {:.3e}\n  option mix (contract steps): CHARGE {:.2} COMM {:.2} TERM {:.2}\n  device memory {:.0} B/env ({:.0} B/env bound by the kernels, the rest readback)",
                 self.backend,
                 self.envs,
                 self.irs_bits,
@@ -49,6 +49,9 @@ impl BenchResult {
                 g.step_contract_steps,
                 g.step_contract_env_steps_per_s,
                 self.step_env_steps_per_s,
+                self.option_mix[0],
+                self.option_mix[1],
+                self.option_mix[2],
                 g.device_bytes_per_env,
                 g.resident_bytes_per_env,
             );

@@ -57,6 +57,8 @@ pub fn run(cfg: &Config, choice: AdapterChoice, envs: usize, steps: usize) -> Re
     runner.act(&spec, &be.state(), &mut input);
     be.step(&input, &mut out)?;
     let mut t_step = 0.0;
+    let mut t_count = 0.0;
+    let mut mix = [0u64; 3];
     let t0 = Instant::now();
     for _ in 0..n_contract {
         let st = be.state();
@@ -64,8 +66,14 @@ pub fn run(cfg: &Config, choice: AdapterChoice, envs: usize, steps: usize) -> Re
         let t1 = Instant::now();
         be.step(&input, &mut out)?;
         t_step += t1.elapsed().as_secs_f64();
+        let t2 = Instant::now();
+        for &o in &out.option {
+            mix[o.min(2) as usize] += 1;
+        }
+        t_count += t2.elapsed().as_secs_f64();
     }
-    let t_full = t0.elapsed().as_secs_f64();
+    let t_full = t0.elapsed().as_secs_f64() - t_count;
+    let total = mix.iter().sum::<u64>().max(1) as f64;
     let contract = (envs * n_contract) as f64;
     let info = be.adapter_info().clone();
     Ok(BenchResult {
@@ -75,6 +83,9 @@ pub fn run(cfg: &Config, choice: AdapterChoice, envs: usize, steps: usize) -> Re
         irs_bits: cfg.irs.phase_bits,
         step_env_steps_per_s: contract / t_step,
         full_env_steps_per_s: fused_wall,
+        // Executed options in the contract-path steps (the fused kernel does not report them;
+        // it runs the same random policy from the same reset).
+        option_mix: mix.map(|m| m as f64 / total),
         state_bytes_per_env: super::buffers::STATE_FIELDS * 4,
         total_bytes_per_env: be.resident_bytes_per_env().round() as usize,
         gpu: Some(GpuBenchInfo {
