@@ -55,6 +55,10 @@ fn step_kernel(@builtin(global_invocation_id) gid: vec3<u32>) {
     store_env(i, s);
 }
 
+// The fused kernel's policy, fixed per pipeline (0 = heuristic, 1 = random): each pipeline
+// contains only its own policy's code.
+override POLICY: u32 = 0u;
+
 // `ctl.inner` slots of one env per invocation: the state is loaded once, kept in registers
 // across the slots and stored once (the envs are independent, so this is the same sequence as
 // `inner` single-slot dispatches).
@@ -73,7 +77,7 @@ fn fused_kernel(@builtin(global_invocation_id) gid: vec3<u32>) {
     var thr_sum = bitcast<f32>(acc[thr_idx]);
     for (var t = 0u; t < ctl.inner; t = t + 1u) {
         var d: Decision;
-        if (ctl.policy == 0u) {
+        if (POLICY == 0u) {
             d = heuristic_act(p, s);
         } else {
             d = random_act(s, &rng);
@@ -120,7 +124,7 @@ fn fused_kernel(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     acc[n_fin_idx] = n_fin;
     acc[thr_idx] = bitcast<u32>(thr_sum);
-    if (ctl.policy != 0u) {
+    if (POLICY != 0u) {
         sto(F_RNG_STATE, i, rng.state);
     }
     store_env(i, s);

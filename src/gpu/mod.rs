@@ -109,7 +109,8 @@ pub struct GpuBackend {
     queue: wgpu::Queue,
     info: wgpu::AdapterInfo,
     step_pipe: wgpu::ComputePipeline,
-    fused_pipe: wgpu::ComputePipeline,
+    fused_heuristic: wgpu::ComputePipeline,
+    fused_random: wgpu::ComputePipeline,
     bind: wgpu::BindGroup,
     bind_tail: wgpu::BindGroup,
     buf: Buffers,
@@ -190,18 +191,22 @@ impl GpuBackend {
             bind_group_layouts: &[Some(&bgl)],
             immediate_size: 0,
         });
-        let pipe = |entry: &str| {
+        let pipe = |entry: &str, constants: &[(&str, f64)]| {
             device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
                 label: Some(entry),
                 layout: Some(&layout),
                 module: &module,
                 entry_point: Some(entry),
-                compilation_options: Default::default(),
+                compilation_options: wgpu::PipelineCompilationOptions {
+                    constants,
+                    ..Default::default()
+                },
                 cache: None,
             })
         };
-        let step_pipe = pipe("step_kernel");
-        let fused_pipe = pipe("fused_kernel");
+        let step_pipe = pipe("step_kernel", &[]);
+        let fused_heuristic = pipe("fused_kernel", &[("POLICY", 0.0)]);
+        let fused_random = pipe("fused_kernel", &[("POLICY", 1.0)]);
         let bind = buf.bind_group(&device, &bgl, &buf.control);
         let bind_tail = buf.bind_group(&device, &bgl, &buf.control_tail);
         let groups_total = (n as u64).div_ceil(WG_SIZE as u64);
@@ -235,7 +240,8 @@ impl GpuBackend {
             queue,
             info,
             step_pipe,
-            fused_pipe,
+            fused_heuristic,
+            fused_random,
             bind,
             bind_tail,
             buf,
@@ -355,7 +361,10 @@ impl GpuBackend {
                 label: Some("airis.fused"),
                 timestamp_writes: tw,
             });
-            pass.set_pipeline(&self.fused_pipe);
+            pass.set_pipeline(match policy {
+                PolicyKind::Heuristic => &self.fused_heuristic,
+                PolicyKind::Random => &self.fused_random,
+            });
             pass.set_bind_group(0, &self.bind, &[]);
             for _ in 0..full {
                 pass.dispatch_workgroups(self.groups.0, self.groups.1, 1);
