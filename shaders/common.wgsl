@@ -24,7 +24,8 @@ struct Control {
     row: u32,
     // Step kernel: write the per-env SlotTrace. Fused kernel: write env 0's trajectory rows.
     trace: u32,
-    // Fused kernel: 0 = heuristic, 1 = random.
+    // Fused kernel: 0 = heuristic, 1 = random (informational: each fused pipeline fixes its
+    // policy with the POLICY override constant).
     policy: u32,
     // Capacity (rows) of the fused trajectory buffer.
     trace_cap: u32,
