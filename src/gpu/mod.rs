@@ -407,7 +407,8 @@ impl GpuBackend {
         Ok(bytemuck::cast_slice(&b).to_vec())
     }
 
-    /// The fused rollout's accumulators (one download).
+    /// The fused rollout's accumulators since the last reset (one download; `step` does not
+    /// update them).
     pub fn read_accumulators(&self) -> Result<Vec<EnvAccumulator>> {
         let n = self.num_envs();
         let b = self.download(&self.buf.acc, 0, self.buf.acc.size())?;
@@ -422,17 +423,20 @@ impl GpuBackend {
             .collect())
     }
 
-    /// Env 0's first-episode trajectory recorded by `step_many(.., trace_env0 = true)`
-    /// (up to its end, or as far as it got).
+    /// Env 0's first-episode trajectory recorded by `step_many(.., trace_env0 = true)` since the
+    /// last reset (up to its end, or as far as it got).
     pub fn read_trajectory(&self) -> Result<Vec<TrajectoryRow>> {
+        let word = |b: Vec<u8>| u32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+        let n = self.num_envs() as u64;
         let acc = self.download(&self.buf.acc, 0, 48)?;
         let m: EpisodeMetrics = bytemuck::pod_read_unaligned(&acc);
-        let st = self.download(&self.buf.state, 0, self.buf.state.size())?;
-        let words: &[u32] = bytemuck::cast_slice(&st);
-        let n = self.num_envs();
-        let fin = self.download(&self.buf.acc, n as u64 * 48, 4)?;
-        let done = u32::from_le_bytes([fin[0], fin[1], fin[2], fin[3]]) > 0;
-        let rows = if done { m.n_tau } else { words[6 * n] };
+        let done = word(self.download(&self.buf.acc, n * 48, 4)?) > 0;
+        // Unfinished: as many rows as env 0's slot index (field 6 of the SoA state).
+        let rows = if done {
+            m.n_tau
+        } else {
+            word(self.download(&self.buf.state, 6 * n * 4, 4)?)
+        };
         let rows = rows.min(self.trace_cap) as u64;
         if rows == 0 {
             return Ok(Vec::new());
