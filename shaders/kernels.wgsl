@@ -1,7 +1,7 @@
-// Entry points: `step` (host-provided options/actions, the StepBackend contract) and `fused`
-// (the built-in policy evaluated on the GPU, k of these dispatched in one compute pass).
-
-const WG_SIZE: u32 = 64u;
+// Entry points: `step_kernel` (host-provided options/actions, the StepBackend contract; one slot)
+// and `fused_kernel` (the built-in policy evaluated on the GPU, `ctl.inner` slots per invocation;
+// a step_many is several of these dispatched in one compute pass). Workgroups of 64 invocations
+// (WG_SIZE in src/gpu/mod.rs), one env each.
 
 @compute @workgroup_size(64)
 fn step_kernel(@builtin(global_invocation_id) gid: vec3<u32>) {

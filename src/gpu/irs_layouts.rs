@@ -10,7 +10,7 @@ use bytemuck::{Pod, Zeroable};
 use std::time::Instant;
 use wgpu::util::DeviceExt;
 
-const SOURCE: &str = concat!(
+pub(crate) const SOURCE: &str = concat!(
     include_str!("../../shaders/fastmath.wgsl"),
     include_str!("../../shaders/irs_layouts.wgsl"),
 );

@@ -689,3 +689,54 @@ pub fn check_fits(n: usize, limits: &wgpu::Limits) -> Result<()> {
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use wgpu::naga;
+
+    fn module(src: &str) -> naga::Module {
+        let m = naga::front::wgsl::parse_str(src)
+            .unwrap_or_else(|e| panic!("{}", e.emit_to_string(src)));
+        naga::valid::Validator::new(
+            naga::valid::ValidationFlags::all(),
+            naga::valid::Capabilities::empty(),
+        )
+        .validate(&m)
+        .unwrap_or_else(|e| panic!("{e:?}"));
+        m
+    }
+
+    fn struct_span(m: &naga::Module, name: &str) -> u32 {
+        m.types
+            .iter()
+            .find_map(|(_, t)| match (&t.name, &t.inner) {
+                (Some(n), naga::TypeInner::Struct { span, .. }) if n == name => Some(*span),
+                _ => None,
+            })
+            .unwrap_or_else(|| panic!("no struct {name}"))
+    }
+
+    /// The shaders parse and validate without any adapter (naga, as wgpu does), and the WGSL
+    /// structs have the byte sizes of the Rust structs uploaded into them.
+    #[test]
+    fn shaders_validate_and_match_the_rust_layouts() {
+        let m = module(SHADER_SOURCE);
+        assert_eq!(
+            struct_span(&m, "Scenario") as usize,
+            std::mem::size_of::<crate::scenario::Scenario>()
+        );
+        assert_eq!(
+            struct_span(&m, "Control") as usize,
+            std::mem::size_of::<Control>()
+        );
+        assert_eq!(
+            struct_span(&m, "EnvParams") as usize,
+            std::mem::size_of::<crate::env::EnvParams>()
+        );
+        for entry in ["step_kernel", "fused_kernel"] {
+            assert!(m.entry_points.iter().any(|e| e.name == entry), "{entry}");
+        }
+        module(irs_layouts::SOURCE);
+    }
+}
