@@ -9,7 +9,7 @@
 //!
 //! **Tolerance.** The WGSL kernel is a line-by-line port doing the same f32 operations in the
 //! same order, with the same branch-free fastmath, so on an IEEE-conforming f32 device the state
-//! agrees to the last bit or two. Measured on lavapipe: continuous outputs within 1.4e-6
+//! agrees to the last bit or two. Measured on lavapipe: continuous outputs within 1.8e-6
 //! relative, every discrete output identical (the test prints the worst case it saw). WGSL lets
 //! a driver contract a·b + c into an FMA and gives `/` 2.5 ulp, so on a real GPU each slot may
 //! add a few ulp of drift; 400 slots of that stay far below the bound used here,
