@@ -125,10 +125,10 @@ impl GpuBackend {
     pub fn new(spec: BatchSpec, choice: AdapterChoice) -> Result<GpuBackend> {
         let adapter = pick_adapter(choice).ok_or_else(|| {
             anyhow!(
-                "no {} wgpu adapter found (for lavapipe: apt-get install mesa-vulkan-drivers)",
+                "no {}wgpu adapter found (for lavapipe: apt-get install mesa-vulkan-drivers)",
                 match choice {
                     AdapterChoice::Any => "",
-                    AdapterChoice::RealGpu => "non-CPU",
+                    AdapterChoice::RealGpu => "non-CPU ",
                 }
             )
         })?;
