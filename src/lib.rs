@@ -9,6 +9,8 @@ pub mod fastmath;
 pub mod io;
 pub mod physics;
 pub mod policy;
+pub mod report;
 pub mod rng;
 pub mod rollout;
 pub mod scenario;
+pub mod sweep;

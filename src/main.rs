@@ -61,6 +61,10 @@ enum Cmd {
         #[arg(long, default_value = "out/rollout")]
         out: PathBuf,
     },
+    /// Run a parameter sweep (configs/sweep-*.toml), or merge shards: `sweep merge DIRS… --out D`.
+    Sweep(airis::sweep::cli::SweepArgs),
+    /// Render the figures and Table 4 of sweep (and training) results found under DIR.
+    Report(airis::report::ReportArgs),
     /// Measure env-steps/s of the batched step with random actions.
     Bench {
         #[command(flatten)]
@@ -133,6 +137,8 @@ fn run(cli: Cli) -> Result<()> {
             println!("{}", rollout::table4_row(&m));
             Ok(())
         }
+        Cmd::Sweep(args) => airis::sweep::cli::run(args),
+        Cmd::Report(args) => airis::report::run(args),
         Cmd::Bench {
             common,
             envs,

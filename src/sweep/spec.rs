@@ -1,0 +1,533 @@
+//! Sweep configs (`configs/sweep-*.toml`): which base config, which grid, which algorithms.
+//!
+//! Checked like the main config: the embedded [`SCHEMA`] lists every key with a value of its
+//! type; a key it does not have is unknown, and a value of another type or an impossible value is
+//! refused with a [`ConfigError`] naming the file, the key and the value.
+
+use crate::config::{Config, ConfigError};
+use crate::scenario::MAX_GNS;
+use std::path::{Path, PathBuf};
+
+/// Every sweep-config key with its default (and so its type).
+pub const SCHEMA: &str = r#"
+[sweep]
+name = "sweep"
+base = ""
+set = [""]
+scenarios = ["P2"]
+algorithms = ["heuristic"]
+seed = 0
+
+[grid]
+energy = [[35000.0, 15000.0]]
+k = [0]
+layout_seeds = [0]
+trajectories = [[35000.0, 15000.0]]
+
+[random]
+episodes = 32
+
+[train]
+episodes = 1500
+envs = 16
+seed = 0
+eval_episodes = 1
+set = [""]
+"#;
+
+/// Algorithms the sweep runs in-process on one batched CPU simulation.
+pub const BUILTIN: [&str; 2] = ["heuristic", "random"];
+/// Algorithms the sweep trains and evaluates with `airis train` / `airis eval` subprocesses.
+pub const LEARNED: [&str; 5] = ["ct-maddpg", "maddpoc", "maddpoc-nm", "ddpoc", "oc"];
+
+/// P1 (non-charging) or P2 (charging).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum ScenarioKind {
+    P1,
+    P2,
+}
+
+impl ScenarioKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            ScenarioKind::P1 => "P1",
+            ScenarioKind::P2 => "P2",
+        }
+    }
+    pub fn charging(self) -> bool {
+        self == ScenarioKind::P2
+    }
+}
+
+/// A parsed, validated sweep config.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SweepSpec {
+    /// The file it came from (for messages).
+    pub source: String,
+    pub name: String,
+    /// The base config with the sweep's overrides applied (scenario.charging, E_Mmax, E_Amax
+    /// and the layout are then set per grid point).
+    pub base: Config,
+    /// The base config's file (`None`: the embedded default) and overrides, as given.
+    pub base_file: Option<PathBuf>,
+    pub base_sets: Vec<String>,
+    pub scenarios: Vec<ScenarioKind>,
+    pub algorithms: Vec<String>,
+    pub seed: u64,
+    pub energy: Vec<[f64; 2]>,
+    /// Empty: the base config's GN layout; else K values, each with `layout_seeds` random layouts.
+    pub k: Vec<u32>,
+    pub layout_seeds: Vec<u64>,
+    pub trajectories: Vec<[f64; 2]>,
+    pub random_episodes: u32,
+    pub train: TrainSpec,
+    /// The sweep file's text (copied into every output directory; merge checks it matches).
+    pub text: String,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrainSpec {
+    pub episodes: u64,
+    pub envs: u64,
+    pub seed: u64,
+    pub eval_episodes: u64,
+    pub sets: Vec<String>,
+}
+
+fn err(source: &str, key: &str, value: impl std::fmt::Display, reason: &str) -> ConfigError {
+    ConfigError {
+        source: source.to_string(),
+        key: key.to_string(),
+        value: value.to_string(),
+        reason: reason.to_string(),
+    }
+}
+
+fn type_ok(want: &toml::Value, v: &toml::Value) -> bool {
+    use toml::Value as V;
+    match (want, v) {
+        (V::Float(_), V::Float(f)) => f.is_finite(),
+        (V::Float(_), V::Integer(_)) => true,
+        (V::Integer(_), V::Integer(i)) => *i >= 0,
+        (V::String(_), V::String(_)) | (V::Boolean(_), V::Boolean(_)) => true,
+        (V::Array(w), V::Array(items)) => {
+            let elem = &w[0];
+            // Pairs of numbers keep their length.
+            let pair = matches!(elem, V::Float(_)) && w.len() == 2;
+            (!pair || items.len() == 2) && items.iter().all(|it| type_ok(elem, it))
+        }
+        _ => false,
+    }
+}
+
+fn expected(want: &toml::Value) -> &'static str {
+    use toml::Value as V;
+    match want {
+        V::Float(_) => "a finite number",
+        V::Integer(_) => "a non-negative integer",
+        V::String(_) => "a string",
+        V::Boolean(_) => "a boolean",
+        V::Array(w) => match &w[0] {
+            V::String(_) => "an array of strings",
+            V::Integer(_) => "an array of non-negative integers",
+            V::Array(_) => "an array of pairs of numbers [a, b]",
+            _ => "an array",
+        },
+        _ => "a table",
+    }
+}
+
+/// Checks every key of `user` against the schema (recursively for tables).
+fn check_keys(
+    source: &str,
+    schema: &toml::Table,
+    user: &toml::Table,
+    prefix: &str,
+) -> Result<(), ConfigError> {
+    for (k, v) in user {
+        let key = if prefix.is_empty() {
+            k.clone()
+        } else {
+            format!("{prefix}.{k}")
+        };
+        let Some(want) = schema.get(k) else {
+            return Err(err(source, &key, v, "unknown key"));
+        };
+        match (want, v) {
+            (toml::Value::Table(ws), toml::Value::Table(us)) => check_keys(source, ws, us, &key)?,
+            (toml::Value::Table(_), _) => {
+                return Err(err(source, &key, v, "wrong type: expected a table"))
+            }
+            _ if !type_ok(want, v) => {
+                return Err(err(
+                    source,
+                    &key,
+                    v,
+                    &format!("wrong type: expected {}", expected(want)),
+                ))
+            }
+            _ => {}
+        }
+    }
+    Ok(())
+}
+
+fn get<'a>(t: &'a toml::Table, user: &'a toml::Table, dotted: &str) -> &'a toml::Value {
+    let (sec, key) = dotted.split_once('.').expect("dotted key");
+    user.get(sec)
+        .and_then(|s| s.as_table())
+        .and_then(|s| s.get(key))
+        .or_else(|| {
+            t.get(sec)
+                .and_then(|s| s.as_table())
+                .and_then(|s| s.get(key))
+        })
+        .expect("schema has the key")
+}
+
+/// Whether the user gave `dotted` (defaults of list keys in the schema are type witnesses only).
+fn given(user: &toml::Table, dotted: &str) -> bool {
+    let (sec, key) = dotted.split_once('.').expect("dotted key");
+    user.get(sec)
+        .and_then(|s| s.as_table())
+        .is_some_and(|s| s.contains_key(key))
+}
+
+fn num(v: &toml::Value) -> f64 {
+    v.as_float()
+        .or_else(|| v.as_integer().map(|i| i as f64))
+        .expect("type checked")
+}
+
+fn strings(v: &toml::Value) -> Vec<String> {
+    v.as_array()
+        .expect("type checked")
+        .iter()
+        .map(|s| s.as_str().expect("type checked").to_string())
+        .collect()
+}
+
+fn ints(v: &toml::Value) -> Vec<u64> {
+    v.as_array()
+        .expect("type checked")
+        .iter()
+        .map(|s| s.as_integer().expect("type checked") as u64)
+        .collect()
+}
+
+fn pairs(v: &toml::Value) -> Vec<[f64; 2]> {
+    v.as_array()
+        .expect("type checked")
+        .iter()
+        .map(|p| {
+            let a = p.as_array().expect("type checked");
+            [num(&a[0]), num(&a[1])]
+        })
+        .collect()
+}
+
+fn fmt_list<T: std::fmt::Debug>(v: &[T]) -> String {
+    format!("{v:?}")
+}
+
+impl SweepSpec {
+    /// Reads and validates a sweep config file.
+    pub fn load(path: &Path) -> Result<SweepSpec, ConfigError> {
+        let source = path.display().to_string();
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| err(&source, "", "", &format!("cannot read file: {e}")))?;
+        SweepSpec::parse(&text, &source, path.parent().unwrap_or(Path::new(".")))
+    }
+
+    /// Parses sweep-config text; `dir` resolves a relative `sweep.base`.
+    pub fn parse(text: &str, source: &str, dir: &Path) -> Result<SweepSpec, ConfigError> {
+        let schema: toml::Table = SCHEMA.parse().expect("schema parses");
+        let user: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+            err(source, "", "", &format!("not valid TOML: {}", e.message()))
+        })?;
+        check_keys(source, &schema, &user, "")?;
+        let g = |k: &str| get(&schema, &user, k);
+        let list = |k: &str| {
+            if given(&user, k) {
+                strings(g(k))
+            } else {
+                vec![]
+            }
+        };
+
+        let name = g("sweep.name").as_str().expect("string").to_string();
+        if name.is_empty()
+            || !name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+        {
+            return Err(err(
+                source,
+                "sweep.name",
+                format!("{name:?}"),
+                "must be a non-empty name of letters, digits, '-' and '_'",
+            ));
+        }
+        let base_raw = g("sweep.base").as_str().expect("string");
+        let base_file = (!base_raw.is_empty()).then(|| {
+            let p = PathBuf::from(base_raw);
+            if p.is_absolute() {
+                p
+            } else {
+                dir.join(p)
+            }
+        });
+        let base_sets = list("sweep.set");
+        let base = Config::load(base_file.as_deref(), &base_sets)?;
+
+        let mut scenarios = Vec::new();
+        for s in strings(g("sweep.scenarios")) {
+            let kind = match s.as_str() {
+                "P1" => ScenarioKind::P1,
+                "P2" => ScenarioKind::P2,
+                _ => {
+                    return Err(err(
+                        source,
+                        "sweep.scenarios",
+                        format!("{s:?}"),
+                        "each scenario must be \"P1\" (non-charging) or \"P2\" (charging)",
+                    ))
+                }
+            };
+            if scenarios.contains(&kind) {
+                return Err(err(
+                    source,
+                    "sweep.scenarios",
+                    format!("{s:?}"),
+                    "listed twice",
+                ));
+            }
+            scenarios.push(kind);
+        }
+        if scenarios.is_empty() {
+            return Err(err(
+                source,
+                "sweep.scenarios",
+                "[]",
+                "name at least one scenario",
+            ));
+        }
+
+        let algorithms = strings(g("sweep.algorithms"));
+        for (i, a) in algorithms.iter().enumerate() {
+            if !BUILTIN.contains(&a.as_str()) && !LEARNED.contains(&a.as_str()) {
+                return Err(err(
+                    source,
+                    "sweep.algorithms",
+                    format!("{a:?}"),
+                    &format!(
+                        "unknown algorithm (expected one of {}, {})",
+                        BUILTIN.join(", "),
+                        LEARNED.join(", ")
+                    ),
+                ));
+            }
+            if algorithms[..i].contains(a) {
+                return Err(err(
+                    source,
+                    "sweep.algorithms",
+                    format!("{a:?}"),
+                    "listed twice",
+                ));
+            }
+        }
+        if algorithms.is_empty() {
+            return Err(err(
+                source,
+                "sweep.algorithms",
+                "[]",
+                "name at least one algorithm",
+            ));
+        }
+
+        let energy = pairs(g("grid.energy"));
+        if energy.is_empty() {
+            return Err(err(
+                source,
+                "grid.energy",
+                "[]",
+                "name at least one [E_Mmax, E_Amax]",
+            ));
+        }
+        for (i, p) in energy.iter().enumerate() {
+            if p[0] <= 0.0 || p[1] <= 0.0 {
+                return Err(err(
+                    source,
+                    &format!("grid.energy[{i}]"),
+                    format!("[{}, {}]", p[0], p[1]),
+                    "battery capacities must be > 0",
+                ));
+            }
+            if energy[..i].contains(p) {
+                return Err(err(
+                    source,
+                    &format!("grid.energy[{i}]"),
+                    format!("[{}, {}]", p[0], p[1]),
+                    "listed twice",
+                ));
+            }
+        }
+        let k: Vec<u32> = if given(&user, "grid.k") {
+            ints(g("grid.k")).into_iter().map(|v| v as u32).collect()
+        } else {
+            vec![]
+        };
+        for (i, &kk) in k.iter().enumerate() {
+            if kk == 0 || kk as usize > MAX_GNS {
+                return Err(err(
+                    source,
+                    &format!("grid.k[{i}]"),
+                    kk,
+                    &format!("must be in 1..={MAX_GNS}"),
+                ));
+            }
+        }
+        let layout_seeds = if given(&user, "grid.layout_seeds") {
+            ints(g("grid.layout_seeds"))
+        } else {
+            vec![]
+        };
+        if !k.is_empty() && layout_seeds.is_empty() {
+            return Err(err(
+                source,
+                "grid.layout_seeds",
+                "[]",
+                "random layouts (grid.k) need at least one seed",
+            ));
+        }
+        if k.is_empty() && !layout_seeds.is_empty() {
+            return Err(err(
+                source,
+                "grid.layout_seeds",
+                fmt_list(&layout_seeds),
+                "seeds draw random layouts only for the K values of grid.k, which is empty",
+            ));
+        }
+        let trajectories = if given(&user, "grid.trajectories") {
+            pairs(g("grid.trajectories"))
+        } else {
+            vec![]
+        };
+        for (i, p) in trajectories.iter().enumerate() {
+            if !energy.contains(p) {
+                return Err(err(
+                    source,
+                    &format!("grid.trajectories[{i}]"),
+                    format!("[{}, {}]", p[0], p[1]),
+                    "not a point of grid.energy",
+                ));
+            }
+        }
+        let random_episodes = g("random.episodes").as_integer().expect("int") as u32;
+        if random_episodes == 0 || random_episodes > 4096 {
+            return Err(err(
+                source,
+                "random.episodes",
+                random_episodes,
+                "must be in 1..=4096",
+            ));
+        }
+        let int = |k: &str| g(k).as_integer().expect("int") as u64;
+        let train = TrainSpec {
+            episodes: int("train.episodes"),
+            envs: int("train.envs"),
+            seed: int("train.seed"),
+            eval_episodes: int("train.eval_episodes"),
+            sets: list("train.set"),
+        };
+        for (key, v) in [
+            ("train.episodes", train.episodes),
+            ("train.envs", train.envs),
+            ("train.eval_episodes", train.eval_episodes),
+        ] {
+            if v == 0 {
+                return Err(err(source, key, v, "must be ≥ 1"));
+            }
+        }
+        Ok(SweepSpec {
+            source: source.to_string(),
+            name,
+            base,
+            base_file,
+            base_sets,
+            scenarios,
+            algorithms,
+            seed: int("sweep.seed"),
+            energy,
+            k,
+            layout_seeds,
+            trajectories,
+            random_episodes,
+            train,
+            text: text.to_string(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<SweepSpec, ConfigError> {
+        SweepSpec::parse(text, "t.toml", Path::new("."))
+    }
+
+    #[test]
+    fn minimal_config_takes_defaults() {
+        let s = parse("[sweep]\nname = \"x\"\n").unwrap();
+        assert_eq!(s.scenarios, vec![ScenarioKind::P2]);
+        assert_eq!(s.algorithms, vec!["heuristic"]);
+        assert_eq!(s.energy, vec![[35000.0, 15000.0]]);
+        assert!(s.k.is_empty() && s.trajectories.is_empty());
+    }
+
+    #[test]
+    fn refusals_name_file_key_and_value() {
+        for (text, key, value) in [
+            ("[sweep]\nnmae = \"x\"", "sweep.nmae", "\"x\""),
+            ("[grid]\nenergy = [[1.0, 2.0, 3.0]]", "grid.energy", ""),
+            (
+                "[grid]\nenergy = [[-1.0, 2.0]]",
+                "grid.energy[0]",
+                "[-1, 2]",
+            ),
+            ("[grid]\nk = [40]\nlayout_seeds = [1]", "grid.k[0]", "40"),
+            ("[grid]\nk = [4]", "grid.layout_seeds", "[]"),
+            (
+                "[sweep]\nalgorithms = [\"dqn\"]",
+                "sweep.algorithms",
+                "\"dqn\"",
+            ),
+            ("[sweep]\nscenarios = [\"P3\"]", "sweep.scenarios", "\"P3\""),
+            ("[random]\nepisodes = 0", "random.episodes", "0"),
+            ("[train]\nenvs = -2", "train.envs", "-2"),
+            (
+                "[grid]\ntrajectories = [[1.0, 2.0]]",
+                "grid.trajectories[0]",
+                "[1, 2]",
+            ),
+            ("[bogus]\nx = 1", "bogus", ""),
+        ] {
+            let e = parse(text).unwrap_err();
+            assert_eq!(e.source, "t.toml", "{text}");
+            assert_eq!(e.key, key, "{text}: {e}");
+            if !value.is_empty() {
+                assert_eq!(e.value, value, "{text}: {e}");
+            }
+        }
+    }
+
+    #[test]
+    fn base_overrides_are_checked_by_the_main_config() {
+        let e = parse("[sweep]\nset = [\"scenario.e_max=1\"]").unwrap_err();
+        assert_eq!(e.key, "scenario.e_max");
+        assert!(e.source.contains("--set"), "{e}");
+        let s = parse("[sweep]\nset = [\"scenario.n_u=20\"]").unwrap();
+        assert_eq!(s.base.scenario.n_u, 20);
+    }
+}
