@@ -89,6 +89,8 @@ pub fn find_sweeps(dir: &Path) -> Result<(Vec<PathBuf>, Vec<String>)> {
                 )),
                 _ => found.push(d.to_path_buf()),
             }
+            // A sweep directory's subfolders (train/, trajectories/, …) hold no sweeps.
+            return Ok(());
         }
         if depth == 0 {
             return Ok(());
@@ -99,10 +101,7 @@ pub fn find_sweeps(dir: &Path) -> Result<(Vec<PathBuf>, Vec<String>)> {
                 .filter(|p| p.is_dir())
                 .filter(|p| {
                     let n = p.file_name().map(|n| n.to_string_lossy().into_owned());
-                    !matches!(
-                        n.as_deref(),
-                        Some("train" | "trajectories" | "configs" | "report")
-                    ) && !n.is_some_and(|n| n.starts_with('.'))
+                    !n.is_some_and(|n| n.starts_with('.'))
                 })
                 .collect(),
             Err(_) => vec![],

@@ -1,0 +1,223 @@
+//! `airis report`: figures (valid PNG + SVG with readable text) and Table 4 from sweep output.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn airis(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_airis"))
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("airis runs")
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// Width and height from a PNG's IHDR chunk (after checking the signature).
+fn png_size(bytes: &[u8]) -> (u32, u32) {
+    assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "not a PNG");
+    assert_eq!(&bytes[12..16], b"IHDR");
+    let be = |i: usize| u32::from_be_bytes(bytes[i..i + 4].try_into().unwrap());
+    (be(16), be(20))
+}
+
+fn sweep(dir: &Path, name: &str, body: &str) {
+    let cfg = dir.join(format!("{name}.toml"));
+    std::fs::write(&cfg, body).unwrap();
+    let o = airis(&[
+        "sweep",
+        "--config",
+        s(&cfg),
+        "--out",
+        s(&dir.join(format!("runs/{name}"))),
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+}
+
+#[test]
+fn report_draws_the_section_v_figures_and_table_4() {
+    let d = tempfile::tempdir().unwrap();
+    sweep(
+        d.path(),
+        "energy",
+        r#"
+[sweep]
+name = "energy"
+scenarios = ["P1", "P2"]
+algorithms = ["heuristic", "random"]
+[grid]
+energy = [[30000, 15000], [35000, 15000], [45000, 15000], [45000, 7500]]
+trajectories = [[35000, 15000], [45000, 7500]]
+[random]
+episodes = 2
+"#,
+    );
+    sweep(
+        d.path(),
+        "gns",
+        r#"
+[sweep]
+name = "gns"
+scenarios = ["P2"]
+[grid]
+k = [2, 5, 8]
+layout_seeds = [1, 2]
+"#,
+    );
+    // A shard directory is not a result: it is skipped with a note.
+    let cfg = d.path().join("gns.toml");
+    let o = airis(&[
+        "sweep",
+        "--config",
+        s(&cfg),
+        "--shard",
+        "0/2",
+        "--out",
+        s(&d.path().join("runs/gns-shard0")),
+    ]);
+    assert!(o.status.success());
+
+    let runs = d.path().join("runs");
+    let out = d.path().join("fig");
+    let o = airis(&["report", s(&runs), "--out", s(&out)]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let err = text(&o.stderr);
+    assert!(err.contains("Fig. 6 (reward convergence) skipped"), "{err}");
+    assert!(
+        err.contains("skipped") && err.contains("gns-shard0"),
+        "{err}"
+    );
+
+    for f in [
+        "fig7_throughput_vs_k",
+        "fig8_throughput_vs_emmax",
+        "fig9b_throughput_vs_eamax",
+        "fig10_trajectory_P1_heuristic_em35000_ea15000",
+        "fig11_trajectory_P2_heuristic_em35000_ea15000",
+        "fig11_trajectory_P2_heuristic_em45000_ea7500",
+        "fig11_trajectory_P2_random_em35000_ea15000",
+    ] {
+        let png = std::fs::read(out.join(format!("{f}.png"))).unwrap_or_else(|_| panic!("{f}.png"));
+        let (w, h) = png_size(&png);
+        assert!(w >= 800 && h >= 600, "{f}: {w}x{h}");
+        let svg = std::fs::read_to_string(out.join(format!("{f}.svg"))).unwrap();
+        assert!(svg.starts_with("<svg"), "{f}");
+        assert!(svg.contains("<text"), "{f}: no text");
+    }
+    let svg = std::fs::read_to_string(out.join("fig8_throughput_vs_emmax.svg")).unwrap();
+    for label in [
+        "E_Mmax (J)",
+        "accumulated throughput (bit/Hz)",
+        "heuristic (P2)",
+        "paper Table 4",
+    ] {
+        assert!(svg.contains(label), "fig8 lacks {label:?}");
+    }
+    let svg =
+        std::fs::read_to_string(out.join("fig11_trajectory_P2_heuristic_em35000_ea15000.svg"))
+            .unwrap();
+    for label in [
+        "charging point",
+        "station l_C",
+        "MUAV",
+        "AUAV (IRS)",
+        "E_M ",
+        "C1",
+    ] {
+        assert!(svg.contains(label), "fig11 lacks {label:?}");
+    }
+    // No trajectory of P1 at (45000, 7500)? There is one: both scenarios were traced.
+    assert!(out
+        .join("fig10_trajectory_P1_heuristic_em45000_ea7500.png")
+        .exists());
+
+    let t4 = std::fs::read_to_string(out.join("table4.md")).unwrap();
+    assert!(
+        t4.contains(
+            "| 3 | 35000 | 15000 | **paper** (MADDPOC) | 316 | 3 | <1% | 1.2% | 4263 | 0.0853 | |"
+        ),
+        "{t4}"
+    );
+    assert!(
+        t4.contains("| 3 | 35000 | 15000 | ours: heuristic |"),
+        "{t4}"
+    );
+    assert!(t4.contains("ours: random (mean of 2)"), "{t4}");
+    // Every "ours" row has a paper row of the same energies just above it.
+    assert_eq!(t4.matches("ours: heuristic").count(), 4);
+    assert_eq!(t4.matches("**paper**").count(), 12);
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("fig7_throughput_vs_k.png"));
+}
+
+#[test]
+fn reward_figures_come_from_training_metrics() {
+    let d = tempfile::tempdir().unwrap();
+    // A hand-made sweep directory with two learned rows and their metrics.csv.
+    let dir = d.path().join("train");
+    let mut rows = Vec::new();
+    for (job, (algo, em, ea)) in [
+        ("maddpoc", 35000.0, 15000.0),
+        ("ddpoc", 35000.0, 15000.0),
+        ("maddpoc", 45000.0, 7500.0),
+        ("maddpoc", 45000.0, 15000.0),
+    ]
+    .iter()
+    .enumerate()
+    {
+        let run_dir = format!("train/{algo}_{em}_{ea}");
+        let mut m = String::from("episode,return,option_return\n");
+        for i in 1..=200 {
+            m.push_str(&format!(
+                "{i},{},{}\n",
+                (i as f64).ln() * 100.0 - job as f64 * 50.0,
+                i
+            ));
+        }
+        std::fs::create_dir_all(dir.join(&run_dir)).unwrap();
+        std::fs::write(dir.join(&run_dir).join("metrics.csv"), m).unwrap();
+        rows.push(serde_json::json!({
+            "job": job, "algorithm": algo, "scenario": "P2", "e_mmax": em, "e_amax": ea, "k": 10,
+            "layout": "base", "episodes": 1, "n_tau": 300.0, "charges": 3.0, "e_m_pct": 1.0,
+            "e_a_pct": 2.0, "throughput": 4000.0, "throughput_std": 0.0,
+            "energy_efficiency": 0.08, "crashed": 0.0, "trajectory": "", "run_dir": run_dir
+        }));
+    }
+    std::fs::write(
+        dir.join("results.json"),
+        serde_json::to_string(&serde_json::json!({"sweep": "train", "rows": rows})).unwrap(),
+    )
+    .unwrap();
+    let out = d.path().join("fig");
+    let o = airis(&["report", s(d.path()), "--out", s(&out)]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let svg = std::fs::read_to_string(out.join("fig6_reward_convergence.svg")).unwrap();
+    assert!(svg.contains("maddpoc (P2)") && svg.contains("ddpoc (P2)"));
+    let svg = std::fs::read_to_string(out.join("fig9_reward_vs_eamax.svg")).unwrap();
+    assert!(svg.contains("E_Amax = 7500 J") && svg.contains("E_Amax = 15000 J"));
+    png_size(&std::fs::read(out.join("fig9_reward_vs_eamax.png")).unwrap());
+    let t4 = std::fs::read_to_string(out.join("table4.md")).unwrap();
+    assert!(t4.contains("ours: maddpoc"));
+}
+
+#[test]
+fn report_of_an_empty_directory_says_so() {
+    let d = tempfile::tempdir().unwrap();
+    let o = airis(&["report", s(d.path())]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    assert!(
+        text(&o.stderr).contains("no sweep results"),
+        "{}",
+        text(&o.stderr)
+    );
+    let t4 = std::fs::read_to_string(d.path().join("report/table4.md")).unwrap();
+    assert_eq!(t4.matches("**paper**").count(), 12);
+    let o = airis(&["report", s(&d.path().join("nope"))]);
+    assert!(!o.status.success());
+}
