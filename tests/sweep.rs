@@ -69,6 +69,7 @@ case $cmd in
     echo "$algo ${em%.*}" > "$out/fake.txt";;
   eval)
     read algo em < "$ckpt/fake.txt"
+    [ "$algo" = "ct-maddpg" ] && printf '[scenario]\ncharging = false\n' > "$out/config.toml"
     printf '{"n_tau": 300, "charges": 3, "e_m_pct": 1.5, "e_a_pct": 2.5, "throughput": %s, "energy_efficiency": 0.1, "crashed": false, "envs": 1}\n' "$((em / 10))" > "$out/summary.json"
     printf 'slot,option,v_m,az_m,p_t,v_a,az_a,x_m,y_m,x_a,y_a,e_m,e_a,gn_x,gn_y,rate,valid,reward,reward_option\n0,1,20,0,10,20,0,-65,0,-65,0,34900,14900,0,0,20,1,30,30\n1,0,0,0,0,0,0,-65,0,-65,0,32300,14990,0,0,0,0,0,-5\n2,2,18,3.1,0,18,3.1,-75,0,-75,0,32200,14900,0,0,0,0,0,0\n' > "$out/trajectory.csv";;
   *) exit 9;;
@@ -331,10 +332,21 @@ seed = 11
                 .count(),
             5
         );
-        assert_eq!(
-            r["trajectory"].as_str().unwrap().is_empty(),
-            r["e_mmax"] != 42500.0
-        );
+        let traj = r["trajectory"].as_str().unwrap();
+        assert_eq!(traj.is_empty(), r["e_mmax"] != 42500.0);
+        if !traj.is_empty() {
+            // The trajectory's meta data names the rules it was flown under (eval/config.toml).
+            let meta: serde_json::Value = serde_json::from_str(
+                &std::fs::read_to_string(out.join(traj.replace(".csv", ".json"))).unwrap(),
+            )
+            .unwrap();
+            let want = if r["algorithm"] == "ct-maddpg" {
+                "P1"
+            } else {
+                "P2"
+            };
+            assert_eq!(meta["scenario"], want, "{traj}");
+        }
     }
     // A failing training run fails the sweep, naming the job.
     let bad = write(

@@ -217,24 +217,38 @@ pub struct ReportOutput {
 
 const DEFAULT_E: (f64, f64) = (35000.0, 15000.0);
 
+fn return_label(w: usize) -> String {
+    if w == 1 {
+        "episode return (sum of r)".into()
+    } else {
+        format!("episode return (sum of r), mean of last {w} episodes")
+    }
+}
+
+/// Moving-average reward curves of the runs' `metrics.csv`, one window for all of them (1/50 of
+/// the longest run, 1 to 50 episodes). Returns the series and the window.
 fn reward_curves(
     rows: &[&Located],
     series_name: &dyn Fn(&ResultRow) -> String,
-) -> Result<Vec<Series>> {
-    let mut out = Vec::new();
-    for (i, r) in rows.iter().enumerate() {
+) -> Result<(Vec<Series>, usize)> {
+    let mut runs = Vec::new();
+    for r in rows {
         let p = r.dir.join(&r.row.run_dir).join("metrics.csv");
-        let pts = read_returns(&p)?;
+        runs.push((r, read_returns(&p)?));
+    }
+    let longest = runs.iter().map(|(_, p)| p.len()).max().unwrap_or(0);
+    let w = (longest / 50).clamp(1, 50);
+    let mut out = Vec::new();
+    for (i, (r, pts)) in runs.iter().enumerate() {
         if pts.is_empty() {
             continue;
         }
-        let w = (pts.len() / 50).clamp(1, 50);
         let name = series_name(&r.row);
-        let mut s = Series::new(&name, color_of(&name, i), moving_average(&pts, w));
+        let mut s = Series::new(&name, color_of(&name, i), moving_average(pts, w));
         s.markers = false;
         out.push(s);
     }
-    Ok(out)
+    Ok((out, w))
 }
 
 /// Renders everything it has data for into `out`.
@@ -259,7 +273,7 @@ pub fn render_all(dir: &Path, out: &Path) -> Result<ReportOutput> {
                 && (r.row.e_mmax, r.row.e_amax) == DEFAULT_E
         })
         .collect();
-    let curves = reward_curves(&learned, &label)?;
+    let (curves, w6) = reward_curves(&learned, &label)?;
     if curves.is_empty() {
         notes.push(
             "Fig. 6 (reward convergence) skipped: no training runs (metrics.csv of learned \
@@ -272,7 +286,7 @@ pub fn render_all(dir: &Path, out: &Path) -> Result<ReportOutput> {
             &LineChart {
                 title: "Reward convergence in training (E_Mmax 35000 J, E_Amax 15000 J)".into(),
                 x_label: "episode".into(),
-                y_label: "episode return (moving average)".into(),
+                y_label: return_label(w6),
                 series: curves,
                 headroom: 0.3,
             },
@@ -442,7 +456,7 @@ pub fn render_all(dir: &Path, out: &Path) -> Result<ReportOutput> {
                 && r.row.e_mmax == 45000.0
         })
         .collect();
-    let curves9 = reward_curves(&runs9, &|r| format!("E_Amax = {} J", r.e_amax))?;
+    let (curves9, w9) = reward_curves(&runs9, &|r| format!("E_Amax = {} J", r.e_amax))?;
     if curves9.len() >= 2 {
         line_chart(
             &fig("fig9_reward_vs_eamax"),
@@ -450,7 +464,7 @@ pub fn render_all(dir: &Path, out: &Path) -> Result<ReportOutput> {
                 title: "MADDPOC reward curves for different AUAV max energy (E_Mmax 45000 J)"
                     .into(),
                 x_label: "episode".into(),
-                y_label: "episode return (moving average)".into(),
+                y_label: return_label(w9),
                 series: curves9,
                 headroom: 0.3,
             },
@@ -475,7 +489,8 @@ pub fn render_all(dir: &Path, out: &Path) -> Result<ReportOutput> {
         let meta: TrajectoryMeta = serde_json::from_str(&text)
             .with_context(|| format!("parsing {}", meta_path.display()))?;
         let pts = traj::read_trajectory(&csv)?;
-        let p1 = r.row.scenario == "P1";
+        // The scenario the episode was flown in (CT-MADDPG flies P1 rules at a P2 grid point).
+        let p1 = meta.scenario == "P1";
         let (num, what) = if p1 {
             (10, "non-charging scenario P1")
         } else {
@@ -483,7 +498,7 @@ pub fn render_all(dir: &Path, out: &Path) -> Result<ReportOutput> {
         };
         let name = format!(
             "fig{num}_trajectory_{}_{}_em{}_ea{}",
-            r.row.scenario, r.row.algorithm, r.row.e_mmax, r.row.e_amax
+            meta.scenario, r.row.algorithm, r.row.e_mmax, r.row.e_amax
         );
         traj::trajectory_figure(
             &fig(&name),

@@ -483,7 +483,9 @@ fn run_checked(cmd: &mut Command, what: &str) -> Result<()> {
     Ok(())
 }
 
-/// `summary.json` of `airis eval` (the fields a row needs; others are ignored).
+/// `summary.json` of `airis eval` (the fields a row needs; others are ignored). Its top-level
+/// metrics are those of the first evaluation episode, and so is the row (`episodes` = 1): the
+/// greedy policy on identical environments repeats that episode.
 #[derive(Deserialize)]
 struct EvalSummary {
     n_tau: f64,
@@ -493,8 +495,6 @@ struct EvalSummary {
     throughput: f64,
     energy_efficiency: f64,
     crashed: bool,
-    #[serde(default)]
-    envs: Option<u32>,
 }
 
 /// Trains and evaluates one learned job through subprocesses.
@@ -545,7 +545,7 @@ fn run_learned(spec: &SweepSpec, job: &Job, out: &Path, exe: &Path) -> Result<Re
         e_amax: job.e_amax,
         k,
         layout: job.layout.tag(),
-        episodes: s.envs.unwrap_or(1).max(1),
+        episodes: 1,
         n_tau: s.n_tau,
         charges: s.charges,
         e_m_pct: s.e_m_pct,
@@ -565,7 +565,16 @@ fn run_learned(spec: &SweepSpec, job: &Job, out: &Path, exe: &Path) -> Result<Re
                 std::fs::read(&src).with_context(|| format!("reading {}", src.display()))?;
             write_atomic(&out.join(&trel), &bytes)?;
             let sc = Scenario::from_config(&cfg);
-            let meta = traj_meta(spec, job, &sc, &Layout::from_config(&cfg));
+            let mut meta = traj_meta(spec, job, &sc, &Layout::from_config(&cfg));
+            // The learner may fly other rules than the grid point's (CT-MADDPG: P1 rules on any
+            // scenario); its eval/config.toml says which.
+            if let Some(charging) = std::fs::read_to_string(eval_dir.join("config.toml"))
+                .ok()
+                .and_then(|t| t.parse::<toml::Table>().ok())
+                .and_then(|t| t.get("scenario")?.get("charging")?.as_bool())
+            {
+                meta.scenario = if charging { "P2" } else { "P1" }.into();
+            }
             write_atomic(
                 &out.join(format!("trajectories/{key}.json")),
                 serde_json::to_string_pretty(&meta)?.as_bytes(),
