@@ -148,7 +148,7 @@ fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, f: &TrajFigure<'_>) -
         .y_labels(11)
         .x_label_formatter(&|v| format!("{v:.0}"))
         .y_label_formatter(&|v| format!("{v:.0}"))
-        .light_line_style(WHITE)
+        .max_light_lines(0)
         .bold_line_style(RGBColor(232, 232, 232))
         .draw()
         .map_err(e)?;
