@@ -189,6 +189,13 @@ fn reward_figures_come_from_training_metrics() {
             "energy_efficiency": 0.08, "crashed": 0.0, "trajectory": "", "run_dir": run_dir
         }));
     }
+    // A built-in row at the default point: its episode return is drawn as a reference line.
+    rows.push(serde_json::json!({
+        "job": 4, "algorithm": "heuristic", "scenario": "P2", "e_mmax": 35000.0, "e_amax": 15000.0,
+        "k": 10, "layout": "base", "episodes": 1, "n_tau": 384.0, "charges": 3.0, "e_m_pct": 0.3,
+        "e_a_pct": 1.5, "throughput": 5254.0, "throughput_std": 0.0, "energy_efficiency": 0.105,
+        "crashed": 0.0, "episode_return": 520.0, "trajectory": "", "run_dir": ""
+    }));
     std::fs::write(
         dir.join("results.json"),
         serde_json::to_string(&serde_json::json!({"sweep": "train", "rows": rows})).unwrap(),
@@ -199,6 +206,7 @@ fn reward_figures_come_from_training_metrics() {
     assert!(o.status.success(), "{}", text(&o.stderr));
     let svg = std::fs::read_to_string(out.join("fig6_reward_convergence.svg")).unwrap();
     assert!(svg.contains("maddpoc (P2)") && svg.contains("ddpoc (P2)"));
+    assert!(svg.contains("heuristic (P2) (reference)"));
     let svg = std::fs::read_to_string(out.join("fig9_reward_vs_eamax.svg")).unwrap();
     assert!(svg.contains("E_Amax = 7500 J") && svg.contains("E_Amax = 15000 J"));
     png_size(&std::fs::read(out.join("fig9_reward_vs_eamax.png")).unwrap());

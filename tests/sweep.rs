@@ -108,7 +108,7 @@ fn builtin_grid_is_one_batch_and_matches_a_rollout() {
     let mut lines = csv.lines();
     assert_eq!(
         lines.next().unwrap(),
-        "job,algorithm,scenario,e_mmax,e_amax,k,layout,episodes,n_tau,charges,e_m_pct,e_a_pct,throughput,throughput_std,energy_efficiency,crashed,trajectory,run_dir"
+        "job,algorithm,scenario,e_mmax,e_amax,k,layout,episodes,n_tau,charges,e_m_pct,e_a_pct,throughput,throughput_std,energy_efficiency,crashed,episode_return,trajectory,run_dir"
     );
     assert_eq!(lines.count(), 2 * 2 * 3);
     let rs = rows(&out);
@@ -127,6 +127,18 @@ fn builtin_grid_is_one_batch_and_matches_a_rollout() {
     assert_eq!(h["throughput"].as_f64(), sum["throughput"].as_f64());
     assert_eq!(h["k"], 10);
     assert_eq!(h["layout"], "base");
+    // Its episode return is Σ r over the rollout trajectory's slots.
+    let csv = std::fs::read_to_string(ro.join("trajectory.csv")).unwrap();
+    let sum: f64 = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(17).unwrap().parse::<f32>().unwrap() as f64)
+        .sum();
+    let ret = h["episode_return"].as_f64().unwrap();
+    assert!(
+        ret > 0.0 && (ret - sum).abs() < 1e-6 * sum.abs(),
+        "{ret} vs {sum}"
+    );
     // ... and its trajectory is the rollout's, byte for byte.
     let traj = h["trajectory"].as_str().unwrap();
     assert_eq!(

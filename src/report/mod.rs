@@ -273,7 +273,31 @@ pub fn render_all(dir: &Path, out: &Path) -> Result<ReportOutput> {
                 && (r.row.e_mmax, r.row.e_amax) == DEFAULT_E
         })
         .collect();
-    let (curves, w6) = reward_curves(&learned, &label)?;
+    let (mut curves, w6) = reward_curves(&learned, &label)?;
+    if !curves.is_empty() {
+        // The built-in policies' episode return at the same point, as flat reference lines.
+        let xs = curves.iter().flat_map(|c| c.points.iter().map(|p| p.0));
+        let (x0, x1) = xs.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
+            (a.min(x), b.max(x))
+        });
+        for r in rows.iter().filter(|r| {
+            r.row.run_dir.is_empty()
+                && r.row.layout == "base"
+                && (r.row.e_mmax, r.row.e_amax) == DEFAULT_E
+        }) {
+            if let Some(ret) = r.row.episode_return {
+                let name = format!("{} (reference)", label(&r.row));
+                let mut s = Series::new(
+                    &name,
+                    color_of(&label(&r.row), 0),
+                    vec![(x0, ret), (x1, ret)],
+                );
+                s.dashed = true;
+                s.markers = false;
+                curves.push(s);
+            }
+        }
+    }
     if curves.is_empty() {
         notes.push(
             "Fig. 6 (reward convergence) skipped: no training runs (metrics.csv of learned \

@@ -201,13 +201,17 @@ pub struct ResultRow {
     pub energy_efficiency: f64,
     /// Fraction of the episodes in which a UAV ran out of energy.
     pub crashed: f64,
+    /// Episode return Σ r (the agents' shared reward, SPEC §4), mean over the episodes; the
+    /// level a learned curve's `return` column is compared with. None for learned rows (their
+    /// curves are in `metrics.csv`).
+    pub episode_return: Option<f64>,
     /// Trajectory file (relative to the sweep directory), if written.
     pub trajectory: String,
     /// Training directory (relative), for learned algorithms.
     pub run_dir: String,
 }
 
-pub const RESULTS_HEADER: &str = "job,algorithm,scenario,e_mmax,e_amax,k,layout,episodes,n_tau,charges,e_m_pct,e_a_pct,throughput,throughput_std,energy_efficiency,crashed,trajectory,run_dir";
+pub const RESULTS_HEADER: &str = "job,algorithm,scenario,e_mmax,e_amax,k,layout,episodes,n_tau,charges,e_m_pct,e_a_pct,throughput,throughput_std,energy_efficiency,crashed,episode_return,trajectory,run_dir";
 
 pub fn results_csv(rows: &[ResultRow]) -> String {
     let mut s = String::from(RESULTS_HEADER);
@@ -215,7 +219,7 @@ pub fn results_csv(rows: &[ResultRow]) -> String {
     for r in rows {
         let _ = writeln!(
             s,
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             r.job,
             r.algorithm,
             r.scenario,
@@ -232,6 +236,7 @@ pub fn results_csv(rows: &[ResultRow]) -> String {
             r.throughput_std,
             r.energy_efficiency,
             r.crashed,
+            r.episode_return.map(|v| v.to_string()).unwrap_or_default(),
             r.trajectory,
             r.run_dir
         );
@@ -283,7 +288,7 @@ pub struct TrajectoryMeta {
     pub l_min: f32,
 }
 
-fn aggregate(job: &Job, k: u32, eps: &[EpisodeMetrics]) -> ResultRow {
+fn aggregate(job: &Job, k: u32, eps: &[EpisodeMetrics], returns: &[f64]) -> ResultRow {
     let n = eps.len() as f64;
     let mean = |f: &dyn Fn(&EpisodeMetrics) -> f64| eps.iter().map(f).sum::<f64>() / n;
     let tp = mean(&|e| e.throughput as f64);
@@ -309,6 +314,7 @@ fn aggregate(job: &Job, k: u32, eps: &[EpisodeMetrics]) -> ResultRow {
         throughput_std: var.sqrt(),
         energy_efficiency: mean(&|e| e.energy_efficiency()),
         crashed: mean(&|e| (e.crashed != 0) as u32 as f64),
+        episode_return: Some(returns.iter().sum::<f64>() / returns.len() as f64),
         trajectory: String::new(),
         run_dir: String::new(),
     }
@@ -396,6 +402,8 @@ fn run_builtin(spec: &SweepSpec, jobs: &[&Job], out: &Path) -> Result<Vec<Result
     let mut input = StepInput::new(n);
     let mut output = StepOutput::new(n, any_trace);
     let mut first: Vec<Option<EpisodeMetrics>> = vec![None; n];
+    // Σ r over each environment's first episode (f64, in slot order).
+    let mut returns = vec![0.0f64; n];
     let mut rows_of: BTreeMap<usize, Vec<TrajectoryRow>> = BTreeMap::new();
     let mut left = n;
     let mut slot = 0u64;
@@ -418,6 +426,11 @@ fn run_builtin(spec: &SweepSpec, jobs: &[&Job], out: &Path) -> Result<Vec<Result
             input.actions[i] = a;
         }
         backend.step(&input, &mut output)?;
+        for i in 0..n {
+            if first[i].is_none() {
+                returns[i] += output.reward[i] as f64;
+            }
+        }
         if any_trace {
             let trace = output.trace.as_ref().expect("trace enabled");
             for i in (0..n).filter(|&i| traced[i] && first[i].is_none()) {
@@ -449,7 +462,11 @@ fn run_builtin(spec: &SweepSpec, jobs: &[&Job], out: &Path) -> Result<Vec<Result
             .collect();
         let li = batch.params[owner.iter().position(|o| o.0 == ji).expect("env")].layout;
         let k = batch.layouts.k[li as usize];
-        let mut row = aggregate(job, k, &eps);
+        let rets: Vec<f64> = (0..n)
+            .filter(|&i| owner[i].0 == ji)
+            .map(|i| returns[i])
+            .collect();
+        let mut row = aggregate(job, k, &eps, &rets);
         if job.trajectory {
             let env = owner.iter().position(|&o| o == (ji, 0)).expect("env");
             let key = job.key();
@@ -554,6 +571,7 @@ fn run_learned(spec: &SweepSpec, job: &Job, out: &Path, exe: &Path) -> Result<Re
         throughput_std: 0.0,
         energy_efficiency: s.energy_efficiency,
         crashed: s.crashed as u32 as f64,
+        episode_return: None,
         trajectory: String::new(),
         run_dir: rel,
     };
