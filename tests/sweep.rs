@@ -59,6 +59,7 @@ while [ $# -gt 0 ]; do
   shift
 done
 mkdir -p "$out"
+[ -n "$AIRIS_FAKE_LOG" ] && echo "$cmd $out" >> "$AIRIS_FAKE_LOG"
 case $cmd in
   train)
     [ "$algo" = "oc" ] && { echo "oc diverged" >&2; exit 3; }
@@ -360,6 +361,34 @@ seed = 11
             assert_eq!(meta["scenario"], want, "{traj}");
         }
     }
+    // Run again: finished jobs are reused, not retrained; a changed setting retrains.
+    let log = d.path().join("calls.log");
+    let env = [("AIRIS_EXE", s(&exe)), ("AIRIS_FAKE_LOG", s(&log))];
+    let before = std::fs::read_to_string(out.join("results.csv")).unwrap();
+    let o = airis_env(&["sweep", "--config", s(&cfg), "--out", s(&out)], &env);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    assert!(
+        !log.exists(),
+        "nothing retrained: {:?}",
+        std::fs::read_to_string(&log)
+    );
+    assert_eq!(text(&o.stderr).matches("reused").count(), 4);
+    assert_eq!(
+        std::fs::read_to_string(out.join("results.csv")).unwrap(),
+        before
+    );
+    let changed = std::fs::read_to_string(&cfg)
+        .unwrap()
+        .replace("episodes = 4", "episodes = 3");
+    std::fs::write(&cfg, changed).unwrap();
+    let o = airis_env(&["sweep", "--config", s(&cfg), "--out", s(&out)], &env);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let calls = std::fs::read_to_string(&log).unwrap();
+    assert_eq!(
+        calls.lines().filter(|l| l.starts_with("train ")).count(),
+        4,
+        "{calls}"
+    );
     // A failing training run fails the sweep, naming the job.
     let bad = write(
         &d.path().join("bad.toml"),

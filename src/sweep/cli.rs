@@ -26,8 +26,10 @@ pub struct SweepArgs {
 pub enum SweepSub {
     /// Merge shard directories of one sweep into one result directory.
     Merge {
+        /// The shard directories (each written by `airis sweep --shard i/n`), in any order.
         #[arg(required = true)]
         dirs: Vec<PathBuf>,
+        /// The merged result directory.
         #[arg(long)]
         out: PathBuf,
     },

@@ -539,7 +539,6 @@ fn run_learned(spec: &SweepSpec, job: &Job, out: &Path, exe: &Path) -> Result<Re
         .args(["--seed", &t.seed.to_string()])
         .arg("--out")
         .arg(&dir);
-    run_checked(&mut train, &format!("train {key}"))?;
     let eval_dir = dir.join("eval");
     let mut eval = Command::new(exe);
     eval.arg("eval")
@@ -548,8 +547,34 @@ fn run_learned(spec: &SweepSpec, job: &Job, out: &Path, exe: &Path) -> Result<Re
         .args(["--episodes", &t.eval_episodes.to_string()])
         .arg("--out")
         .arg(&eval_dir);
-    run_checked(&mut eval, &format!("eval {key}"))?;
+    // A job finished by an earlier run of the same sweep (same config, same arguments) is not
+    // trained again: a killed array task picks up where it stopped.
+    let args = |c: &Command| {
+        c.get_args()
+            .map(|a| a.to_string_lossy().into_owned())
+            .collect::<Vec<_>>()
+            .join(" ")
+    };
+    let stamp = format!(
+        "train {}\neval {}\n{}",
+        args(&train),
+        args(&eval),
+        cfg.to_toml()
+    );
+    let stamp_path = dir.join("sweep-job.txt");
     let path = eval_dir.join("summary.json");
+    let done = path.is_file() && std::fs::read_to_string(&stamp_path).is_ok_and(|old| old == stamp);
+    if done {
+        eprintln!(
+            "sweep: {key}: finished by an earlier run ({} matches), reused",
+            stamp_path.display()
+        );
+    } else {
+        std::fs::remove_file(&stamp_path).ok();
+        run_checked(&mut train, &format!("train {key}"))?;
+        run_checked(&mut eval, &format!("eval {key}"))?;
+        write_atomic(&stamp_path, stamp.as_bytes())?;
+    }
     let text =
         std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
     let s: EvalSummary =
