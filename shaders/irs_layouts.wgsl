@@ -79,3 +79,39 @@ fn per_element(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_
         gain[i] = red_re[0] * red_re[0] + red_im[0] * red_im[0];
     }
 }
+
+var<workgroup> col_re: array<f32, 64>;
+var<workgroup> col_im: array<f32, 64>;
+
+// Layout C: 8 invocations per env (8 envs per workgroup of 64); lane l sums column m1 = l over
+// the 16 rows — exactly the CPU's partial sum l — then, after one barrier, the env's first lane
+// adds the eight pairwise as the CPU does: bit-for-bit the per-env result, 8× the parallelism.
+@compute @workgroup_size(64)
+fn per_column(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lane: u32) {
+    let i = (wid.y * ictl.row + wid.x) * 8u + lane / 8u;
+    let l = lane % 8u;
+    let live = i < ictl.n_envs;
+    var re = 0.0f;
+    var im = 0.0f;
+    if (live) {
+        let g = geo[i];
+        let levels = f32(1u << ictl.bits);
+        let delta = F_TAU / levels;
+        for (var m2 = 0u; m2 < KZ; m2 = m2 + 1u) {
+            let p = element_phasor(l, m2, g.x, g.y, levels, delta);
+            re = re + p.y;
+            im = im + p.x;
+        }
+    }
+    col_re[lane] = re;
+    col_im[lane] = im;
+    workgroupBarrier();
+    if (live && l == 0u) {
+        let b = lane;
+        let sre = ((col_re[b] + col_re[b + 1u]) + (col_re[b + 2u] + col_re[b + 3u]))
+            + ((col_re[b + 4u] + col_re[b + 5u]) + (col_re[b + 6u] + col_re[b + 7u]));
+        let sim = ((col_im[b] + col_im[b + 1u]) + (col_im[b + 2u] + col_im[b + 3u]))
+            + ((col_im[b + 4u] + col_im[b + 5u]) + (col_im[b + 6u] + col_im[b + 7u]));
+        gain[i] = sre * sre + sim * sim;
+    }
+}

@@ -560,8 +560,9 @@ fn two_d_grid_covers_every_env() {
 }
 
 /// Both measured layouts of the explicit IRS sum (`src/gpu/irs_layouts.rs`) compute the CPU's
-/// `physics::irs_array_power`: the per-env loop in the CPU's order (eight partial sums added
-/// pairwise; bound 2e-6 relative for the few-ulp differences of the phasors), the per-element
+/// `physics::irs_array_power`: the per-env loop and the per-column layout in the CPU's order
+/// (eight partial sums added pairwise; bound 2e-6 relative for the few-ulp differences of the
+/// phasors), the per-element
 /// tree reduction in a different order (each of the 128 terms has |·| ≤ 1, so the sums differ by
 /// at most ~128 ulp(128) ≈ 1e-3 in amplitude, 0.3 in |Σ|² ≤ 16384: bound 1, absolute).
 #[test]
@@ -580,14 +581,20 @@ fn irs_layouts_match_the_cpu_sum() {
                 return;
             }
         };
+        assert_eq!(runs.len(), 3);
+        // Same order of additions: per_column is bit-for-bit per_env.
+        assert_eq!(
+            runs[0].gain, runs[1].gain,
+            "bits {bits}: per_column vs per_env"
+        );
         for run in &runs {
             for (i, g) in geo.iter().enumerate() {
                 let want = irs_array_power(8, 16, bits, g[0], g[1]);
                 let got = run.gain[i];
-                let tol = if run.name == "per_env" {
-                    2e-6 * want.max(1.0)
-                } else {
+                let tol = if run.name == "per_element" {
                     1.0
+                } else {
+                    2e-6 * want.max(1.0)
                 };
                 assert!(
                     (got - want).abs() <= tol,

@@ -1,7 +1,8 @@
 //! Measures the two candidate layouts of the explicit 8 × 16 IRS sum on the GPU
 //! (`shaders/irs_layouts.wgsl`): **per env** (one invocation sums all 128 phasors, the layout the
-//! slot kernel uses) and **per element** (a workgroup of 128 invocations per env, one phasor each,
-//! then a fixed-order tree reduction in workgroup memory). `benches/gpu.rs` prints the timings;
+//! slot kernel uses), **per column** (8 invocations per env, one column of 16 each, combined after
+//! one barrier in the CPU's order) and **per element** (a workgroup of 128 invocations per env,
+//! one phasor each, then a fixed-order tree reduction in workgroup memory). `benches/gpu.rs` prints the timings;
 //! `tests/gpu_parity.rs` checks both against the CPU's `physics::irs_array_power`.
 
 use super::{pick_adapter, AdapterChoice};
@@ -106,8 +107,10 @@ pub fn run(
     });
     let max_dim = limits.max_compute_workgroups_per_dimension as u64;
     let mut runs = Vec::new();
+    // (name, entry point, envs per workgroup)
     for (name, entry, wg_envs) in [
         ("per_env", "per_env", 64u64),
+        ("per_column", "per_column", 8),
         ("per_element", "per_element", 1),
     ] {
         let pipe = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
@@ -139,7 +142,8 @@ pub fn run(
         let groups = (n as u64).div_ceil(wg_envs);
         let gx = groups.min(max_dim);
         let gy = groups.div_ceil(gx);
-        let row = if wg_envs == 1 { gx } else { gx * wg_envs };
+        // per_env indexes invocations, the others workgroups.
+        let row = if wg_envs == 64 { gx * wg_envs } else { gx };
         let c = IrsCtl {
             n_envs: n as u32,
             row: row as u32,
