@@ -7,7 +7,7 @@
 //!   parameters, the layout table, step inputs and outputs are further storage buffers
 //!   ([`buffers`]). The explicit b-bit IRS gain sums its 8 × 16 phasors inside the env's own
 //!   invocation, in the CPU's order: deterministic, no atomics, no cross-lane reduction (see
-//!   docs/PERFORMANCE.md for why this is the right layout at N ≥ 1e4).
+//!   docs/PERFORMANCE.md for the measurement and why this is the layout for N ≳ 3e5).
 //! * **[`StepBackend::step`]** uploads options/actions, runs one dispatch and reads back the
 //!   outputs (observations, rewards, done, valid, rate, option, terminal observations and episode
 //!   metrics, and on request the per-env [`SlotTrace`]). Auto-reset happens on the GPU.
