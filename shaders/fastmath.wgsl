@@ -114,7 +114,7 @@ fn fm_sin_cos(x: f32) -> vec2<f32> {
 }
 
 // atan(x) for x ≥ 0 (cephes atanf: reduction by tan(3π/8) and tan(π/8), degree-4 polynomial in
-// x²; error ~1 ulp). Not in src/fastmath.rs: it stands in for std's atan2 in the heuristic
+// x²; error ~1 ulp). Port of src/fastmath.rs atan2: it stands in for the atan2 builtin in the heuristic
 // policy and the trace headings, where the driver's `atan2` builtin may be far less accurate
 // (lavapipe's is ~50 ulp off).
 fn fm_atan_pos(x: f32) -> f32 {

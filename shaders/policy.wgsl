@@ -1,5 +1,5 @@
 // Port of src/policy/heuristic.rs and src/policy/random.rs. Where the CPU heuristic calls std's
-// atan2, cos and sin, this uses fm_atan2 and fm_sin_cos (fastmath.wgsl), ~1 ulp from std: the
+// atan2 and sin_cos from src/fastmath.rs, this uses their ports fm_atan2 and fm_sin_cos: the
 // drivers' builtins are allowed to be far worse (Vulkan: 2^-11 absolute for sin/cos) and
 // lavapipe's atan2 is ~50 ulp off, which moved the heuristic's episode by several slots.
 

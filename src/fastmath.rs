@@ -123,6 +123,39 @@ pub fn sin_cos_small(r: f32) -> (f32, f32) {
     (s, c)
 }
 
+/// atan(x) for x ≥ 0 (cephes atanf: reduction by tan(3π/8) and tan(π/8), degree-4 polynomial
+/// in x²; ~1 ulp).
+#[inline(always)]
+fn atan_pos(x: f32) -> f32 {
+    let (y0, t) = if x > 2.414_213_7 {
+        (FRAC_PI_2, -1.0 / x)
+    } else if x > 0.414_213_57 {
+        (std::f32::consts::FRAC_PI_4, (x - 1.0) / (x + 1.0))
+    } else {
+        (0.0, x)
+    };
+    let z = t * t;
+    let p =
+        (((8.053_744_5e-2 * z - 1.387_768_6e-1) * z + 1.997_771_1e-1) * z - 3.333_295e-1) * z * t
+            + t;
+    y0 + p
+}
+
+/// atan2(y, x) with std's quadrant conventions for finite input, not both zero. The heuristic
+/// policy uses it (and [`sin_cos`]) instead of std so that the GPU port (`fm_atan2`) makes the
+/// same decisions: drivers' `atan2` builtins may be far less accurate (lavapipe's: ~50 ulp).
+#[inline(always)]
+pub fn atan2(y: f32, x: f32) -> f32 {
+    let (ax, ay) = (x.abs(), y.abs());
+    let r = if ay <= ax {
+        atan_pos(ay / ax)
+    } else {
+        FRAC_PI_2 - atan_pos(ax / ay)
+    };
+    let r = if x < 0.0 { std::f32::consts::PI - r } else { r };
+    r.copysign(y)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -162,6 +195,23 @@ mod tests {
             worst = worst.max((asin(x) as f64 - (x as f64).asin()).abs());
         }
         assert!(worst < 5e-7, "asin worst absolute error {worst}");
+    }
+
+    #[test]
+    fn atan2_matches_f64() {
+        let mut worst = 0.0f64;
+        for i in 0..400 {
+            for j in 0..400 {
+                let (y, x) = (-50.0 + i as f32 * 0.25, -50.0 + j as f32 * 0.2501);
+                if x == 0.0 && y == 0.0 {
+                    continue;
+                }
+                worst = worst.max((atan2(y, x) as f64 - (y as f64).atan2(x as f64)).abs());
+            }
+        }
+        assert!(worst < 5e-7, "atan2 worst absolute error {worst}");
+        assert_eq!(atan2(0.0, 1.0), 0.0);
+        assert!((atan2(0.0, -1.0) - std::f32::consts::PI).abs() < 1e-7);
     }
 
     #[test]

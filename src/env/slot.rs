@@ -84,7 +84,7 @@ fn heading(dx: f32, dy: f32) -> f32 {
     if dx == 0.0 && dy == 0.0 {
         0.0
     } else {
-        dy.atan2(dx)
+        fastmath::atan2(dy, dx)
     }
 }
 

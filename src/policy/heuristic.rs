@@ -22,6 +22,7 @@
 
 use crate::env::slot::leftover;
 use crate::env::{flags, EnvParams, EnvState, LayoutTable, ACT_DIM, CHARGE, COMM, TERM};
+use crate::fastmath;
 use crate::physics::propulsion_power;
 use crate::scenario::Scenario;
 
@@ -42,7 +43,7 @@ fn steer(sc: &Scenario, from: [f32; 2], to: [f32; 2], vmax: f32) -> (f32, f32) {
     if d == 0.0 {
         return (0.0, 0.0);
     }
-    ((d / sc.dt).min(vmax), dy.atan2(dx))
+    ((d / sc.dt).min(vmax), fastmath::atan2(dy, dx))
 }
 
 #[inline(always)]
