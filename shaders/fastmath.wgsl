@@ -114,9 +114,8 @@ fn fm_sin_cos(x: f32) -> vec2<f32> {
 }
 
 // atan(x) for x ≥ 0 (cephes atanf: reduction by tan(3π/8) and tan(π/8), degree-4 polynomial in
-// x²; error ~1 ulp). Port of src/fastmath.rs atan2: it stands in for the atan2 builtin in the heuristic
-// policy and the trace headings, where the driver's `atan2` builtin may be far less accurate
-// (lavapipe's is ~50 ulp off).
+// x²; error ~1 ulp). Port of `atan_pos` in src/fastmath.rs; the heuristic policy and the
+// trace headings use it instead of the driver's `atan2` builtin.
 fn fm_atan_pos(x: f32) -> f32 {
     var y0 = 0.0f;
     var t = x;

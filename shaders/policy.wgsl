@@ -1,7 +1,7 @@
-// Port of src/policy/heuristic.rs and src/policy/random.rs. Where the CPU heuristic calls std's
-// atan2 and sin_cos from src/fastmath.rs, this uses their ports fm_atan2 and fm_sin_cos: the
-// drivers' builtins are allowed to be far worse (Vulkan: 2^-11 absolute for sin/cos) and
-// lavapipe's atan2 is ~50 ulp off, which moved the heuristic's episode by several slots.
+// Port of src/policy/heuristic.rs and src/policy/random.rs. The CPU heuristic calls atan2 and
+// sin_cos from src/fastmath.rs; this uses their ports fm_atan2 and fm_sin_cos, never the
+// drivers' builtins, which may be far worse (Vulkan: 2^-11 absolute for sin/cos; lavapipe's
+// atan2 is ~50 ulp off, which moved the heuristic's episode by several slots).
 
 const DISC_MARGIN: f32 = 1.0;
 const P1_SIDE_OFFSET: f32 = 0.3;
