@@ -16,7 +16,7 @@ pub struct CpuBackend {
 }
 
 /// Below this many environments per thread, threading costs more than it saves.
-const MIN_ENVS_PER_THREAD: usize = 2048;
+const MIN_ENVS_PER_THREAD: usize = 1024;
 
 impl CpuBackend {
     pub fn new(spec: BatchSpec) -> CpuBackend {
@@ -188,7 +188,9 @@ impl StepBackend for CpuBackend {
             return Ok(());
         }
         let chunk = n.div_ceil(threads);
-        std::thread::scope(|scope| {
+        // rayon's pool threads persist across steps (spawning OS threads every step costs more
+        // than a small batch's whole step).
+        rayon::scope(|scope| {
             let mut lo = 0;
             while lo < n {
                 let take = chunk.min(n - lo);
@@ -196,7 +198,7 @@ impl StepBackend for CpuBackend {
                 let (mut o_head, o_tail) = ov.split_at(take);
                 (st, ov) = (s_tail, o_tail);
                 let start = lo;
-                scope.spawn(move || step_chunk(spec, &mut s_head, input, &mut o_head, start));
+                scope.spawn(move |_| step_chunk(spec, &mut s_head, input, &mut o_head, start));
                 lo += take;
             }
         });
