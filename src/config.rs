@@ -25,6 +25,7 @@ pub struct Config {
     pub power: PowerCfg,
     pub propulsion: PropulsionCfg,
     pub reward: RewardCfg,
+    pub train: TrainCfg,
     pub run: RunCfg,
 }
 
@@ -101,6 +102,35 @@ pub struct RewardCfg {
     pub kappa_cb: f64,
     pub kappa_dc: f64,
     pub kappa_po: f64,
+}
+
+/// Learning hyper-parameters (SPEC §6; `src/learn`).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct TrainCfg {
+    pub gamma: f64,
+    pub tau: f64,
+    pub lr_actor: f64,
+    pub lr_critic: f64,
+    pub lr_option: f64,
+    pub batch: u32,
+    pub buffer: u32,
+    pub hidden: u32,
+    pub sigma0_m: [f64; 3],
+    pub sigma0_a: [f64; 2],
+    pub m_d: u32,
+    pub m_f: f64,
+    pub decay: f64,
+    pub warmup: u32,
+    pub q_m: f64,
+    pub xi_reg: f64,
+    pub option_eps: f64,
+    pub updates_per_step: f64,
+    pub reward_scale: f64,
+    pub demo_episodes: u32,
+    pub bc_weight: f64,
+    pub demo_margin: f64,
+    pub checkpoint_secs: f64,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -393,6 +423,70 @@ impl Config {
                 self.power.alpha_c,
                 "conversion efficiency must be ≤ 1",
             ));
+        }
+        let t = &self.train;
+        let unit: [(&str, f64); 3] = [
+            ("train.gamma", t.gamma),
+            ("train.tau", t.tau),
+            ("train.decay", t.decay),
+        ];
+        for (key, v) in unit {
+            if !(v > 0.0 && v <= 1.0) {
+                return Err(err(&origin(key), key, v, "must be in (0, 1]"));
+            }
+        }
+        if !(0.0..=1.0).contains(&t.option_eps) {
+            return Err(err(
+                &origin("train.option_eps"),
+                "train.option_eps",
+                t.option_eps,
+                "must be in [0, 1]",
+            ));
+        }
+        if t.reward_scale <= 0.0 {
+            return Err(err(
+                &origin("train.reward_scale"),
+                "train.reward_scale",
+                t.reward_scale,
+                "must be positive",
+            ));
+        }
+        if ![64, 128, 256].contains(&t.hidden) {
+            return Err(err(
+                &origin("train.hidden"),
+                "train.hidden",
+                t.hidden,
+                "must be 64, 128 or 256",
+            ));
+        }
+        for (key, v) in [("train.batch", t.batch), ("train.buffer", t.buffer)] {
+            if v == 0 {
+                return Err(err(&origin(key), key, v, "must be at least 1"));
+            }
+        }
+        let nonneg: [(&str, f64); 11] = [
+            ("train.lr_actor", t.lr_actor),
+            ("train.lr_critic", t.lr_critic),
+            ("train.lr_option", t.lr_option),
+            ("train.m_f", t.m_f - f64::MIN_POSITIVE),
+            ("train.q_m", t.q_m),
+            ("train.updates_per_step", t.updates_per_step),
+            ("train.bc_weight", t.bc_weight),
+            ("train.demo_margin", t.demo_margin),
+            ("train.checkpoint_secs", t.checkpoint_secs),
+            (
+                "train.sigma0_m",
+                t.sigma0_m.iter().cloned().fold(f64::INFINITY, f64::min),
+            ),
+            (
+                "train.sigma0_a",
+                t.sigma0_a.iter().cloned().fold(f64::INFINITY, f64::min),
+            ),
+        ];
+        for (key, v) in nonneg {
+            if v < 0.0 {
+                return Err(err(&origin(key), key, v, "must not be negative"));
+            }
         }
         if !["cpu", "gpu", "auto"].contains(&self.run.backend.as_str()) {
             return Err(err(

@@ -7,6 +7,7 @@ pub mod config;
 pub mod env;
 pub mod fastmath;
 pub mod io;
+pub mod learn;
 pub mod physics;
 pub mod policy;
 pub mod rng;

@@ -61,6 +61,44 @@ enum Cmd {
         #[arg(long, default_value = "out/rollout")]
         out: PathBuf,
     },
+    /// Train CT-MADDPG, MADDPOC or a baseline; writes DIR/metrics.csv and DIR/checkpoint/.
+    Train {
+        #[command(flatten)]
+        common: Common,
+        /// ct-maddpg | maddpoc | maddpoc-nm | ddpoc | oc
+        #[arg(long, default_value = "maddpoc")]
+        algo: airis::learn::Algo,
+        #[arg(long, default_value_t = 8)]
+        envs: usize,
+        #[arg(long, default_value_t = 1500)]
+        episodes: u64,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, default_value = "out/train")]
+        out: PathBuf,
+        /// Continue the run in DIR from its last checkpoint (its config and arguments).
+        #[arg(long, value_name = "DIR")]
+        resume: Option<PathBuf>,
+    },
+    /// Evaluate a checkpoint greedily (σ = 0); writes trajectory.csv and summary.json.
+    Eval {
+        /// A training output folder (or its checkpoint/ folder).
+        #[arg(long)]
+        checkpoint: PathBuf,
+        #[arg(long, default_value_t = 1)]
+        episodes: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Sample option termination with probability β (as in training) instead of β > ½.
+        #[arg(long)]
+        stochastic_beta: bool,
+        /// cpu | gpu | auto
+        #[arg(long, default_value = "cpu")]
+        backend: BackendKind,
+        /// Output folder (default: CHECKPOINT/eval).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Measure env-steps/s of the batched step with random actions.
     Bench {
         #[command(flatten)]
@@ -127,6 +165,75 @@ fn run(cli: Cli) -> Result<()> {
                 policy.name(),
                 name,
                 envs,
+                out.display()
+            );
+            eprintln!("{}", rollout::TABLE4_HEADER);
+            println!("{}", rollout::table4_row(&m));
+            Ok(())
+        }
+        Cmd::Train {
+            common,
+            algo,
+            envs,
+            episodes,
+            seed,
+            out,
+            resume,
+        } => {
+            let (cfg, kind) = common.load()?;
+            let resuming = resume.is_some();
+            let out = resume.unwrap_or(out);
+            let backend = format!("{kind:?}").to_lowercase();
+            let args = airis::learn::train::TrainArgs {
+                algo,
+                envs,
+                episodes,
+                seed,
+                backend,
+            };
+            let st = airis::learn::train::train(args, &cfg, kind, &out, resuming, true)?;
+            eprintln!(
+                "{} episodes, {} env steps, {} updates in {:.1} s -> {}",
+                st.episodes_done,
+                st.env_steps,
+                st.updates,
+                st.wall_s,
+                out.display()
+            );
+            Ok(())
+        }
+        Cmd::Eval {
+            checkpoint,
+            episodes,
+            seed,
+            stochastic_beta,
+            backend,
+            out,
+        } => {
+            let ev =
+                airis::learn::eval::eval(&checkpoint, episodes, backend, stochastic_beta, seed)?;
+            let out = out.unwrap_or_else(|| checkpoint.join("eval"));
+            let res = &ev.result;
+            let m = res.episodes[0];
+            io::write_atomic(
+                &out.join("trajectory.csv"),
+                rollout::trajectory_csv(&res.trajectory).as_bytes(),
+            )?;
+            let summary = rollout::Summary::new(&m, &res.episodes, ev.algo.name(), &ev.backend);
+            io::write_atomic(
+                &out.join("summary.json"),
+                serde_json::to_string_pretty(&summary)?.as_bytes(),
+            )?;
+            io::write_atomic(&out.join("config.toml"), ev.config.to_toml().as_bytes())?;
+            let b = &summary.batch;
+            eprintln!(
+                "{} greedy over {} episodes: throughput mean {:.1} min {:.1} max {:.1}, crash rate {:.3} -> {}",
+                ev.algo.name(),
+                res.episodes.len(),
+                b.throughput_mean,
+                b.throughput_min,
+                b.throughput_max,
+                b.crash_rate,
                 out.display()
             );
             eprintln!("{}", rollout::TABLE4_HEADER);

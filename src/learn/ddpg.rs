@@ -1,0 +1,358 @@
+//! The intra-option learner π_1 shared by CT-MADDPG, MADDPOC(-NM) and DDPOC: deterministic tanh
+//! actors, one centralised critic Q(o, a_M, a_A), target copies, soft updates (SPEC §6).
+//! The actor set is pluggable: one actor per UAV ([`PairActors`]) or one 12 → 5 actor ([`JointActor`]).
+
+use super::nets::{
+    adam, batch, rows, soft_update, split_matrices, step, ActorNet, Batch, CriticNet, Dev,
+};
+use super::replay::da;
+use super::Persist;
+use crate::config::TrainCfg;
+use crate::env::{ACT_DIM, OBS_DIM};
+use anyhow::Result;
+use dfdx::optim::Adam;
+use dfdx::prelude::*;
+use std::path::Path;
+
+type Taped<const W: usize> = Batch<W, OwnedTape<f32, Dev>>;
+
+/// Actors: online forward, target forward, taped forward, optimiser step, soft update.
+pub trait ActorSet: Sized {
+    fn new(dev: &Dev, lr: f64) -> Self;
+    /// Online actions u ∈ [−1, 1]^5 for each row.
+    fn act(&self, o: Batch<OBS_DIM>) -> Vec<[f32; ACT_DIM]>;
+    /// Target actions (a_M, a_A).
+    fn act_target(&self, o: Batch<OBS_DIM>) -> (Batch<3>, Batch<2>);
+    /// Online actions with a tape to the actors' parameters.
+    fn act_taped(&self, o: Batch<OBS_DIM>) -> (Taped<3>, Taped<2>);
+    /// Backpropagates `loss` and steps every actor's Adam. Returns (loss, finite).
+    fn step(&mut self, loss: Tensor<Rank0, f32, Dev, OwnedTape<f32, Dev>>) -> (f32, bool);
+    fn soft_update(&mut self, tau: f64);
+    fn persist(&mut self) -> Vec<(&'static str, Persist<'_>)>;
+}
+
+pub struct PairActors<const H: usize> {
+    pub m: ActorNet<3, H>,
+    pub a: ActorNet<2, H>,
+    pub m_t: ActorNet<3, H>,
+    pub a_t: ActorNet<2, H>,
+    opt_m: Adam<ActorNet<3, H>, f32, Dev>,
+    opt_a: Adam<ActorNet<2, H>, f32, Dev>,
+}
+
+impl<const H: usize> ActorSet for PairActors<H> {
+    fn new(dev: &Dev, lr: f64) -> Self {
+        let m = dev.build_module::<(super::nets::Mlp<OBS_DIM, H, 3>, Tanh), f32>();
+        let a = dev.build_module::<(super::nets::Mlp<OBS_DIM, H, 2>, Tanh), f32>();
+        PairActors {
+            opt_m: adam(&m, lr),
+            opt_a: adam(&a, lr),
+            m_t: m.clone(),
+            a_t: a.clone(),
+            m,
+            a,
+        }
+    }
+
+    fn act(&self, o: Batch<OBS_DIM>) -> Vec<[f32; ACT_DIM]> {
+        let um = rows(&self.m.forward(o.clone()));
+        let ua = rows(&self.a.forward(o));
+        um.iter()
+            .zip(&ua)
+            .map(|(m, a)| [m[0], m[1], m[2], a[0], a[1]])
+            .collect()
+    }
+
+    fn act_target(&self, o: Batch<OBS_DIM>) -> (Batch<3>, Batch<2>) {
+        (self.m_t.forward(o.clone()), self.a_t.forward(o))
+    }
+
+    fn act_taped(&self, o: Batch<OBS_DIM>) -> (Taped<3>, Taped<2>) {
+        let am = self.m.forward(o.clone().traced(self.m.alloc_grads()));
+        let aa = self.a.forward(o.traced(self.a.alloc_grads()));
+        (am, aa)
+    }
+
+    fn step(&mut self, loss: Tensor<Rank0, f32, Dev, OwnedTape<f32, Dev>>) -> (f32, bool) {
+        let v = loss.array();
+        if !v.is_finite() {
+            return (v, false);
+        }
+        let grads = loss.backward();
+        let _ = self.opt_m.update(&mut self.m, &grads);
+        let _ = self.opt_a.update(&mut self.a, &grads);
+        (v, true)
+    }
+
+    fn soft_update(&mut self, tau: f64) {
+        soft_update(&mut self.m_t, &self.m, tau);
+        soft_update(&mut self.a_t, &self.a, tau);
+    }
+
+    fn persist(&mut self) -> Vec<(&'static str, Persist<'_>)> {
+        vec![
+            ("actor_m", Persist::new(&mut self.m)),
+            ("actor_a", Persist::new(&mut self.a)),
+            ("actor_m_target", Persist::new(&mut self.m_t)),
+            ("actor_a_target", Persist::new(&mut self.a_t)),
+        ]
+    }
+}
+
+/// DDPOC's single actor 12 → 5 for both UAVs; its output is split into (a_M, a_A) by constant
+/// selection matrices so the same critic applies.
+pub struct JointActor<const H: usize> {
+    pub mu: ActorNet<5, H>,
+    pub mu_t: ActorNet<5, H>,
+    opt: Adam<ActorNet<5, H>, f32, Dev>,
+    sm: Tensor<Rank2<5, 3>, f32, Dev>,
+    sa: Tensor<Rank2<5, 2>, f32, Dev>,
+}
+
+impl<const H: usize> ActorSet for JointActor<H> {
+    fn new(dev: &Dev, lr: f64) -> Self {
+        let mu = dev.build_module::<(super::nets::Mlp<OBS_DIM, H, 5>, Tanh), f32>();
+        let (sm, sa) = split_matrices(dev);
+        JointActor {
+            opt: adam(&mu, lr),
+            mu_t: mu.clone(),
+            mu,
+            sm,
+            sa,
+        }
+    }
+
+    fn act(&self, o: Batch<OBS_DIM>) -> Vec<[f32; ACT_DIM]> {
+        rows(&self.mu.forward(o))
+    }
+
+    fn act_target(&self, o: Batch<OBS_DIM>) -> (Batch<3>, Batch<2>) {
+        let u = self.mu_t.forward(o);
+        (u.clone().matmul(self.sm.clone()), u.matmul(self.sa.clone()))
+    }
+
+    fn act_taped(&self, o: Batch<OBS_DIM>) -> (Taped<3>, Taped<2>) {
+        let u = self.mu.forward(o.traced(self.mu.alloc_grads()));
+        let (uv, tape) = u.split_tape();
+        let am = uv.clone().put_tape(tape).matmul(self.sm.clone());
+        let aa = uv.retaped::<OwnedTape<f32, Dev>>().matmul(self.sa.clone());
+        (am, aa)
+    }
+
+    fn step(&mut self, loss: Tensor<Rank0, f32, Dev, OwnedTape<f32, Dev>>) -> (f32, bool) {
+        step(&mut self.opt, &mut self.mu, loss)
+    }
+
+    fn soft_update(&mut self, tau: f64) {
+        soft_update(&mut self.mu_t, &self.mu, tau);
+    }
+
+    fn persist(&mut self) -> Vec<(&'static str, Persist<'_>)> {
+        vec![
+            ("actor", Persist::new(&mut self.mu)),
+            ("actor_target", Persist::new(&mut self.mu_t)),
+        ]
+    }
+}
+
+/// Losses of one intra-option update.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct IntraLosses {
+    pub critic: f32,
+    pub actor: f32,
+    pub finite: bool,
+}
+
+/// Critic + actors, trained on D_A.
+pub struct Intra<const H: usize, A: ActorSet> {
+    pub dev: Dev,
+    pub critic: CriticNet<H>,
+    pub critic_t: CriticNet<H>,
+    opt_c: Adam<CriticNet<H>, f32, Dev>,
+    pub actors: A,
+    pub gamma: f32,
+    pub tau: f64,
+    pub reward_scale: f32,
+    pub bc_weight: f32,
+}
+
+/// TD target `y = s·r + γ (1 − done) q'` (host side; `q_next` from the target networks).
+pub fn td_target(r: &[f32], done: &[f32], q_next: &[f32], gamma: f32, scale: f32) -> Vec<f32> {
+    r.iter()
+        .zip(done)
+        .zip(q_next)
+        .map(|((r, d), q)| scale * r + gamma * (1.0 - d) * q)
+        .collect()
+}
+
+impl<const H: usize, A: ActorSet> Intra<H, A> {
+    pub fn new(dev: &Dev, t: &TrainCfg) -> Self {
+        let critic = CriticNet::<H>::new(dev);
+        Intra {
+            dev: dev.clone(),
+            opt_c: adam(&critic, t.lr_critic),
+            critic_t: critic.clone(),
+            critic,
+            actors: A::new(dev, t.lr_actor),
+            gamma: t.gamma as f32,
+            tau: t.tau,
+            reward_scale: t.reward_scale as f32,
+            bc_weight: t.bc_weight as f32,
+        }
+    }
+
+    pub fn act(&self, obs: &[[f32; OBS_DIM]]) -> Vec<[f32; ACT_DIM]> {
+        self.actors.act(batch(&self.dev, obs.as_flattened()))
+    }
+
+    /// Critic step on a sampled D_A batch (rows of [`da::WIDTH`]); returns (loss, finite).
+    pub fn critic_step(&mut self, b: &DaBatch) -> (f32, bool) {
+        let (tm, ta) = self.actors.act_target(b.o2.clone());
+        let q_next = self.critic_t.q(b.o2.clone(), tm, ta).as_vec();
+        let y = td_target(&b.r, &b.done, &q_next, self.gamma, self.reward_scale);
+        let y = self.dev.tensor_from_vec(y, (b.n, Const::<1>));
+        let q = self.critic.q(
+            b.o.clone().traced(self.critic.alloc_grads()),
+            b.a_m.clone().retaped(),
+            b.a_a.clone().retaped(),
+        );
+        step(&mut self.opt_c, &mut self.critic, mse_loss(q, y))
+    }
+
+    /// Actor step: minimise −Q(o, μ(o)) (normalised by mean |Q| when behaviour cloning is on, as
+    /// in TD3+BC) plus `bc_weight` × the behaviour-cloning loss on demonstration rows.
+    pub fn actor_step(&mut self, b: &DaBatch) -> (f32, bool) {
+        let (am, aa) = self.actors.act_taped(b.o.clone());
+        let (amv, tm) = am.split_tape();
+        let (aav, ta) = aa.split_tape();
+        let q = self.critic.q(
+            b.o.clone().retaped(),
+            amv.clone().put_tape(tm),
+            aav.clone().put_tape(ta),
+        );
+        let n_demo: f32 = b.demo.iter().sum();
+        let loss = if self.bc_weight > 0.0 && n_demo > 0.0 {
+            let qn = q.as_vec().iter().map(|v| v.abs()).sum::<f32>() / b.n as f32;
+            let pg = q.mean() * (-1.0 / qn.max(1e-3));
+            let bc_m = bc_loss::<3>(
+                &self.dev,
+                amv.retaped(),
+                &b.ud_m,
+                &b.demo,
+                [false, true, false],
+            );
+            let bc_a = bc_loss::<2>(
+                &self.dev,
+                aav.retaped(),
+                &b.ud_a,
+                &b.demo,
+                [false, true, false],
+            );
+            pg + (bc_m + bc_a) * (self.bc_weight / n_demo)
+        } else {
+            -q.mean()
+        };
+        self.actors.step(loss)
+    }
+
+    pub fn update(&mut self, b: &DaBatch) -> IntraLosses {
+        let (critic, c_ok) = self.critic_step(b);
+        let (actor, a_ok) = self.actor_step(b);
+        soft_update(&mut self.critic_t, &self.critic, self.tau);
+        self.actors.soft_update(self.tau);
+        IntraLosses {
+            critic,
+            actor,
+            finite: c_ok && a_ok,
+        }
+    }
+
+    pub fn persist(&mut self) -> Vec<(&'static str, Persist<'_>)> {
+        let mut v = vec![
+            ("critic", Persist::new(&mut self.critic)),
+            ("critic_target", Persist::new(&mut self.critic_t)),
+        ];
+        v.extend(self.actors.persist());
+        v
+    }
+}
+
+/// Behaviour cloning on the rows flagged as demonstrations: squared error on linear components
+/// (speeds, power) and 2(1 − cos π Δu) on headings (wrap-safe: u = ±1 are the same heading).
+/// Returns the sum over demo rows (the caller divides by their count).
+fn bc_loss<const W: usize>(
+    dev: &Dev,
+    u: Taped<W>,
+    target: &[f32],
+    demo: &[f32],
+    angle: [bool; 3],
+) -> Tensor<Rank0, f32, Dev, OwnedTape<f32, Dev>> {
+    let n = demo.len();
+    let mut wl = Vec::with_capacity(n * W);
+    let mut wa = Vec::with_capacity(n * W);
+    for d in demo {
+        for is_angle in angle.iter().take(W) {
+            wl.push(if *is_angle { 0.0 } else { *d });
+            wa.push(if *is_angle { 2.0 * d } else { 0.0 });
+        }
+    }
+    let t: Batch<W> = dev.tensor_from_vec(target.to_vec(), (n, Const::<W>));
+    let wl: Batch<W> = dev.tensor_from_vec(wl, (n, Const::<W>));
+    let wa: Batch<W> = dev.tensor_from_vec(wa, (n, Const::<W>));
+    let _ = W;
+    let (dv, tape) = (u - t).split_tape();
+    let lin = (dv.clone().put_tape(tape).square() * wl).sum::<Rank0, _>();
+    let cos = (dv.retaped::<OwnedTape<f32, Dev>>() * std::f32::consts::PI).cos();
+    let ang = ((cos.negate() + 1.0) * wa).sum::<Rank0, _>();
+    lin + ang
+}
+
+/// A D_A minibatch as tensors and host columns.
+pub struct DaBatch {
+    pub n: usize,
+    pub o: Batch<OBS_DIM>,
+    pub a_m: Batch<3>,
+    pub a_a: Batch<2>,
+    pub o2: Batch<OBS_DIM>,
+    pub r: Vec<f32>,
+    pub done: Vec<f32>,
+    pub demo: Vec<f32>,
+    pub ud_m: Vec<f32>,
+    pub ud_a: Vec<f32>,
+}
+
+impl DaBatch {
+    pub fn new(dev: &Dev, rows: &[f32]) -> DaBatch {
+        use super::replay::column;
+        let w = da::WIDTH;
+        let n = rows.len() / w;
+        let ud_m = column(rows, w, da::A, da::A + 3);
+        let ud_a = column(rows, w, da::A + 3, da::A + 5);
+        DaBatch {
+            n,
+            o: batch(dev, &column(rows, w, da::O, da::O + OBS_DIM)),
+            a_m: batch(dev, &ud_m),
+            a_a: batch(dev, &ud_a),
+            o2: batch(dev, &column(rows, w, da::O2, da::O2 + OBS_DIM)),
+            r: column(rows, w, da::R, da::R + 1),
+            done: column(rows, w, da::DONE, da::DONE + 1),
+            demo: column(rows, w, da::DEMO, da::DEMO + 1),
+            ud_m,
+            ud_a,
+        }
+    }
+}
+
+pub fn save_all(dir: &Path, nets: Vec<(&'static str, Persist<'_>)>) -> Result<()> {
+    for (name, p) in nets {
+        p.save(&dir.join(format!("{name}.safetensors")))?;
+    }
+    Ok(())
+}
+
+pub fn load_all(dir: &Path, nets: Vec<(&'static str, Persist<'_>)>) -> Result<()> {
+    for (name, mut p) in nets {
+        p.load(&dir.join(format!("{name}.safetensors")))?;
+    }
+    Ok(())
+}

@@ -1,0 +1,98 @@
+//! `airis eval`: a trained checkpoint's policies with σ = 0 over E environments (one episode
+//! each), written like `airis rollout` (trajectory.csv of env 0, summary.json, Table-4 row).
+//! Option termination is greedy (keep ω^{n−1} iff β ≤ ½) unless `stochastic_beta`, which samples
+//! it as in training (then the E episodes differ).
+
+use super::nets::Dev;
+use super::train::{config_from_state, load_state};
+use super::{build_agent, Algo, Explore};
+use crate::backend::{make_backend, BackendKind};
+use crate::config::Config;
+use crate::env::{flags, BatchSpec, EpisodeMetrics, StepInput, StepOutput, ACT_DIM, TERM};
+use crate::rng::Pcg32;
+use crate::rollout::{max_episode_slots, RolloutResult, TrajectoryRow};
+use anyhow::{bail, Result};
+use std::path::Path;
+
+pub struct Evaluated {
+    pub result: RolloutResult,
+    pub algo: Algo,
+    pub config: Config,
+    pub backend: String,
+}
+
+pub fn eval(
+    checkpoint: &Path,
+    episodes: usize,
+    kind: BackendKind,
+    stochastic_beta: bool,
+    seed: u64,
+) -> Result<Evaluated> {
+    let (dir, st) = load_state(checkpoint)?;
+    let cfg = config_from_state(&st)?;
+    let dev = Dev::seed_from_u64(seed);
+    let mut agent = build_agent(st.args.algo, &cfg, &dev)?;
+    super::ddpg::load_all(&dir, agent.persist())?;
+    let spec = BatchSpec::uniform(&cfg, episodes.max(1), seed);
+    let n = spec.num_envs();
+    let mut env = make_backend(kind, spec.clone())?;
+    env.reset();
+    let mut obs = env.observe();
+    let mut input = StepInput::new(n);
+    let mut out = StepOutput::new(n, true);
+    let mut finished: Vec<Option<EpisodeMetrics>> = vec![None; n];
+    let mut trajectory = Vec::new();
+    let mut rng = Pcg32::for_env(seed, 0xe7a1);
+    let ex = Explore {
+        sigma: [0.0; ACT_DIM],
+        option_eps: 0.0,
+    };
+    let limit = max_episode_slots(&spec);
+    for slot in 0.. {
+        if finished.iter().all(|f| f.is_some()) {
+            break;
+        }
+        if slot > limit {
+            bail!("episodes did not finish within {limit} slots");
+        }
+        let state = env.state();
+        let explore = stochastic_beta.then_some(&ex);
+        let (opts, units) = agent.act(&obs, &state.prev_opt, explore, &mut rng);
+        for i in 0..n {
+            let returning = state.flags[i] & flags::RETURNING != 0;
+            input.options[i] = if returning { TERM } else { opts[i] };
+            input.actions[i] = crate::env::actions_from_unit(&spec.scenario, units[i]);
+        }
+        env.step(&input, &mut out)?;
+        if finished[0].is_none() {
+            let s0 = state.slot[0];
+            trajectory.push(TrajectoryRow {
+                slot: s0,
+                option: out.option[0],
+                trace: out.trace.as_ref().expect("trace on")[0],
+                gn: spec
+                    .layouts
+                    .linked(&spec.scenario, spec.params[0].layout, s0),
+                rate: out.rate[0],
+                valid: out.valid[0] != 0,
+                reward: out.reward[0],
+                reward_option: out.reward_option[0],
+            });
+        }
+        for i in out.finished() {
+            if finished[i].is_none() {
+                finished[i] = Some(out.episode[i]);
+            }
+        }
+        obs.clone_from(&out.obs);
+    }
+    Ok(Evaluated {
+        result: RolloutResult {
+            trajectory,
+            episodes: finished.into_iter().map(|e| e.expect("finished")).collect(),
+        },
+        algo: st.args.algo,
+        config: cfg,
+        backend: env.name(),
+    })
+}

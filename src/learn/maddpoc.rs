@@ -1,0 +1,96 @@
+//! MADDPOC (SPEC §6): CT-MADDPG as the intra-option policy π_1 of COMM, plus the option level
+//! Q_Ω(o) and β(o). Options are global; selection keeps ω^{n−1} with probability 1 − β(o, ω^{n−1})
+//! and otherwise takes argmax(Q_Ω(o) − q_mask), q_mask = [0, 0, q_m] while E_M > E_th.
+//! MADDPOC-NM is the same learner with the mask off. DDPOC reuses it with a joint actor.
+
+use super::ddpg::{ActorSet, DaBatch, Intra, PairActors};
+use super::nets::Dev;
+use super::noise::perturb;
+use super::options::{select, Mask, OptionLearner};
+use super::replay::Replay;
+use super::{Agent, Explore, Losses, Persist};
+use crate::config::Config;
+use crate::env::{ACT_DIM, OBS_DIM};
+use crate::rng::Pcg32;
+
+pub struct Maddpoc<const H: usize, A: ActorSet = PairActors<H>> {
+    pub intra: Intra<H, A>,
+    pub options: OptionLearner<H>,
+}
+
+/// The TERM mask of a config (`masked = false`: MADDPOC-NM).
+pub fn mask_of(cfg: &Config, masked: bool) -> Mask {
+    Mask {
+        enabled: masked,
+        frac: (cfg.scenario.e_th / cfg.scenario.e_mmax) as f32,
+    }
+}
+
+impl<const H: usize, A: ActorSet> Maddpoc<H, A> {
+    pub fn new(cfg: &Config, dev: &Dev, masked: bool) -> Self {
+        Maddpoc {
+            intra: Intra::new(dev, &cfg.train),
+            options: OptionLearner::new(dev, &cfg.train, mask_of(cfg, masked)),
+        }
+    }
+}
+
+impl<const H: usize, A: ActorSet> Agent for Maddpoc<H, A> {
+    fn act(
+        &mut self,
+        obs: &[[f32; OBS_DIM]],
+        prev: &[u32],
+        explore: Option<&Explore>,
+        rng: &mut Pcg32,
+    ) -> (Vec<u32>, Vec<[f32; ACT_DIM]>) {
+        // Option level: β-termination of the previous option, then masked argmax of Q_Ω.
+        let (q, beta) = self.options.values(obs);
+        let eps = explore.map_or(0.0, |e| e.option_eps);
+        let opts = (0..obs.len())
+            .map(|i| {
+                select(
+                    &q[i],
+                    &beta[i],
+                    prev[i],
+                    &obs[i],
+                    &self.options.mask,
+                    explore.is_none(),
+                    eps,
+                    rng,
+                )
+            })
+            .collect();
+        // Intra-option policy of COMM (CHARGE and TERM are fixed policies in the environment).
+        let mut u = self.intra.act(obs);
+        if let Some(e) = explore {
+            for ui in u.iter_mut() {
+                *ui = perturb(*ui, &e.sigma, rng);
+            }
+        }
+        (opts, u)
+    }
+
+    fn update(&mut self, da: &Replay, dw: &Replay, batch: usize, rng: &mut Pcg32) -> Losses {
+        let mut out = Losses::default();
+        if !da.is_empty() {
+            let b = DaBatch::new(&self.intra.dev, &da.sample(batch, rng));
+            let l = self.intra.update(&b);
+            out.critic = l.critic;
+            out.actor = l.actor;
+            out.nonfinite |= !l.finite;
+        }
+        if !dw.is_empty() {
+            let l = self.options.update(&dw.sample(batch, rng));
+            out.q_omega = l.q;
+            out.beta = l.beta;
+            out.nonfinite |= !l.finite;
+        }
+        out
+    }
+
+    fn persist(&mut self) -> Vec<(&'static str, Persist<'_>)> {
+        let mut v = self.intra.persist();
+        v.extend(self.options.persist());
+        v
+    }
+}

@@ -1,0 +1,179 @@
+//! Learning (SPEC §6): CT-MADDPG, MADDPOC and the paper's baselines over batched rollouts.
+//!
+//! * building blocks: [`nets`] (MLPs, critic, soft updates, Adam), [`replay`] (D_A, D_Ω),
+//!   [`noise`] (Gaussian exploration schedule), [`ddpg`] (the intra-option actor-critic π_1),
+//!   [`options`] (Q_Ω, β, the option target and selection with masking);
+//! * algorithms, one file each: [`ct_maddpg`], [`maddpoc`] (also MADDPOC-NM), [`ddpoc`], [`oc`];
+//! * [`train`] (`airis train`) and [`eval`] (`airis eval`).
+
+pub mod ct_maddpg;
+pub mod ddpg;
+pub mod ddpoc;
+pub mod eval;
+pub mod maddpoc;
+pub mod nets;
+pub mod noise;
+pub mod oc;
+pub mod options;
+pub mod replay;
+pub mod train;
+
+use crate::config::Config;
+use crate::env::{ACT_DIM, OBS_DIM};
+use crate::rng::Pcg32;
+use anyhow::{bail, Result};
+use dfdx::prelude::*;
+use nets::Dev;
+use replay::Replay;
+use std::path::Path;
+use std::str::FromStr;
+
+/// The algorithms of the paper's comparison.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum Algo {
+    CtMaddpg,
+    Maddpoc,
+    MaddpocNm,
+    Ddpoc,
+    Oc,
+}
+
+impl FromStr for Algo {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Ok(match s {
+            "ct-maddpg" => Algo::CtMaddpg,
+            "maddpoc" => Algo::Maddpoc,
+            "maddpoc-nm" => Algo::MaddpocNm,
+            "ddpoc" => Algo::Ddpoc,
+            "oc" => Algo::Oc,
+            other => {
+                return Err(format!(
+                    "unknown algorithm {other:?} (expected ct-maddpg, maddpoc, maddpoc-nm, ddpoc or oc)"
+                ))
+            }
+        })
+    }
+}
+
+impl Algo {
+    pub fn name(self) -> &'static str {
+        match self {
+            Algo::CtMaddpg => "ct-maddpg",
+            Algo::Maddpoc => "maddpoc",
+            Algo::MaddpocNm => "maddpoc-nm",
+            Algo::Ddpoc => "ddpoc",
+            Algo::Oc => "oc",
+        }
+    }
+
+    /// Whether the algorithm chooses options (all but CT-MADDPG, which runs P1 rules).
+    pub fn hierarchical(self) -> bool {
+        self != Algo::CtMaddpg
+    }
+}
+
+/// Exploration settings of one decision step (absent = greedy).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Explore {
+    pub sigma: [f32; ACT_DIM],
+    pub option_eps: f32,
+}
+
+/// Losses of one update (NaN where an algorithm has no such network).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Losses {
+    pub critic: f32,
+    pub actor: f32,
+    pub q_omega: f32,
+    pub beta: f32,
+    /// A loss was not finite; that network's step was skipped.
+    pub nonfinite: bool,
+}
+
+impl Default for Losses {
+    fn default() -> Self {
+        Losses {
+            critic: f32::NAN,
+            actor: f32::NAN,
+            q_omega: f32::NAN,
+            beta: f32::NAN,
+            nonfinite: false,
+        }
+    }
+}
+
+/// What `airis train` needs from an algorithm.
+pub trait Agent {
+    /// Options and actor outputs u ∈ [−1, 1]^5 for every environment. `prev` is the option
+    /// executed in each environment's previous slot.
+    fn act(
+        &mut self,
+        obs: &[[f32; OBS_DIM]],
+        prev: &[u32],
+        explore: Option<&Explore>,
+        rng: &mut Pcg32,
+    ) -> (Vec<u32>, Vec<[f32; ACT_DIM]>);
+    /// One gradient update of every network from minibatches of D_A and D_Ω.
+    fn update(&mut self, da: &Replay, dw: &Replay, batch: usize, rng: &mut Pcg32) -> Losses;
+    /// The networks, by file name.
+    fn persist(&mut self) -> Vec<(&'static str, Persist<'_>)>;
+}
+
+/// Builds the agent for `algo` at the configured width.
+pub fn build_agent(algo: Algo, cfg: &Config, dev: &Dev) -> Result<Box<dyn Agent>> {
+    fn at<const H: usize>(algo: Algo, cfg: &Config, dev: &Dev) -> Box<dyn Agent> {
+        match algo {
+            Algo::CtMaddpg => Box::new(ct_maddpg::CtMaddpg::<H>::new(cfg, dev)),
+            Algo::Maddpoc => Box::new(maddpoc::Maddpoc::<H>::new(cfg, dev, true)),
+            Algo::MaddpocNm => Box::new(maddpoc::Maddpoc::<H>::new(cfg, dev, false)),
+            Algo::Ddpoc => Box::new(ddpoc::new::<H>(cfg, dev)),
+            Algo::Oc => Box::new(oc::Oc::<H>::new(cfg, dev)),
+        }
+    }
+    Ok(match cfg.train.hidden {
+        64 => at::<64>(algo, cfg, dev),
+        128 => at::<128>(algo, cfg, dev),
+        256 => at::<256>(algo, cfg, dev),
+        h => bail!("train.hidden = {h} is not one of 64, 128, 256"),
+    })
+}
+
+/// Save/load of one network as a safetensors file.
+pub trait NetFile {
+    fn save_file(&self, path: &Path) -> Result<()>;
+    fn load_file(&mut self, path: &Path) -> Result<()>;
+}
+
+impl<M: TensorCollection<f32, Dev>> NetFile for M {
+    fn save_file(&self, path: &Path) -> Result<()> {
+        // Written beside the target and renamed, so a kill never leaves a torn file.
+        let tmp = path.with_extension("safetensors.tmp");
+        self.save_safetensors(&tmp)
+            .map_err(|e| anyhow::anyhow!("saving {}: {e:?}", tmp.display()))?;
+        std::fs::rename(&tmp, path)?;
+        Ok(())
+    }
+
+    fn load_file(&mut self, path: &Path) -> Result<()> {
+        self.load_safetensors(path)
+            .map_err(|e| anyhow::anyhow!("loading {}: {e:?}", path.display()))
+    }
+}
+
+/// A borrowed network for checkpointing.
+pub struct Persist<'a>(&'a mut dyn NetFile);
+
+impl<'a> Persist<'a> {
+    pub fn new<M: NetFile>(m: &'a mut M) -> Persist<'a> {
+        Persist(m)
+    }
+    pub fn save(&self, path: &Path) -> Result<()> {
+        self.0.save_file(path)
+    }
+    pub fn load(&mut self, path: &Path) -> Result<()> {
+        self.0.load_file(path)
+    }
+}
+#[cfg(test)]
+mod tests;

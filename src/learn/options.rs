@@ -1,0 +1,286 @@
+//! The option level shared by MADDPOC, MADDPOC-NM, DDPOC and OC (SPEC §6): Q_Ω(o) ∈ R³ and
+//! β(o) = sigmoid(·) ∈ [0, 1]³ with target copies; the double-Q option target; the β loss with
+//! the advantage held constant; option selection with the TERM mask.
+
+use super::nets::{adam, batch, rows, soft_update, step, Batch, Dev, Mlp, OptionNet};
+use super::replay::{column, dw};
+use super::Persist;
+use crate::config::TrainCfg;
+use crate::env::{OBS_DIM, TERM};
+use crate::rng::Pcg32;
+use dfdx::optim::Adam;
+use dfdx::prelude::*;
+
+/// Options allowed at an observation: TERM is masked while E_M > E_th (obs[8] = E_M/E_Mmax),
+/// unless masking is off (MADDPOC-NM).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Mask {
+    pub enabled: bool,
+    /// E_th / E_Mmax.
+    pub frac: f32,
+}
+
+impl Mask {
+    pub fn term_allowed(&self, o: &[f32; OBS_DIM]) -> bool {
+        !self.enabled || o[8] <= self.frac
+    }
+
+    /// argmax over the allowed options of `q` (ties: lowest index).
+    pub fn argmax(&self, q: &[f32; 3], o: &[f32; OBS_DIM]) -> usize {
+        let n = if self.term_allowed(o) { 3 } else { 2 };
+        let mut best = 0;
+        for w in 1..n {
+            if q[w] > q[best] {
+                best = w;
+            }
+        }
+        best
+    }
+}
+
+/// The option target `r_ω + γ(1−done)[(1−β'(o',ω)) Q'(o',ω) + β'(o',ω) Q'(o', argmax_ω' Q(o'))]`
+/// for one transition (`q_online_next` picks the argmax, `q_target_next` evaluates it).
+#[allow(clippy::too_many_arguments)]
+pub fn option_target(
+    r: f32,
+    done: f32,
+    opt: usize,
+    q_target_next: &[f32; 3],
+    beta_target_next: &[f32; 3],
+    q_online_next: &[f32; 3],
+    o_next: &[f32; OBS_DIM],
+    mask: &Mask,
+    gamma: f32,
+) -> f32 {
+    let best = mask.argmax(q_online_next, o_next);
+    let b = beta_target_next[opt];
+    r + gamma * (1.0 - done) * ((1.0 - b) * q_target_next[opt] + b * q_target_next[best])
+}
+
+/// The β-loss weight `(Q_Ω(o',ω) − V_Ω(o') + ξ)(1 − done)`, V_Ω = max over allowed options.
+/// Negative where ω is worse than the best option, so minimising β·weight raises β there.
+pub fn beta_weight(
+    q_next: &[f32; 3],
+    opt: usize,
+    o_next: &[f32; OBS_DIM],
+    mask: &Mask,
+    xi: f32,
+    done: f32,
+) -> f32 {
+    let v = q_next[mask.argmax(q_next, o_next)];
+    (q_next[opt] - v + xi) * (1.0 - done)
+}
+
+/// Selects the option for one decision: keep `prev` with probability 1 − β(o, prev) (greedy:
+/// keep iff β ≤ ½), else the masked argmax of Q_Ω — or, with probability `eps`, a random
+/// allowed option.
+#[allow(clippy::too_many_arguments)]
+pub fn select(
+    q: &[f32; 3],
+    beta: &[f32; 3],
+    prev: u32,
+    o: &[f32; OBS_DIM],
+    mask: &Mask,
+    greedy: bool,
+    eps: f32,
+    rng: &mut Pcg32,
+) -> u32 {
+    let p = prev.min(TERM) as usize;
+    let keep = if greedy {
+        beta[p] <= 0.5
+    } else {
+        rng.uniform() >= beta[p]
+    };
+    if keep && prev != TERM {
+        return prev;
+    }
+    if !greedy && eps > 0.0 && rng.uniform() < eps {
+        return random_option(o, mask, rng);
+    }
+    mask.argmax(q, o) as u32
+}
+
+/// A uniformly random allowed option.
+pub fn random_option(o: &[f32; OBS_DIM], mask: &Mask, rng: &mut Pcg32) -> u32 {
+    let n = if mask.term_allowed(o) { 3 } else { 2 };
+    ((rng.draw() as u64 * n) >> 32) as u32
+}
+
+#[derive(Clone, Copy, Debug, Default)]
+pub struct OptionLosses {
+    pub q: f32,
+    pub beta: f32,
+    pub finite: bool,
+}
+
+pub struct OptionLearner<const H: usize> {
+    pub dev: Dev,
+    pub q: OptionNet<H>,
+    pub q_t: OptionNet<H>,
+    pub beta: OptionNet<H>,
+    pub beta_t: OptionNet<H>,
+    opt_q: Adam<OptionNet<H>, f32, Dev>,
+    opt_b: Adam<OptionNet<H>, f32, Dev>,
+    pub mask: Mask,
+    pub gamma: f32,
+    pub tau: f64,
+    pub xi: f32,
+    pub reward_scale: f32,
+    pub margin_weight: f32,
+}
+
+/// Large-margin gap of DQfD on a demonstration row: `max_ω [Q(ω) + l·[ω ≠ ω_E]] − Q(ω_E)`.
+const MARGIN: f32 = 0.8;
+
+fn one_hot(idx: &[usize]) -> Vec<f32> {
+    let mut v = vec![0.0; idx.len() * 3];
+    for (i, w) in idx.iter().enumerate() {
+        v[i * 3 + w] = 1.0;
+    }
+    v
+}
+
+impl<const H: usize> OptionLearner<H> {
+    pub fn new(dev: &Dev, t: &TrainCfg, mask: Mask) -> Self {
+        let q = dev.build_module::<Mlp<OBS_DIM, H, 3>, f32>();
+        let beta = dev.build_module::<Mlp<OBS_DIM, H, 3>, f32>();
+        OptionLearner {
+            dev: dev.clone(),
+            opt_q: adam(&q, t.lr_option),
+            opt_b: adam(&beta, t.lr_option),
+            q_t: q.clone(),
+            beta_t: beta.clone(),
+            q,
+            beta,
+            mask,
+            gamma: t.gamma as f32,
+            tau: t.tau,
+            xi: t.xi_reg as f32,
+            reward_scale: t.reward_scale as f32,
+            margin_weight: t.demo_margin as f32,
+        }
+    }
+
+    /// (Q_Ω, β) for every row (online networks).
+    pub fn values(&self, o: &[[f32; OBS_DIM]]) -> (Vec<[f32; 3]>, Vec<[f32; 3]>) {
+        let o = batch::<OBS_DIM>(&self.dev, o.as_flattened());
+        let q = rows(&self.q.forward(o.clone()));
+        let b = rows(&self.beta.forward(o).sigmoid());
+        (q, b)
+    }
+
+    /// One Q_Ω step and one β step on a D_Ω minibatch, then soft target updates.
+    pub fn update(&mut self, rows_: &[f32]) -> OptionLosses {
+        let w = dw::WIDTH;
+        let n = rows_.len() / w;
+        let o_flat = column(rows_, w, dw::O, dw::O + OBS_DIM);
+        let o2_flat = column(rows_, w, dw::O2, dw::O2 + OBS_DIM);
+        let opt: Vec<usize> = column(rows_, w, dw::OPT, dw::OPT + 1)
+            .iter()
+            .map(|v| (*v as usize).min(2))
+            .collect();
+        let r = column(rows_, w, dw::R, dw::R + 1);
+        let done = column(rows_, w, dw::DONE, dw::DONE + 1);
+        let demo = column(rows_, w, dw::DEMO, dw::DEMO + 1);
+        let o: Batch<OBS_DIM> = batch(&self.dev, &o_flat);
+        let o2: Batch<OBS_DIM> = batch(&self.dev, &o2_flat);
+        let obs2: Vec<[f32; OBS_DIM]> = o2_flat
+            .chunks_exact(OBS_DIM)
+            .map(|c| c.try_into().expect("row"))
+            .collect();
+        let obs: Vec<[f32; OBS_DIM]> = o_flat
+            .chunks_exact(OBS_DIM)
+            .map(|c| c.try_into().expect("row"))
+            .collect();
+
+        let q_t2 = rows(&self.q_t.forward(o2.clone()));
+        let b_t2 = rows(&self.beta_t.forward(o2.clone()).sigmoid());
+        let q_on2 = rows(&self.q.forward(o2.clone()));
+        let y: Vec<f32> = (0..n)
+            .map(|i| {
+                option_target(
+                    self.reward_scale * r[i],
+                    done[i],
+                    opt[i],
+                    &q_t2[i],
+                    &b_t2[i],
+                    &q_on2[i],
+                    &obs2[i],
+                    &self.mask,
+                    self.gamma,
+                )
+            })
+            .collect();
+
+        // Q_Ω: squared TD error on the taken option (+ the DQfD margin on demo rows).
+        let q_all = self.q.forward(o.traced(self.q.alloc_grads()));
+        let q_host = rows(&q_all);
+        let (qv, tape) = q_all.split_tape();
+        let oh: Batch<3> = batch(&self.dev, &one_hot(&opt));
+        let q_sel = (qv.clone().put_tape(tape) * oh).sum::<(usize,), Axis<1>>();
+        let y_t = self.dev.tensor_from_vec(y, (n,));
+        let mut loss = mse_loss(q_sel, y_t);
+        let n_demo: f32 = demo.iter().sum();
+        if self.margin_weight > 0.0 && n_demo > 0.0 {
+            let mut coef = vec![0.0f32; n * 3];
+            for i in 0..n {
+                if demo[i] == 0.0 {
+                    continue;
+                }
+                let allowed = if self.mask.term_allowed(&obs[i]) {
+                    3
+                } else {
+                    2
+                };
+                let e = opt[i];
+                let best = (0..allowed)
+                    .max_by(|&a, &b| {
+                        let va = q_host[i][a] + if a == e { 0.0 } else { MARGIN };
+                        let vb = q_host[i][b] + if b == e { 0.0 } else { MARGIN };
+                        va.total_cmp(&vb)
+                    })
+                    .unwrap_or(e);
+                coef[i * 3 + best] += 1.0;
+                coef[i * 3 + e] -= 1.0;
+            }
+            let c: Batch<3> = batch(&self.dev, &coef);
+            let m = (qv.retaped::<OwnedTape<f32, Dev>>() * c).sum::<Rank0, _>();
+            loss = loss + m * (self.margin_weight / n_demo);
+        }
+        let (lq, ok_q) = step(&mut self.opt_q, &mut self.q, loss);
+
+        // β: β(o', ω) · (Q_Ω(o', ω) − V_Ω(o') + ξ)(1 − done), advantage held constant.
+        let wts: Vec<f32> = (0..n)
+            .flat_map(|i| {
+                let wv = beta_weight(&q_on2[i], opt[i], &obs2[i], &self.mask, self.xi, done[i]);
+                let mut row = [0.0f32; 3];
+                row[opt[i]] = wv / n as f32;
+                row
+            })
+            .collect();
+        let wt: Batch<3> = batch(&self.dev, &wts);
+        let b = self
+            .beta
+            .forward(o2.traced(self.beta.alloc_grads()))
+            .sigmoid();
+        let lb_t = (b * wt).sum::<Rank0, _>();
+        let (lb, ok_b) = step(&mut self.opt_b, &mut self.beta, lb_t);
+
+        soft_update(&mut self.q_t, &self.q, self.tau);
+        soft_update(&mut self.beta_t, &self.beta, self.tau);
+        OptionLosses {
+            q: lq,
+            beta: lb,
+            finite: ok_q && ok_b,
+        }
+    }
+
+    pub fn persist(&mut self) -> Vec<(&'static str, Persist<'_>)> {
+        vec![
+            ("q_omega", Persist::new(&mut self.q)),
+            ("q_omega_target", Persist::new(&mut self.q_t)),
+            ("beta", Persist::new(&mut self.beta)),
+            ("beta_target", Persist::new(&mut self.beta_t)),
+        ]
+    }
+}

@@ -1,0 +1,351 @@
+//! Unit tests of the learning building blocks on small hand-made batches.
+
+use super::ddpg::{td_target, DaBatch, Intra, PairActors};
+use super::nets::{batch, soft_update, Dev};
+use super::options::{beta_weight, option_target, select, Mask, OptionLearner};
+use super::replay::{da, dw, Replay};
+use super::train::{train, unit_from_actions, TrainArgs};
+use super::{build_agent, Algo};
+use crate::backend::BackendKind;
+use crate::config::Config;
+use crate::env::{actions_from_unit, CHARGE, COMM, OBS_DIM, TERM};
+use crate::rng::Pcg32;
+use crate::scenario::Scenario;
+use dfdx::prelude::*;
+
+fn small_cfg() -> Config {
+    Config::load(
+        None,
+        &[
+            "train.hidden=64".into(),
+            "train.reward_scale=0.01".into(),
+            "train.warmup=300".into(),
+            "train.buffer=4000".into(),
+            "train.batch=32".into(),
+            "train.checkpoint_secs=0".into(),
+        ],
+    )
+    .unwrap()
+}
+
+fn obs_with_energy(e_frac: f32) -> [f32; OBS_DIM] {
+    let mut o = [0.0; OBS_DIM];
+    o[8] = e_frac;
+    o
+}
+
+#[test]
+fn td_target_matches_hand_computation() {
+    let y = td_target(&[1.0, 2.0], &[0.0, 1.0], &[10.0, 10.0], 0.9, 0.5);
+    assert_eq!(y, vec![0.5 + 9.0, 1.0]);
+}
+
+#[test]
+fn option_target_is_double_q_and_respects_mask() {
+    let mask = Mask {
+        enabled: true,
+        frac: 5000.0 / 35000.0,
+    };
+    let high = obs_with_energy(0.9); // TERM masked
+    let low = obs_with_energy(0.1); // TERM allowed
+    let q_t = [1.0, 2.0, 3.0];
+    let b_t = [0.25, 0.25, 0.25];
+    // The online net picks CHARGE (index 0) although the target rates COMM higher: double Q
+    // evaluates the online argmax with the target.
+    let q_on = [5.0, 4.0, 100.0];
+    let y = option_target(1.0, 0.0, 1, &q_t, &b_t, &q_on, &high, &mask, 0.5);
+    assert!((y - (1.0 + 0.5 * (0.75 * 2.0 + 0.25 * 1.0))).abs() < 1e-6);
+    // With TERM allowed the online argmax is TERM.
+    let y = option_target(1.0, 0.0, 1, &q_t, &b_t, &q_on, &low, &mask, 0.5);
+    assert!((y - (1.0 + 0.5 * (0.75 * 2.0 + 0.25 * 3.0))).abs() < 1e-6);
+    // Terminal: only the reward.
+    assert_eq!(
+        option_target(1.0, 1.0, 1, &q_t, &b_t, &q_on, &low, &mask, 0.5),
+        1.0
+    );
+    // MADDPOC-NM: no mask.
+    let nm = Mask {
+        enabled: false,
+        ..mask
+    };
+    assert_eq!(nm.argmax(&q_on, &high), 2);
+    assert_eq!(mask.argmax(&q_on, &high), 0);
+}
+
+#[test]
+fn beta_weight_sign_and_selection() {
+    let mask = Mask {
+        enabled: true,
+        frac: 0.2,
+    };
+    let o = obs_with_energy(0.9);
+    // COMM worse than CHARGE: negative weight (minimising β·w raises β).
+    assert!(beta_weight(&[3.0, 1.0, 9.0], 1, &o, &mask, 0.0, 0.0) < 0.0);
+    // COMM best among allowed (TERM masked): zero advantage; ξ makes it positive.
+    assert_eq!(beta_weight(&[1.0, 3.0, 9.0], 1, &o, &mask, 0.0, 0.0), 0.0);
+    assert_eq!(beta_weight(&[1.0, 3.0, 9.0], 1, &o, &mask, 0.1, 0.0), 0.1);
+    assert_eq!(beta_weight(&[3.0, 1.0, 9.0], 1, &o, &mask, 0.0, 1.0), 0.0);
+    let mut rng = Pcg32::for_env(0, 0);
+    // Greedy: keep the previous option iff β ≤ ½; otherwise the masked argmax.
+    let q = [1.0, 0.0, 50.0];
+    assert_eq!(
+        select(&q, &[0.0, 0.4, 0.0], COMM, &o, &mask, true, 0.0, &mut rng),
+        COMM
+    );
+    assert_eq!(
+        select(&q, &[0.0, 0.6, 0.0], COMM, &o, &mask, true, 0.0, &mut rng),
+        CHARGE
+    );
+    let low = obs_with_energy(0.1);
+    assert_eq!(
+        select(&q, &[0.0, 0.6, 0.0], COMM, &low, &mask, true, 0.0, &mut rng),
+        TERM
+    );
+    // Stochastic: β = 1 always re-selects, β = 0 always keeps.
+    for _ in 0..50 {
+        assert_eq!(
+            select(&q, &[0.0, 1.0, 0.0], COMM, &o, &mask, false, 0.0, &mut rng),
+            CHARGE
+        );
+        assert_eq!(
+            select(
+                &q,
+                &[0.0, 0.0, 0.0],
+                COMM,
+                &low,
+                &mask,
+                false,
+                0.0,
+                &mut rng
+            ),
+            COMM
+        );
+    }
+    // Random options never pick a masked TERM.
+    for _ in 0..200 {
+        assert_ne!(super::options::random_option(&o, &mask, &mut rng), TERM);
+    }
+}
+
+#[test]
+fn soft_update_moves_target_by_tau() {
+    let dev = Dev::seed_from_u64(0);
+    let online = dev.build_module::<Linear<3, 2>, f32>();
+    let mut target = dev.build_module::<Linear<3, 2>, f32>();
+    let (w0, o) = (target.weight.as_vec(), online.weight.as_vec());
+    soft_update(&mut target, &online, 0.1);
+    for ((t, t0), o) in target.weight.as_vec().iter().zip(&w0).zip(&o) {
+        assert!((t - (0.9 * t0 + 0.1 * o)).abs() < 1e-6);
+    }
+}
+
+#[test]
+fn unit_actions_round_trip() {
+    let cfg = Config::default_paper();
+    let sc = Scenario::from_config(&cfg);
+    for u in [[0.5, -0.25, 0.0, -1.0, 0.9], [-0.3, 0.99, 1.0, 0.2, -0.7]] {
+        let back = unit_from_actions(&cfg, actions_from_unit(&sc, u));
+        for (a, b) in u.iter().zip(&back) {
+            assert!((a - b).abs() < 1e-5, "{u:?} {back:?}");
+        }
+    }
+}
+
+/// A fixed D_A batch of `n` random rows.
+fn fixed_da(n: usize, seed: u64) -> Vec<f32> {
+    let mut rng = Pcg32::for_env(seed, 0);
+    let mut rows = Vec::with_capacity(n * da::WIDTH);
+    for _ in 0..n {
+        let mut r = [0.0f32; da::WIDTH];
+        for v in r.iter_mut() {
+            *v = rng.symmetric();
+        }
+        r[da::R] = 50.0 * rng.uniform();
+        r[da::DONE] = (rng.uniform() < 0.1) as u32 as f32;
+        r[da::DEMO] = 0.0;
+        rows.extend_from_slice(&r);
+    }
+    rows
+}
+
+#[test]
+fn critic_loss_falls_on_a_fixed_batch() {
+    let cfg = small_cfg();
+    let dev = Dev::seed_from_u64(1);
+    let mut intra: Intra<64, PairActors<64>> = Intra::new(&dev, &cfg.train);
+    let b = DaBatch::new(&dev, &fixed_da(64, 2));
+    let (first, ok) = intra.critic_step(&b);
+    assert!(ok);
+    let mut last = first;
+    for _ in 0..300 {
+        last = intra.critic_step(&b).0;
+    }
+    assert!(last < 0.2 * first, "critic loss {first} -> {last}");
+}
+
+#[test]
+fn nonfinite_loss_skips_the_step() {
+    let cfg = small_cfg();
+    let dev = Dev::seed_from_u64(1);
+    let mut intra: Intra<64, PairActors<64>> = Intra::new(&dev, &cfg.train);
+    let mut rows = fixed_da(8, 3);
+    rows[da::R] = f32::NAN;
+    let b = DaBatch::new(&dev, &rows);
+    let before = intra.critic.lo.weight.as_vec();
+    let (_, ok) = intra.critic_step(&b);
+    assert!(!ok);
+    assert_eq!(before, intra.critic.lo.weight.as_vec());
+    // The policy still produces finite actions.
+    let u = intra.act(&[[0.1; OBS_DIM]]);
+    assert!(u[0].iter().all(|v| v.is_finite() && v.abs() <= 1.0));
+}
+
+#[test]
+fn option_and_beta_losses_fall_on_a_fixed_batch() {
+    let cfg = small_cfg();
+    let dev = Dev::seed_from_u64(4);
+    let mask = Mask {
+        enabled: true,
+        frac: 0.2,
+    };
+    let mut ol: OptionLearner<64> = OptionLearner::new(&dev, &cfg.train, mask);
+    let mut rng = Pcg32::for_env(5, 0);
+    let mut rows = Vec::new();
+    for _ in 0..64 {
+        let mut r = [0.0f32; dw::WIDTH];
+        for v in r.iter_mut() {
+            *v = rng.uniform();
+        }
+        r[dw::OPT] = (rng.draw() % 2) as f32;
+        r[dw::PREV] = COMM as f32;
+        r[dw::R] = 100.0 * rng.uniform();
+        r[dw::DONE] = 0.0;
+        r[dw::DEMO] = 0.0;
+        rows.extend_from_slice(&r);
+    }
+    let first = ol.update(&rows);
+    assert!(first.finite);
+    let mut last = first;
+    for _ in 0..200 {
+        last = ol.update(&rows);
+    }
+    assert!(last.q < 0.5 * first.q, "Q_Ω loss {} -> {}", first.q, last.q);
+    // β·w with w ≤ 0 everywhere: minimising drives β up where ω is not the best, so the loss
+    // (≤ 0) does not increase.
+    assert!(
+        last.beta <= first.beta + 1e-6,
+        "β loss {} -> {}",
+        first.beta,
+        last.beta
+    );
+    let o: Vec<[f32; OBS_DIM]> = rows
+        .chunks(dw::WIDTH)
+        .map(|r| r[dw::O2..dw::O2 + OBS_DIM].try_into().unwrap())
+        .collect();
+    let (_, b) = ol.values(&o);
+    assert!(b.iter().flatten().all(|v| (0.0..=1.0).contains(v)));
+}
+
+#[test]
+fn every_algorithm_acts_and_updates() {
+    let cfg = small_cfg();
+    let dev = Dev::seed_from_u64(0);
+    let mut da_buf = Replay::new(da::WIDTH, 100);
+    let mut dw_buf = Replay::new(dw::WIDTH, 100);
+    for r in fixed_da(50, 9).chunks(da::WIDTH) {
+        da_buf.push(r);
+    }
+    for _ in 0..50 {
+        let mut r = [0.5f32; dw::WIDTH];
+        r[dw::OPT] = 1.0;
+        r[dw::DEMO] = 0.0;
+        dw_buf.push(&r);
+    }
+    for algo in [
+        Algo::CtMaddpg,
+        Algo::Maddpoc,
+        Algo::MaddpocNm,
+        Algo::Ddpoc,
+        Algo::Oc,
+    ] {
+        let mut agent = build_agent(algo, &cfg, &dev).unwrap();
+        let mut rng = Pcg32::for_env(0, 1);
+        let obs = vec![[0.5; OBS_DIM]; 3];
+        let (opts, u) = agent.act(&obs, &[COMM; 3], None, &mut rng);
+        assert_eq!(opts.len(), 3);
+        assert!(u.iter().flatten().all(|v| v.abs() <= 1.0), "{algo:?}");
+        if algo == Algo::CtMaddpg {
+            assert!(opts.iter().all(|o| *o == COMM));
+        }
+        let l = agent.update(&da_buf, &dw_buf, 16, &mut rng);
+        assert!(!l.nonfinite, "{algo:?}");
+        assert!(l.actor.is_finite(), "{algo:?}");
+        assert_eq!(l.q_omega.is_finite(), algo.hierarchical(), "{algo:?}");
+        let dir = tempfile::tempdir().unwrap();
+        super::ddpg::save_all(dir.path(), agent.persist()).unwrap();
+        let mut other = build_agent(algo, &cfg, &Dev::seed_from_u64(7)).unwrap();
+        super::ddpg::load_all(dir.path(), other.persist()).unwrap();
+        let (o2, u2) = other.act(&obs, &[COMM; 3], None, &mut rng);
+        let (o1, u1) = agent.act(&obs, &[COMM; 3], None, &mut rng);
+        assert_eq!((o1, u1), (o2, u2), "{algo:?} reload");
+    }
+}
+
+#[test]
+fn training_is_deterministic_and_resumable() {
+    let cfg = small_cfg();
+    let run = |dir: &std::path::Path, episodes: u64, resume: bool| {
+        let args = TrainArgs {
+            algo: Algo::Maddpoc,
+            envs: 3,
+            episodes,
+            seed: 11,
+            backend: "cpu".into(),
+        };
+        train(args, &cfg, BackendKind::Cpu, dir, resume, false).unwrap()
+    };
+    let a = tempfile::tempdir().unwrap();
+    let b = tempfile::tempdir().unwrap();
+    let sa = run(a.path(), 30, false);
+    run(b.path(), 30, false);
+    let ma = std::fs::read_to_string(a.path().join("metrics.csv")).unwrap();
+    let mb = std::fs::read_to_string(b.path().join("metrics.csv")).unwrap();
+    assert_eq!(ma, mb);
+    assert_eq!(ma.lines().count(), 31);
+    assert!(sa.updates > 0, "no updates ran");
+    // Resume continues from the checkpoint to a larger episode count.
+    let sr = run(a.path(), 40, true);
+    assert_eq!(sr.episodes_done, 40);
+    assert!(sr.updates > sa.updates);
+    let mr = std::fs::read_to_string(a.path().join("metrics.csv")).unwrap();
+    assert_eq!(mr.lines().count(), 41);
+    assert!(mr.starts_with(&ma));
+    let ev = super::eval::eval(a.path(), 2, BackendKind::Cpu, false, 0).unwrap();
+    assert_eq!(ev.result.episodes.len(), 2);
+    assert!(!ev.result.trajectory.is_empty());
+}
+
+#[test]
+fn demonstrations_are_protected_and_flagged() {
+    let cfg = small_cfg();
+    let mut a = Replay::new(da::WIDTH, 5000);
+    let mut w = Replay::new(dw::WIDTH, 5000);
+    let eps = super::train::collect_demos(&cfg, 2, 0, &mut a, &mut w).unwrap();
+    assert_eq!(eps.len(), 2);
+    assert_eq!(eps[0].crashed, 0);
+    assert!(
+        eps[0].throughput > 4263.0,
+        "noise-free demo {}",
+        eps[0].throughput
+    );
+    assert!(a.len() > 300 && w.len() > 300);
+    assert!((0..a.len()).all(|i| a.row(i)[da::DEMO] == 1.0));
+    // One TERM SMDP transition per episode, terminal, with the summed return reward.
+    let terms: Vec<&[f32]> = (0..w.len())
+        .map(|i| w.row(i))
+        .filter(|r| r[dw::OPT] == TERM as f32)
+        .collect();
+    assert_eq!(terms.len(), 2);
+    assert!(terms.iter().all(|r| r[dw::DONE] == 1.0));
+    let _ = batch::<OBS_DIM>(&Dev::default(), &[0.0; OBS_DIM]);
+}
