@@ -130,6 +130,7 @@ pub struct TrainCfg {
     pub demo_episodes: u32,
     pub bc_weight: f64,
     pub demo_margin: f64,
+    pub pretrain_updates: u32,
     pub checkpoint_secs: f64,
 }
 

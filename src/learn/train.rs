@@ -174,30 +174,41 @@ pub const DEMO_NOISE: f32 = 0.5;
 /// The demonstrator's AUAV sits this far beyond the MUAV in y, away from the linked GN [m].
 pub const DEMO_SIDE_OFFSET: f32 = 1.0;
 
-/// The heuristic's COMM action with the AUAV moved `DEMO_SIDE_OFFSET` beyond the MUAV (away
-/// from the GN in y): the P2 heuristic co-locates them exactly, where the same-side rule holds
-/// with equality — a margin no learned (or noisy) controller keeps; the offset keeps slots valid
-/// under small errors at ≈ 1 bit/s/Hz of rate.
+/// The demonstrator's COMM action: a function of the observation only, so that a network can
+/// imitate it (the heuristic's exit-point schedule depends on n mod N_u and on the next GN, which
+/// the 12-dim observation does not contain). The MUAV flies to the linked GN's centre (v_max, or
+/// the exact remaining distance) and, once there, dithers between the centre and a point v_eco·δ
+/// east of it (cheaper than hovering); transmit power p_tmax; the AUAV tracks the MUAV's next
+/// position shifted `DEMO_SIDE_OFFSET` in y away from the GN (the P2 heuristic co-locates them
+/// exactly, where the same-side rule holds only with equality — a margin no learned controller
+/// keeps). Options stay the heuristic's.
 pub fn demo_action(
     sc: &crate::scenario::Scenario,
     gn: [f32; 2],
     s: &crate::env::EnvState,
-    a: [f32; ACT_DIM],
+    _heuristic: [f32; ACT_DIM],
 ) -> [f32; ACT_DIM] {
-    let nm = [
-        s.xm + a[0] * sc.dt * a[1].cos(),
-        s.ym + a[0] * sc.dt * a[1].sin(),
-    ];
-    let away = if gn[1] >= nm[1] { -1.0 } else { 1.0 };
-    let ta = [nm[0], nm[1] + away * DEMO_SIDE_OFFSET];
-    let (dx, dy) = (ta[0] - s.xa, ta[1] - s.ya);
-    let d = (dx * dx + dy * dy).sqrt();
-    let (v, az) = if d == 0.0 {
-        (0.0, 0.0)
-    } else {
-        ((d / sc.dt).min(sc.v_max), dy.atan2(dx))
+    let steer = |from: [f32; 2], to: [f32; 2]| {
+        let (dx, dy) = (to[0] - from[0], to[1] - from[1]);
+        let d = (dx * dx + dy * dy).sqrt();
+        if d == 0.0 {
+            (0.0, 0.0)
+        } else {
+            ((d / sc.dt).min(sc.v_max), dy.atan2(dx))
+        }
     };
-    [a[0], a[1], a[2], v, az]
+    let m = [s.xm, s.ym];
+    let dg = ((gn[0] - m[0]).powi(2) + (gn[1] - m[1]).powi(2)).sqrt();
+    let target = if dg < 0.5 {
+        [gn[0] + sc.v_eco * sc.dt, gn[1]]
+    } else {
+        gn
+    };
+    let (vm, azm) = steer(m, target);
+    let nm = [m[0] + vm * sc.dt * azm.cos(), m[1] + vm * sc.dt * azm.sin()];
+    let away = if gn[1] >= nm[1] { -1.0 } else { 1.0 };
+    let (va, aza) = steer([s.xa, s.ya], [nm[0], nm[1] + away * DEMO_SIDE_OFFSET]);
+    [vm, azm, sc.p_tmax, va, aza]
 }
 
 /// AID (not in the paper): `n` heuristic episodes, run on `n` environments with Gaussian noise of
@@ -474,6 +485,32 @@ pub fn train(
                 buf_a.len(),
                 buf_w.len()
             );
+        }
+        if t.pretrain_updates > 0 {
+            ensure!(
+                !buf_a.is_empty() && !buf_w.is_empty(),
+                "train.pretrain_updates needs demonstrations (train.demo_episodes > 0)"
+            );
+            let t0 = Instant::now();
+            for k in 0..t.pretrain_updates {
+                let l = agent.update(&buf_a, &buf_w, t.batch as usize, &mut sample_rng);
+                st.updates += 1;
+                if l.nonfinite {
+                    st.nonfinite_updates += 1;
+                }
+                if (k + 1) % 5000 == 0 {
+                    eprintln!(
+                        "pretrain {}/{}: critic {:.4} actor {:.4} Q_Ω {:.4} β {:.4} ({:.0} upd/s)",
+                        k + 1,
+                        t.pretrain_updates,
+                        l.critic,
+                        l.actor,
+                        l.q_omega,
+                        l.beta,
+                        (k + 1) as f64 / t0.elapsed().as_secs_f64()
+                    );
+                }
+            }
         }
         write_atomic(&out.join("config.toml"), cfg.to_toml().as_bytes())?;
     }
