@@ -8,6 +8,7 @@ pub mod env;
 pub mod fastmath;
 pub mod gpu;
 pub mod io;
+pub mod learn;
 pub mod physics;
 pub mod policy;
 pub mod report;
