@@ -6,7 +6,7 @@
 use super::ddpg::{ActorSet, DaBatch, Intra, PairActors};
 use super::nets::Dev;
 use super::noise::perturb;
-use super::options::{select, Mask, OptionLearner};
+use super::options::{Mask, OptionLearner};
 use super::replay::Replay;
 use super::{Agent, Explore, Losses, Persist};
 use crate::config::Config;
@@ -44,22 +44,7 @@ impl<const H: usize, A: ActorSet> Agent for Maddpoc<H, A> {
         rng: &mut Pcg32,
     ) -> (Vec<u32>, Vec<[f32; ACT_DIM]>) {
         // Option level: β-termination of the previous option, then masked argmax of Q_Ω.
-        let (q, beta) = self.options.values(obs);
-        let eps = explore.map_or(0.0, |e| e.option_eps);
-        let opts = (0..obs.len())
-            .map(|i| {
-                select(
-                    &q[i],
-                    &beta[i],
-                    prev[i],
-                    &obs[i],
-                    &self.options.mask,
-                    explore.is_none(),
-                    eps,
-                    rng,
-                )
-            })
-            .collect();
+        let opts = self.options.choose(obs, prev, explore, rng);
         // Intra-option policy of COMM (CHARGE and TERM are fixed policies in the environment).
         let mut u = self.intra.act(obs);
         if let Some(e) = explore {

@@ -6,7 +6,7 @@
 
 use super::maddpoc::mask_of;
 use super::nets::{adam, batch, rows, step, Batch, Dev, Mlp};
-use super::options::{select, OptionLearner};
+use super::options::OptionLearner;
 use super::replay::{column, da, Replay};
 use super::{Agent, Explore, Losses, Persist};
 use crate::config::Config;
@@ -133,22 +133,7 @@ impl<const H: usize> Agent for Oc<H> {
         explore: Option<&Explore>,
         rng: &mut Pcg32,
     ) -> (Vec<u32>, Vec<[f32; ACT_DIM]>) {
-        let (q, beta) = self.options.values(obs);
-        let eps = explore.map_or(0.0, |e| e.option_eps);
-        let opts = (0..obs.len())
-            .map(|i| {
-                select(
-                    &q[i],
-                    &beta[i],
-                    prev[i],
-                    &obs[i],
-                    &self.options.mask,
-                    explore.is_none(),
-                    eps,
-                    rng,
-                )
-            })
-            .collect();
+        let opts = self.options.choose(obs, prev, explore, rng);
         let mut u = rows(
             &self
                 .pi

@@ -169,6 +169,33 @@ impl<const H: usize> OptionLearner<H> {
         (q, b)
     }
 
+    /// The option of every row: β-termination of `prev`, then the masked argmax of Q_Ω
+    /// ([`select`]); greedy (β > ½, no ε) when `explore` is `None`.
+    pub fn choose(
+        &self,
+        obs: &[[f32; OBS_DIM]],
+        prev: &[u32],
+        explore: Option<&super::Explore>,
+        rng: &mut Pcg32,
+    ) -> Vec<u32> {
+        let (q, beta) = self.values(obs);
+        let eps = explore.map_or(0.0, |e| e.option_eps);
+        (0..obs.len())
+            .map(|i| {
+                select(
+                    &q[i],
+                    &beta[i],
+                    prev[i],
+                    &obs[i],
+                    &self.mask,
+                    explore.is_none(),
+                    eps,
+                    rng,
+                )
+            })
+            .collect()
+    }
+
     /// One Q_Ω step and one β step on a D_Ω minibatch, then soft target updates.
     pub fn update(&mut self, rows_: &[f32]) -> OptionLosses {
         let w = dw::WIDTH;
