@@ -1,9 +1,7 @@
 //! Policy rollouts over a batch: run every environment to the end of its first episode, keeping
 //! env 0's slot-by-slot trajectory (SPEC §5 metrics, the paper's Table-4 row).
 
-use crate::env::{
-    BatchSpec, EpisodeMetrics, LayoutTable, SlotTrace, StepBackend, StepInput, StepOutput,
-};
+use crate::env::{BatchSpec, EpisodeMetrics, SlotTrace, StepBackend, StepInput, StepOutput};
 use crate::policy::{PolicyKind, PolicyRunner};
 use anyhow::{bail, Result};
 use serde::Serialize;
@@ -20,6 +18,24 @@ pub struct TrajectoryRow {
     pub valid: bool,
     pub reward: f32,
     pub reward_option: f32,
+}
+
+impl TrajectoryRow {
+    /// Env 0's row for the slot `slot` that `out` (a traced step) just executed.
+    pub fn env0(spec: &BatchSpec, slot: u32, out: &StepOutput) -> TrajectoryRow {
+        TrajectoryRow {
+            slot,
+            option: out.option[0],
+            trace: out.trace.as_ref().expect("step traced")[0],
+            gn: spec
+                .layouts
+                .linked(&spec.scenario, spec.params[0].layout, slot),
+            rate: out.rate[0],
+            valid: out.valid[0] != 0,
+            reward: out.reward[0],
+            reward_option: out.reward_option[0],
+        }
+    }
 }
 
 pub const TRAJECTORY_HEADER: &str = "slot,option,v_m,az_m,p_t,v_a,az_a,x_m,y_m,x_a,y_a,e_m,e_a,gn_x,gn_y,rate,valid,reward,reward_option";
@@ -210,17 +226,7 @@ pub fn run_first_episodes(
         runner.act(&spec, &state, &mut input);
         backend.step(&input, &mut out)?;
         if trace_env0 && finished[0].is_none() {
-            let t = out.trace.as_ref().expect("trace enabled")[0];
-            trajectory.push(TrajectoryRow {
-                slot: env0_slot,
-                option: out.option[0],
-                trace: t,
-                gn: linked(&spec.layouts, &spec, env0_slot),
-                rate: out.rate[0],
-                valid: out.valid[0] != 0,
-                reward: out.reward[0],
-                reward_option: out.reward_option[0],
-            });
+            trajectory.push(TrajectoryRow::env0(&spec, env0_slot, &out));
         }
         for i in out.finished() {
             if finished[i].is_none() {
@@ -237,8 +243,4 @@ pub fn run_first_episodes(
             .map(|e| e.expect("all finished"))
             .collect(),
     })
-}
-
-fn linked(layouts: &LayoutTable, spec: &BatchSpec, slot: u32) -> [f32; 2] {
-    layouts.linked(&spec.scenario, spec.params[0].layout, slot)
 }

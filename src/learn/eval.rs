@@ -66,18 +66,7 @@ pub fn eval(
         env.step(&input, &mut out)?;
         if finished[0].is_none() {
             let s0 = state.slot[0];
-            trajectory.push(TrajectoryRow {
-                slot: s0,
-                option: out.option[0],
-                trace: out.trace.as_ref().expect("trace on")[0],
-                gn: spec
-                    .layouts
-                    .linked(&spec.scenario, spec.params[0].layout, s0),
-                rate: out.rate[0],
-                valid: out.valid[0] != 0,
-                reward: out.reward[0],
-                reward_option: out.reward_option[0],
-            });
+            trajectory.push(TrajectoryRow::env0(&spec, s0, &out));
         }
         for i in out.finished() {
             if finished[i].is_none() {
