@@ -7,7 +7,6 @@ use super::slot::{observe, step_env};
 use super::{
     BatchSpec, BatchState, BatchView, OutputView, StepBackend, StepInput, StepOutput, OBS_DIM,
 };
-use anyhow::ensure;
 
 pub struct CpuBackend {
     spec: BatchSpec,
@@ -168,17 +167,7 @@ impl StepBackend for CpuBackend {
 
     fn step(&mut self, input: &StepInput, out: &mut StepOutput) -> anyhow::Result<()> {
         let n = self.num_envs();
-        ensure!(
-            input.options.len() == n && input.actions.len() == n,
-            "step input has {} options and {} actions for {n} environments",
-            input.options.len(),
-            input.actions.len()
-        );
-        ensure!(
-            out.len() == n,
-            "step output sized for {} environments, not {n}",
-            out.len()
-        );
+        super::check_step_sizes(n, input, out)?;
         let threads = self.threads.min(n / MIN_ENVS_PER_THREAD).max(1);
         let spec = &self.spec;
         let mut st = self.state.view();

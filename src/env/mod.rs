@@ -485,6 +485,22 @@ pub fn actions_from_unit(sc: &Scenario, u: [f32; ACT_DIM]) -> [f32; ACT_DIM] {
     ]
 }
 
+/// Both backends refuse a step whose inputs or outputs are not sized for their N environments.
+pub fn check_step_sizes(n: usize, input: &StepInput, out: &StepOutput) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        input.options.len() == n && input.actions.len() == n,
+        "step input has {} options and {} actions for {n} environments",
+        input.options.len(),
+        input.actions.len()
+    );
+    anyhow::ensure!(
+        out.len() == n,
+        "step output sized for {} environments, not {n}",
+        out.len()
+    );
+    Ok(())
+}
+
 /// The step contract shared by the CPU and GPU backends.
 pub trait StepBackend {
     fn spec(&self) -> &BatchSpec;

@@ -553,17 +553,7 @@ impl StepBackend for GpuBackend {
 
     fn step(&mut self, input: &StepInput, out: &mut StepOutput) -> Result<()> {
         let n = self.num_envs();
-        ensure!(
-            input.options.len() == n && input.actions.len() == n,
-            "step input has {} options and {} actions for {n} environments",
-            input.options.len(),
-            input.actions.len()
-        );
-        ensure!(
-            out.len() == n,
-            "step output sized for {} environments, not {n}",
-            out.len()
-        );
+        crate::env::check_step_sizes(n, input, out)?;
         let trace = out.trace.is_some();
         let mut w = vec![0f32; n * 6];
         for i in 0..n {
