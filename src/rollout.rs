@@ -221,9 +221,10 @@ pub fn run_first_episodes(
         if slot > limit {
             bail!("{left} environments did not finish within {limit} slots");
         }
-        let state = backend.state();
+        let state = backend.state_view();
         let env0_slot = state.slot[0];
         runner.act(&spec, &state, &mut input);
+        drop(state);
         backend.step(&input, &mut out)?;
         if trace_env0 && finished[0].is_none() {
             trajectory.push(TrajectoryRow::env0(&spec, env0_slot, &out));

@@ -198,6 +198,10 @@ impl StepBackend for CpuBackend {
         self.state.clone()
     }
 
+    fn state_view(&mut self) -> std::borrow::Cow<'_, BatchState> {
+        std::borrow::Cow::Borrowed(&self.state)
+    }
+
     fn name(&self) -> String {
         format!("cpu ({} threads)", self.threads)
     }

@@ -515,6 +515,11 @@ pub trait StepBackend {
     fn step(&mut self, input: &StepInput, out: &mut StepOutput) -> anyhow::Result<()>;
     /// A copy of the full state (a download for the GPU backend).
     fn state(&mut self) -> BatchState;
+    /// The state for reading between steps: borrowed where it already is host memory (CPU),
+    /// otherwise a downloaded copy.
+    fn state_view(&mut self) -> std::borrow::Cow<'_, BatchState> {
+        std::borrow::Cow::Owned(self.state())
+    }
     /// Human-readable name ("cpu", "gpu: <adapter>").
     fn name(&self) -> String;
 }

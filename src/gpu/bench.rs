@@ -8,7 +8,6 @@ use crate::env::{BatchSpec, StepBackend, StepInput, StepOutput};
 use crate::policy::{PolicyKind, PolicyRunner};
 use anyhow::Result;
 use serde::Serialize;
-use std::time::Instant;
 
 /// GPU-specific bench numbers.
 #[derive(Clone, Debug, Serialize)]
@@ -56,24 +55,14 @@ pub fn run(cfg: &Config, choice: AdapterChoice, envs: usize, steps: usize) -> Re
     // One untimed call: the first submission of the step pipeline pays for its compilation.
     runner.act(&spec, &be.state(), &mut input);
     be.step(&input, &mut out)?;
-    let mut t_step = 0.0;
-    let mut t_count = 0.0;
-    let mut mix = [0u64; 3];
-    let t0 = Instant::now();
-    for _ in 0..n_contract {
-        let st = be.state();
-        runner.act(&spec, &st, &mut input);
-        let t1 = Instant::now();
-        be.step(&input, &mut out)?;
-        t_step += t1.elapsed().as_secs_f64();
-        let t2 = Instant::now();
-        for &o in &out.option {
-            mix[o.min(2) as usize] += 1;
-        }
-        t_count += t2.elapsed().as_secs_f64();
-    }
-    let t_full = t0.elapsed().as_secs_f64() - t_count;
-    let total = mix.iter().sum::<u64>().max(1) as f64;
+    let t = crate::bench::time_host_steps(
+        &mut be,
+        &spec,
+        &mut runner,
+        &mut input,
+        &mut out,
+        n_contract,
+    )?;
     let contract = (envs * n_contract) as f64;
     let info = be.adapter_info().clone();
     Ok(BenchResult {
@@ -81,11 +70,11 @@ pub fn run(cfg: &Config, choice: AdapterChoice, envs: usize, steps: usize) -> Re
         envs,
         steps,
         irs_bits: cfg.irs.phase_bits,
-        step_env_steps_per_s: contract / t_step,
+        step_env_steps_per_s: contract / t.step_s,
         full_env_steps_per_s: fused_wall,
         // Executed options in the contract-path steps (the fused kernel does not report them;
         // it runs the same random policy from the same reset).
-        option_mix: mix.map(|m| m as f64 / total),
+        option_mix: t.option_mix,
         state_bytes_per_env: super::buffers::STATE_FIELDS * 4,
         total_bytes_per_env: be.resident_bytes_per_env().round() as usize,
         gpu: Some(GpuBenchInfo {
@@ -95,7 +84,7 @@ pub fn run(cfg: &Config, choice: AdapterChoice, envs: usize, steps: usize) -> Re
             fused_wall_env_steps_per_s: fused_wall,
             fused_gpu_env_steps_per_s: fused_gpu,
             fused_steps: steps,
-            step_contract_env_steps_per_s: contract / t_full,
+            step_contract_env_steps_per_s: contract / t.full_s,
             step_contract_steps: n_contract,
             device_bytes_per_env: be.device_bytes_per_env(),
             resident_bytes_per_env: be.resident_bytes_per_env(),

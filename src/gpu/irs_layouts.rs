@@ -86,25 +86,7 @@ pub fn run(
         usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
         mapped_at_creation: false,
     });
-    let qs = ts.then(|| {
-        device.create_query_set(&wgpu::QuerySetDescriptor {
-            label: Some("irs.ts"),
-            ty: wgpu::QueryType::Timestamp,
-            count: 2,
-        })
-    });
-    let ts_resolve = device.create_buffer(&wgpu::BufferDescriptor {
-        label: Some("irs.ts.resolve"),
-        size: 16,
-        usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
-        mapped_at_creation: false,
-    });
-    let ts_read = device.create_buffer(&wgpu::BufferDescriptor {
-        label: Some("irs.ts.read"),
-        size: 16,
-        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-        mapped_at_creation: false,
-    });
+    let tsb = ts.then(|| super::timestamp_buffers(&device, "irs.ts"));
     let max_dim = limits.max_compute_workgroups_per_dimension as u64;
     let mut runs = Vec::new();
     // (name, entry point, envs per workgroup)
@@ -155,11 +137,13 @@ pub fn run(
         {
             let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
                 label: Some(name),
-                timestamp_writes: qs.as_ref().map(|q| wgpu::ComputePassTimestampWrites {
-                    query_set: q,
-                    beginning_of_pass_write_index: Some(0),
-                    end_of_pass_write_index: Some(1),
-                }),
+                timestamp_writes: tsb
+                    .as_ref()
+                    .map(|(q, _, _)| wgpu::ComputePassTimestampWrites {
+                        query_set: q,
+                        beginning_of_pass_write_index: Some(0),
+                        end_of_pass_write_index: Some(1),
+                    }),
             });
             pass.set_pipeline(&pipe);
             pass.set_bind_group(0, &bind, &[]);
@@ -167,17 +151,17 @@ pub fn run(
                 pass.dispatch_workgroups(gx as u32, gy as u32, 1);
             }
         }
-        if let Some(q) = &qs {
-            enc.resolve_query_set(q, 0..2, &ts_resolve, 0);
-            enc.copy_buffer_to_buffer(&ts_resolve, 0, &ts_read, 0, 16);
+        if let Some((q, resolve, read)) = &tsb {
+            enc.resolve_query_set(q, 0..2, resolve, 0);
+            enc.copy_buffer_to_buffer(resolve, 0, read, 0, 16);
         }
         enc.copy_buffer_to_buffer(&gain, 0, &read, 0, (n * 4) as u64);
         let t0 = Instant::now();
         queue.submit([enc.finish()]);
         let out = map_read(&device, &read, (n * 4) as u64)?;
         let wall = t0.elapsed().as_secs_f64();
-        let gpu_s = if ts {
-            let t = map_read(&device, &ts_read, 16)?;
+        let gpu_s = if let Some((_, _, ts_read)) = &tsb {
+            let t = map_read(&device, ts_read, 16)?;
             let t: &[u64] = bytemuck::cast_slice(&t);
             Some(t[1].wrapping_sub(t[0]) as f64 * queue.get_timestamp_period() as f64 * 1e-9)
         } else {

@@ -103,6 +103,34 @@ pub struct EnvAccumulator {
     pub throughput_sum: f32,
 }
 
+/// A two-entry timestamp query set with its resolve and host-readable buffers (16 bytes each).
+pub(crate) type TimestampBuffers = (wgpu::QuerySet, wgpu::Buffer, wgpu::Buffer);
+
+pub(crate) fn timestamp_buffers(device: &wgpu::Device, label: &str) -> TimestampBuffers {
+    let qs = device.create_query_set(&wgpu::QuerySetDescriptor {
+        label: Some(label),
+        ty: wgpu::QueryType::Timestamp,
+        count: 2,
+    });
+    let buffer = |suffix: &str, usage| {
+        device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(&format!("{label}.{suffix}")),
+            size: 16,
+            usage,
+            mapped_at_creation: false,
+        })
+    };
+    let resolve = buffer(
+        "resolve",
+        wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+    );
+    let read = buffer(
+        "read",
+        wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+    );
+    (qs, resolve, read)
+}
+
 pub struct GpuBackend {
     spec: BatchSpec,
     device: wgpu::Device,
@@ -115,7 +143,7 @@ pub struct GpuBackend {
     bind_tail: wgpu::BindGroup,
     buf: Buffers,
     groups: (u32, u32),
-    timestamps: Option<(wgpu::QuerySet, wgpu::Buffer, wgpu::Buffer)>,
+    timestamps: Option<TimestampBuffers>,
     trace_cap: u32,
     fused_inner: u32,
 }
@@ -214,26 +242,7 @@ impl GpuBackend {
         let gx = groups_total.min(max_dim).min(max_groups_x.max(1) as u64);
         let gy = groups_total.div_ceil(gx);
         ensure!(gy <= max_dim, "{n} environments exceed the dispatch grid");
-        let timestamps = ts.then(|| {
-            let qs = device.create_query_set(&wgpu::QuerySetDescriptor {
-                label: Some("airis.ts"),
-                ty: wgpu::QueryType::Timestamp,
-                count: 2,
-            });
-            let resolve = device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("airis.ts.resolve"),
-                size: 16,
-                usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
-                mapped_at_creation: false,
-            });
-            let read = device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("airis.ts.read"),
-                size: 16,
-                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-                mapped_at_creation: false,
-            });
-            (qs, resolve, read)
-        });
+        let timestamps = ts.then(|| timestamp_buffers(&device, "airis.ts"));
         let mut be = GpuBackend {
             spec,
             device,
