@@ -131,6 +131,8 @@ pub struct TrainCfg {
     pub bc_weight: f64,
     pub demo_margin: f64,
     pub pretrain_updates: u32,
+    pub dagger: bool,
+    pub eval_every: u32,
     pub checkpoint_secs: f64,
 }
 

@@ -188,9 +188,14 @@ pub fn run_first_episodes_on(
     trace_env0: bool,
 ) -> Result<(RolloutResult, String)> {
     match crate::backend::make_gpu_backend(kind, &spec)? {
-        Some(mut g) => {
+        Some(mut g) if policy.device_code().is_some() => {
             let name = format!("{} (fused)", g.name());
             Ok((g.run_first_episodes(policy, trace_env0)?, name))
+        }
+        // A host-only policy steps the GPU backend from the host.
+        Some(mut g) => {
+            let name = g.name();
+            Ok((run_first_episodes(&mut g, policy, trace_env0)?, name))
         }
         None => {
             let mut cpu = crate::env::cpu::CpuBackend::new(spec);

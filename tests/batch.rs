@@ -207,14 +207,34 @@ fn per_env_parameters_match_single_env_runs() {
 
 #[test]
 fn heuristic_meets_its_targets() {
+    let m = meets_targets(PolicyKind::Heuristic, 4400.0);
+    assert!(m.e_m >= 0.0 && m.e_a >= 0.0);
+}
+
+/// The teacher (what the learners' aids imitate) gives up some throughput for margins: it still
+/// clears the paper's 4263 bit/Hz, never crashes on the Table 4 grid, and terminates with its
+/// TERM margin of energy in hand, so an imitation that terminates a slot late survives.
+#[test]
+fn teacher_meets_its_targets_with_an_energy_margin() {
+    let m = meets_targets(PolicyKind::Teacher, 4700.0);
+    let margin = airis::policy::teacher::TERM_MARGIN;
+    assert!(
+        m.e_m.min(m.e_a) >= 0.5 * margin,
+        "teacher ends with E_M {} J, E_A {} J",
+        m.e_m,
+        m.e_a
+    );
+}
+
+/// `policy` on paper.toml reaches `min_throughput` without a crash, and crashes at none of the
+/// paper's Table 4 grid points, in P1 and in P2. Returns the paper.toml episode.
+fn meets_targets(policy: PolicyKind, min_throughput: f32) -> airis::env::EpisodeMetrics {
     let mut be = CpuBackend::new(BatchSpec::uniform(&cfg(&[]), 1, 0));
-    let m = run_first_episodes(&mut be, PolicyKind::Heuristic, false)
-        .unwrap()
-        .episodes[0];
+    let m = run_first_episodes(&mut be, policy, false).unwrap().episodes[0];
     assert_eq!(m.crashed, 0);
     assert!(
-        m.throughput >= 4400.0,
-        "heuristic throughput {}",
+        m.throughput >= min_throughput,
+        "{policy:?} throughput {}",
         m.throughput
     );
     // No crash anywhere on the paper's Table 4 grid, in both scenarios.
@@ -229,14 +249,15 @@ fn heuristic_meets_its_targets() {
             (p.e_mmax, p.e_amax) = (m, a);
         }
         let mut be = CpuBackend::new(spec);
-        let r = run_first_episodes(&mut be, PolicyKind::Heuristic, false).unwrap();
+        let r = run_first_episodes(&mut be, policy, false).unwrap();
         for (e, g) in r.episodes.iter().zip(&grid) {
-            assert_eq!(e.crashed, 0, "charging={charging} {g:?}");
+            assert_eq!(e.crashed, 0, "{policy:?} charging={charging} {g:?}");
             assert!(
                 e.throughput > 500.0,
-                "charging={charging} {g:?}: {}",
+                "{policy:?} charging={charging} {g:?}: {}",
                 e.throughput
             );
         }
     }
+    m
 }

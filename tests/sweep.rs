@@ -434,6 +434,17 @@ fn bad_sweep_configs_exit_2_naming_file_key_and_value() {
             "random.episodes",
             "\"many\"",
         ),
+        (
+            "[train]\ncheckpoint = \"last\"\n",
+            "train.checkpoint",
+            "\"last\"",
+        ),
+        // "best" needs periodic evaluations, which the embedded default does not run.
+        (
+            "[train]\ncheckpoint = \"best\"\n",
+            "train.checkpoint",
+            "\"best\"",
+        ),
     ] {
         let f = write(&d.path().join("bad.toml"), body);
         let out = d.path().join("out");
@@ -461,7 +472,12 @@ fn bad_sweep_configs_exit_2_naming_file_key_and_value() {
 
 #[test]
 fn shipped_sweep_configs_are_valid() {
-    for f in ["sweep-energy", "sweep-gns", "sweep-train"] {
+    for f in [
+        "sweep-energy",
+        "sweep-gns",
+        "sweep-train",
+        "sweep-train-energy",
+    ] {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("configs/{f}.toml"));
         let spec = airis::sweep::spec::SweepSpec::load(&path).unwrap();
         let jobs = airis::sweep::jobs(&spec);
@@ -474,7 +490,18 @@ fn shipped_sweep_configs_are_valid() {
                 assert_eq!(jobs.len(), 2 * 2 * 11);
             }
             "sweep-gns" => assert_eq!(spec.k, (2..=20).collect::<Vec<u32>>()),
-            _ => assert!(spec.algorithms.contains(&"maddpoc".to_string())),
+            "sweep-train" => {
+                // MADDPOC's own default-point run is in sweep-train-energy.
+                assert_eq!(jobs.len(), 4);
+                assert_eq!(spec.train.checkpoint, "best");
+            }
+            _ => {
+                assert_eq!(spec.algorithms, vec!["maddpoc".to_string()]);
+                assert_eq!(jobs.len(), 11);
+                // The recipe comes from the base config (configs/taught.toml).
+                let c = airis::sweep::point_config(&spec, &jobs[0]).unwrap();
+                assert!(c.train.dagger && c.train.eval_every > 0);
+            }
         }
     }
 }

@@ -294,15 +294,12 @@ impl GpuBackend {
         self.buf.resident_bytes() as f64 / self.num_envs() as f64
     }
 
-    fn control(&self, trace: bool, policy: PolicyKind, inner: u32) -> Control {
+    fn control(&self, trace: bool, policy: u32, inner: u32) -> Control {
         Control {
             n_envs: self.num_envs() as u32,
             row: self.groups.0 * WG_SIZE,
             trace: trace as u32,
-            policy: match policy {
-                PolicyKind::Heuristic => 0,
-                PolicyKind::Random => 1,
-            },
+            policy,
             trace_cap: self.trace_cap,
             inner,
             _pad: [0; 2],
@@ -351,9 +348,12 @@ impl GpuBackend {
         policy: PolicyKind,
         trace_env0: bool,
     ) -> Result<FusedTiming> {
+        let code = policy
+            .device_code()
+            .with_context(|| format!("the {} policy runs on the host only", policy.name()))?;
         let inner = self.fused_inner;
         let (full, tail) = (k / inner, k % inner);
-        let c = self.control(trace_env0, policy, inner);
+        let c = self.control(trace_env0, code, inner);
         self.write_control(&self.buf.control, c);
         self.write_control(&self.buf.control_tail, Control { inner: tail, ..c });
         let mut enc = self.device.create_command_encoder(&Default::default());
@@ -370,9 +370,10 @@ impl GpuBackend {
                 label: Some("airis.fused"),
                 timestamp_writes: tw,
             });
-            pass.set_pipeline(match policy {
-                PolicyKind::Heuristic => &self.fused_heuristic,
-                PolicyKind::Random => &self.fused_random,
+            pass.set_pipeline(if code == 0 {
+                &self.fused_heuristic
+            } else {
+                &self.fused_random
             });
             pass.set_bind_group(0, &self.bind, &[]);
             for _ in 0..full {
@@ -571,10 +572,7 @@ impl StepBackend for GpuBackend {
         }
         self.queue
             .write_buffer(&self.buf.input, 0, bytemuck::cast_slice(&w));
-        self.write_control(
-            &self.buf.control,
-            self.control(trace, PolicyKind::Heuristic, 1),
-        );
+        self.write_control(&self.buf.control, self.control(trace, 0, 1));
         let (o_sz, t_sz, r_sz) = (
             (n * OUT_WORDS * 4) as u64,
             (n * TERM_WORDS * 4) as u64,

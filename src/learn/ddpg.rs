@@ -220,7 +220,7 @@ impl<const H: usize, A: ActorSet> Intra<H, A> {
     }
 
     /// Actor step: minimise −Q(o, μ(o)) (normalised by mean |Q| when behaviour cloning is on, as
-    /// in TD3+BC) plus `bc_weight` × the behaviour-cloning loss on demonstration rows.
+    /// in TD3+BC) plus `bc_weight` × the behaviour-cloning loss on the taught rows.
     pub fn actor_step(&mut self, b: &DaBatch) -> (f32, bool) {
         let (am, aa) = self.actors.act_taped(b.o.clone());
         let (amv, tm) = am.split_tape();
@@ -237,14 +237,14 @@ impl<const H: usize, A: ActorSet> Intra<H, A> {
             let bc_m = bc_loss::<3>(
                 &self.dev,
                 amv.retaped(),
-                &b.ud_m,
+                &b.label_m,
                 &b.demo,
                 [false, true, false],
             );
             let bc_a = bc_loss::<2>(
                 &self.dev,
                 aav.retaped(),
-                &b.ud_a,
+                &b.label_a,
                 &b.demo,
                 [false, true, false],
             );
@@ -277,7 +277,7 @@ impl<const H: usize, A: ActorSet> Intra<H, A> {
     }
 }
 
-/// Behaviour cloning on the rows flagged as demonstrations: squared error on linear components
+/// Behaviour cloning toward the teacher's labels on the rows that carry one: squared error on linear components
 /// (speeds, power) and 2(1 − cos π Δu) on headings (wrap-safe: u = ±1 are the same heading).
 /// Returns the sum over demo rows (the caller divides by their count).
 fn bc_loss<const W: usize>(
@@ -316,9 +316,11 @@ pub struct DaBatch {
     pub o2: Batch<OBS_DIM>,
     pub r: Vec<f32>,
     pub done: Vec<f32>,
+    /// 1 where the row carries the teacher's label.
     pub demo: Vec<f32>,
-    pub ud_m: Vec<f32>,
-    pub ud_a: Vec<f32>,
+    /// The teacher's unit actions (behaviour-cloning targets) of the MUAV and the AUAV.
+    pub label_m: Vec<f32>,
+    pub label_a: Vec<f32>,
 }
 
 impl DaBatch {
@@ -333,12 +335,12 @@ impl DaBatch {
             o: batch(dev, &column(rows, w, da::O, da::O + OBS_DIM)),
             a_m: batch(dev, &ud_m),
             a_a: batch(dev, &ud_a),
+            label_m: column(rows, w, da::LABEL, da::LABEL + 3),
+            label_a: column(rows, w, da::LABEL + 3, da::LABEL + 5),
             o2: batch(dev, &column(rows, w, da::O2, da::O2 + OBS_DIM)),
             r: column(rows, w, da::R, da::R + 1),
             done: column(rows, w, da::DONE, da::DONE + 1),
-            demo: column(rows, w, da::DEMO, da::DEMO + 1),
-            ud_m,
-            ud_a,
+            demo: column(rows, w, da::TAUGHT, da::TAUGHT + 1),
         }
     }
 }

@@ -5,7 +5,7 @@
 
 use super::nets::Dev;
 use super::train::{config_from_state, load_state};
-use super::{build_agent, Algo, Explore};
+use super::{build_agent, Agent, Algo, Explore};
 use crate::backend::{make_backend, BackendKind};
 use crate::config::Config;
 use crate::env::{flags, BatchSpec, EpisodeMetrics, StepInput, StepOutput, ACT_DIM, TERM};
@@ -33,7 +33,26 @@ pub fn eval(
     let dev = Dev::seed_from_u64(seed);
     let mut agent = build_agent(st.args.algo, &cfg, &dev)?;
     super::ddpg::load_all(&dir, agent.persist())?;
-    let spec = BatchSpec::uniform(&cfg, episodes.max(1), seed);
+    let (result, backend) = rollout(agent.as_mut(), &cfg, episodes, kind, stochastic_beta, seed)?;
+    Ok(Evaluated {
+        result,
+        algo: st.args.algo,
+        config: cfg,
+        backend,
+    })
+}
+
+/// `agent`'s policies with σ = 0 for one episode on each of `episodes` environments (see the
+/// module doc); also the periodic evaluation of `airis train`.
+pub fn rollout(
+    agent: &mut dyn Agent,
+    cfg: &Config,
+    episodes: usize,
+    kind: BackendKind,
+    stochastic_beta: bool,
+    seed: u64,
+) -> Result<(RolloutResult, String)> {
+    let spec = BatchSpec::uniform(cfg, episodes.max(1), seed);
     let n = spec.num_envs();
     let mut env = make_backend(kind, spec.clone())?;
     env.reset();
@@ -75,13 +94,11 @@ pub fn eval(
         }
         obs.clone_from(&out.obs);
     }
-    Ok(Evaluated {
-        result: RolloutResult {
+    Ok((
+        RolloutResult {
             trajectory,
             episodes: finished.into_iter().map(|e| e.expect("finished")).collect(),
         },
-        algo: st.args.algo,
-        config: cfg,
-        backend: env.name(),
-    })
+        env.name(),
+    ))
 }

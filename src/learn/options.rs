@@ -129,7 +129,7 @@ pub struct OptionLearner<const H: usize> {
     pub margin_weight: f32,
 }
 
-/// Large-margin gap of DQfD on a demonstration row: `max_ω [Q(ω) + l·[ω ≠ ω_E]] − Q(ω_E)`.
+/// Large-margin gap of DQfD on a taught row (ω_E = the teacher's option): `max_ω [Q(ω) + l·[ω ≠ ω_E]] − Q(ω_E)`.
 const MARGIN: f32 = 0.8;
 
 fn one_hot(idx: &[usize]) -> Vec<f32> {
@@ -208,7 +208,8 @@ impl<const H: usize> OptionLearner<H> {
             .collect();
         let r = column(rows_, w, dw::R, dw::R + 1);
         let done = column(rows_, w, dw::DONE, dw::DONE + 1);
-        let demo = column(rows_, w, dw::DEMO, dw::DEMO + 1);
+        let demo = column(rows_, w, dw::TAUGHT, dw::TAUGHT + 1);
+        let label = column(rows_, w, dw::LABEL, dw::LABEL + 1);
         let o: Batch<OBS_DIM> = batch(&self.dev, &o_flat);
         let o2: Batch<OBS_DIM> = batch(&self.dev, &o2_flat);
         let obs2: Vec<[f32; OBS_DIM]> = o2_flat
@@ -239,7 +240,8 @@ impl<const H: usize> OptionLearner<H> {
             })
             .collect();
 
-        // Q_Ω: squared TD error on the taken option (+ the DQfD margin on demo rows).
+        // Q_Ω: squared TD error on the taken option (+ the DQfD margin toward the teacher's option on
+        // taught rows).
         let q_all = self.q.forward(o.traced(self.q.alloc_grads()));
         let q_host = rows(&q_all);
         let (qv, tape) = q_all.split_tape();
@@ -259,7 +261,10 @@ impl<const H: usize> OptionLearner<H> {
                 } else {
                     2
                 };
-                let e = opt[i];
+                let e = label[i] as usize;
+                if e >= allowed {
+                    continue; // the teacher chose a masked TERM: nothing to imitate
+                }
                 let best = (0..allowed)
                     .max_by(|&a, &b| {
                         let va = q_host[i][a] + if a == e { 0.0 } else { MARGIN };

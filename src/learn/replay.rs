@@ -1,7 +1,9 @@
 //! Replay buffers: fixed-width f32 rows in a ring (oldest overwritten first), sampled uniformly.
 //! D_A holds COMM-slot transitions ⟨o, a, r, o', done⟩, D_Ω every option decision
 //! ⟨o, ω^n, ω^{n−1}, r_ω, o', done⟩ (a TERM decision is one SMDP transition over the whole
-//! return). Each row also carries a `demo` flag (1 for heuristic demonstrations, SPEC-external aid).
+//! return). Each row also carries a `TAUGHT` flag and the teacher's choice in `LABEL`
+//! (`learn::teacher`, a SPEC-external aid): 1 for demonstrations and, with `train.dagger`, for
+//! the agent's own transitions relabelled with what the teacher would have done.
 
 use crate::env::{ACT_DIM, OBS_DIM};
 use crate::rng::Pcg32;
@@ -15,8 +17,10 @@ pub mod da {
     pub const R: usize = A + ACT_DIM;
     pub const O2: usize = R + 1;
     pub const DONE: usize = O2 + OBS_DIM;
-    pub const DEMO: usize = DONE + 1;
-    pub const WIDTH: usize = DEMO + 1;
+    pub const TAUGHT: usize = DONE + 1;
+    /// The teacher's unit action u ∈ [−1, 1]^5 (behaviour-cloning target).
+    pub const LABEL: usize = TAUGHT + 1;
+    pub const WIDTH: usize = LABEL + ACT_DIM;
 }
 
 /// Column layout of a D_Ω row.
@@ -28,8 +32,10 @@ pub mod dw {
     pub const R: usize = PREV + 1;
     pub const O2: usize = R + 1;
     pub const DONE: usize = O2 + OBS_DIM;
-    pub const DEMO: usize = DONE + 1;
-    pub const WIDTH: usize = DEMO + 1;
+    pub const TAUGHT: usize = DONE + 1;
+    /// The teacher's option (large-margin target).
+    pub const LABEL: usize = TAUGHT + 1;
+    pub const WIDTH: usize = LABEL + 1;
 }
 
 #[derive(Clone, Debug, PartialEq)]

@@ -8,7 +8,7 @@ use super::train::{train, unit_from_actions, TrainArgs};
 use super::{build_agent, Algo};
 use crate::backend::BackendKind;
 use crate::config::Config;
-use crate::env::{actions_from_unit, CHARGE, COMM, OBS_DIM, TERM};
+use crate::env::{actions_from_unit, ACT_DIM, CHARGE, COMM, OBS_DIM, TERM};
 use crate::rng::Pcg32;
 use crate::scenario::Scenario;
 use dfdx::prelude::*;
@@ -162,7 +162,7 @@ fn fixed_da(n: usize, seed: u64) -> Vec<f32> {
         }
         r[da::R] = 50.0 * rng.uniform();
         r[da::DONE] = (rng.uniform() < 0.1) as u32 as f32;
-        r[da::DEMO] = 0.0;
+        r[da::TAUGHT] = 0.0;
         rows.extend_from_slice(&r);
     }
     rows
@@ -220,7 +220,7 @@ fn option_and_beta_losses_fall_on_a_fixed_batch() {
         r[dw::PREV] = COMM as f32;
         r[dw::R] = 100.0 * rng.uniform();
         r[dw::DONE] = 0.0;
-        r[dw::DEMO] = 0.0;
+        r[dw::TAUGHT] = 0.0;
         rows.extend_from_slice(&r);
     }
     let first = ol.update(&rows);
@@ -258,7 +258,7 @@ fn every_algorithm_acts_and_updates() {
     for _ in 0..50 {
         let mut r = [0.5f32; dw::WIDTH];
         r[dw::OPT] = 1.0;
-        r[dw::DEMO] = 0.0;
+        r[dw::TAUGHT] = 0.0;
         dw_buf.push(&r);
     }
     for algo in [
@@ -339,7 +339,7 @@ fn demonstrations_are_protected_and_flagged() {
         eps[0].throughput
     );
     assert!(a.len() > 300 && w.len() > 300);
-    assert!((0..a.len()).all(|i| a.row(i)[da::DEMO] == 1.0));
+    assert!((0..a.len()).all(|i| a.row(i)[da::TAUGHT] == 1.0));
     // One TERM SMDP transition per episode, terminal, with the summed return reward.
     let terms: Vec<&[f32]> = (0..w.len())
         .map(|i| w.row(i))
@@ -348,4 +348,104 @@ fn demonstrations_are_protected_and_flagged() {
     assert_eq!(terms.len(), 2);
     assert!(terms.iter().all(|r| r[dw::DONE] == 1.0));
     let _ = batch::<OBS_DIM>(&Dev::default(), &[0.0; OBS_DIM]);
+}
+
+/// With `train.dagger` every online row carries the teacher's label; without it only the
+/// demonstrations do. Labels are unit actions and allowed options.
+#[test]
+fn dagger_labels_every_visited_state_with_the_teacher() {
+    for dagger in [true, false] {
+        let mut cfg = small_cfg();
+        cfg.train.dagger = dagger;
+        cfg.train.demo_episodes = 2;
+        cfg.train.bc_weight = 10.0;
+        cfg.train.demo_margin = 1.0;
+        let dir = tempfile::tempdir().unwrap();
+        let args = TrainArgs {
+            algo: Algo::Maddpoc,
+            envs: 2,
+            episodes: 6,
+            seed: 3,
+            backend: "cpu".into(),
+        };
+        train(args, &cfg, BackendKind::Cpu, dir.path(), false, false).unwrap();
+        let ck = super::train::checkpoint_dir(dir.path());
+        let a = Replay::from_bytes(&std::fs::read(ck.join("replay_a.bin")).unwrap()).unwrap();
+        let w = Replay::from_bytes(&std::fs::read(ck.join("replay_w.bin")).unwrap()).unwrap();
+        let taught_a = (0..a.len())
+            .filter(|&i| a.row(i)[da::TAUGHT] == 1.0)
+            .count();
+        let taught_w = (0..w.len())
+            .filter(|&i| w.row(i)[dw::TAUGHT] == 1.0)
+            .count();
+        assert!(a.keep > 0 && w.keep > 0, "demonstrations are protected");
+        if dagger {
+            assert_eq!(
+                (taught_a, taught_w),
+                (a.len(), w.len()),
+                "dagger labels all rows"
+            );
+        } else {
+            assert_eq!(
+                (taught_a, taught_w),
+                (a.keep, w.keep),
+                "only demonstrations"
+            );
+        }
+        for i in 0..a.len() {
+            let r = a.row(i);
+            if r[da::TAUGHT] == 1.0 {
+                assert!(r[da::LABEL..da::LABEL + ACT_DIM]
+                    .iter()
+                    .all(|u| u.abs() <= 1.0));
+            }
+        }
+        for i in 0..w.len() {
+            let r = w.row(i);
+            if r[dw::TAUGHT] == 1.0 {
+                assert!([0.0, 1.0, 2.0].contains(&r[dw::LABEL]));
+            }
+        }
+    }
+}
+
+/// `train.eval_every`: one eval.csv row per evaluation (plus one after pretraining), and
+/// `DIR/best` holds the best crash-free policy, which `airis eval` reproduces exactly.
+#[test]
+fn periodic_evaluation_keeps_the_best_policy() {
+    let mut cfg = small_cfg();
+    cfg.train.demo_episodes = 2;
+    cfg.train.bc_weight = 10.0;
+    cfg.train.pretrain_updates = 50;
+    cfg.train.eval_every = 2;
+    cfg.train.dagger = true;
+    let dir = tempfile::tempdir().unwrap();
+    let args = TrainArgs {
+        algo: Algo::Maddpoc,
+        envs: 2,
+        episodes: 6,
+        seed: 5,
+        backend: "cpu".into(),
+    };
+    let st = train(args, &cfg, BackendKind::Cpu, dir.path(), false, false).unwrap();
+    let text = std::fs::read_to_string(dir.path().join("eval.csv")).unwrap();
+    let rows: Vec<Vec<&str>> = text
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
+    assert_eq!(rows.len(), 1 + 3, "{text}");
+    assert_eq!(rows[0][0], "0");
+    let best = rows
+        .iter()
+        .filter(|r| r[6] == "0")
+        .map(|r| r[3].parse::<f32>().unwrap())
+        .fold(None, |b: Option<f32>, v| Some(b.map_or(v, |b| b.max(v))));
+    assert_eq!(st.best_throughput, best);
+    if let Some(b) = best {
+        let ev =
+            super::eval::eval(&dir.path().join("best"), 1, BackendKind::Cpu, false, 0).unwrap();
+        assert_eq!(ev.result.episodes[0].throughput, b);
+        assert_eq!(ev.result.episodes[0].crashed, 0);
+    }
 }

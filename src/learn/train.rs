@@ -18,7 +18,7 @@ use crate::env::{
     flags, BatchSpec, StepBackend, StepInput, StepOutput, ACT_DIM, COMM, OBS_DIM, TERM,
 };
 use crate::io::write_atomic;
-use crate::policy::{PolicyKind, PolicyRunner};
+use crate::policy::teacher;
 use crate::rng::Pcg32;
 use anyhow::{bail, ensure, Context, Result};
 use serde::{Deserialize, Serialize};
@@ -50,11 +50,18 @@ pub struct CheckpointState {
     pub sample_rng: (u32, u32),
     pub update_credit: f64,
     pub nonfinite_updates: u64,
+    /// Best greedy-evaluation throughput so far without a crash (`train.eval_every`; the policy
+    /// is in `DIR/best/`).
+    #[serde(default)]
+    pub best_throughput: Option<f32>,
 }
 
 pub const METRICS_HEADER: &str = "episode,return,option_return,throughput,n_tau,charges,crashed,critic_loss,actor_loss,q_omega_loss,beta_loss,sigma_v_m,env_steps,updates";
 /// `timing.csv` (wall-clock, so not part of the reproducible `metrics.csv`).
 pub const TIMING_HEADER: &str = "episode,env_steps,updates,wall_s";
+/// `eval.csv`: the periodic greedy evaluation (`train.eval_every`) on the canonical layout.
+pub const EVAL_HEADER: &str =
+    "episode,env_steps,updates,throughput,n_tau,charges,crashed,e_m_pct,e_a_pct,wall_s";
 
 /// The config a run actually uses: CT-MADDPG runs P1 rules (no charging) on any scenario.
 pub fn effective_config(algo: Algo, cfg: &Config) -> Config {
@@ -86,14 +93,37 @@ pub fn unit_from_actions(cfg: &Config, a: [f32; ACT_DIM]) -> [f32; ACT_DIM] {
 /// Per-environment bookkeeping between decisions.
 #[derive(Clone, Copy, Default)]
 struct Pending {
-    /// An open TERM transition: (o, ω^{n−1}, Σ r_ω so far).
-    term: Option<([f32; OBS_DIM], u32, f32)>,
+    /// An open TERM transition: (o, ω^{n−1}, Σ r_ω so far, teacher label).
+    term: Option<([f32; OBS_DIM], u32, f32, Option<Label>)>,
     ret: f32,
     ret_opt: f32,
 }
 
+/// The teacher's choice for one decision: (option, unit action).
+pub type Label = (u32, [f32; ACT_DIM]);
+
+/// The teacher's labels for every environment of a batch (AID, `learn::teacher`).
+pub fn teacher_labels(
+    cfg: &Config,
+    spec: &BatchSpec,
+    state: &crate::env::BatchState,
+) -> Vec<Label> {
+    (0..state.len())
+        .map(|i| {
+            let (o, a) = teacher::act(
+                &spec.scenario,
+                &spec.layouts,
+                &spec.params[i],
+                &state.load(i),
+            );
+            (o, unit_from_actions(cfg, a))
+        })
+        .collect()
+}
+
 /// Pushes one slot's transitions of env i. `o` is the decision's observation, `u` the unit action,
-/// `prev` the previous option, `returning` whether the env was returning before the slot.
+/// `prev` the previous option, `returning` whether the env was returning before the slot, `label`
+/// the teacher's choice at `o` (taught rows).
 #[allow(clippy::too_many_arguments)]
 fn record(
     buf_a: &mut Replay,
@@ -105,7 +135,7 @@ fn record(
     returning: bool,
     out: &StepOutput,
     i: usize,
-    demo: bool,
+    label: Option<Label>,
 ) {
     let done = out.done[i] != 0;
     let o2 = if done {
@@ -114,17 +144,16 @@ fn record(
         out.obs[i]
     };
     let d = done as u32 as f32;
-    let demo = demo as u32 as f32;
     pend.ret += out.reward[i];
     pend.ret_opt += out.reward_option[i];
     if returning {
-        if let Some((o0, p0, r)) = pend.term.as_mut().map(|t| (t.0, t.1, t.2)) {
+        if let Some((o0, p0, r, l0)) = pend.term {
             let r = r + out.reward_option[i];
             if done {
-                push_w(buf_w, &o0, TERM, p0, r, &o2, 1.0, demo);
+                push_w(buf_w, &o0, TERM, p0, r, &o2, 1.0, l0);
                 pend.term = None;
             } else {
-                pend.term = Some((o0, p0, r));
+                pend.term = Some((o0, p0, r, l0));
             }
         }
         return;
@@ -137,13 +166,25 @@ fn record(
         row[da::R] = out.reward[i];
         row[da::O2..da::O2 + OBS_DIM].copy_from_slice(&o2);
         row[da::DONE] = d;
-        row[da::DEMO] = demo;
+        if let Some((_, lu)) = label {
+            row[da::TAUGHT] = 1.0;
+            row[da::LABEL..da::LABEL + ACT_DIM].copy_from_slice(&lu);
+        }
         buf_a.push(&row);
     }
     if executed == TERM && !done {
-        pend.term = Some((*o, prev, out.reward_option[i]));
+        pend.term = Some((*o, prev, out.reward_option[i], label));
     } else {
-        push_w(buf_w, o, executed, prev, out.reward_option[i], &o2, d, demo);
+        push_w(
+            buf_w,
+            o,
+            executed,
+            prev,
+            out.reward_option[i],
+            &o2,
+            d,
+            label,
+        );
     }
 }
 
@@ -156,7 +197,7 @@ fn push_w(
     r: f32,
     o2: &[f32; OBS_DIM],
     done: f32,
-    demo: f32,
+    label: Option<Label>,
 ) {
     let mut row = [0.0f32; dw::WIDTH];
     row[dw::O..dw::O + OBS_DIM].copy_from_slice(o);
@@ -165,54 +206,20 @@ fn push_w(
     row[dw::R] = r;
     row[dw::O2..dw::O2 + OBS_DIM].copy_from_slice(o2);
     row[dw::DONE] = done;
-    row[dw::DEMO] = demo;
+    if let Some((lo, _)) = label {
+        row[dw::TAUGHT] = 1.0;
+        row[dw::LABEL] = lo as f32;
+    }
     buf.push(&row);
 }
 
 /// Largest demonstration noise, as a fraction of σ0.
 pub const DEMO_NOISE: f32 = 0.5;
-/// The demonstrator's AUAV sits this far beyond the MUAV in y, away from the linked GN [m].
-pub const DEMO_SIDE_OFFSET: f32 = 1.0;
 
-/// The demonstrator's COMM action: a function of the observation only, so that a network can
-/// imitate it (the heuristic's exit-point schedule depends on n mod N_u and on the next GN, which
-/// the 12-dim observation does not contain). The MUAV flies to the linked GN's centre (v_max, or
-/// the exact remaining distance) and, once there, dithers between the centre and a point v_eco·δ
-/// east of it (cheaper than hovering); transmit power p_tmax; the AUAV tracks the MUAV's next
-/// position shifted `DEMO_SIDE_OFFSET` in y away from the GN (the P2 heuristic co-locates them
-/// exactly, where the same-side rule holds only with equality — a margin no learned controller
-/// keeps). Options stay the heuristic's.
-pub fn demo_action(
-    sc: &crate::scenario::Scenario,
-    gn: [f32; 2],
-    s: &crate::env::EnvState,
-    _heuristic: [f32; ACT_DIM],
-) -> [f32; ACT_DIM] {
-    let steer = |from: [f32; 2], to: [f32; 2]| {
-        let (dx, dy) = (to[0] - from[0], to[1] - from[1]);
-        let d = (dx * dx + dy * dy).sqrt();
-        if d == 0.0 {
-            (0.0, 0.0)
-        } else {
-            ((d / sc.dt).min(sc.v_max), dy.atan2(dx))
-        }
-    };
-    let m = [s.xm, s.ym];
-    let dg = ((gn[0] - m[0]).powi(2) + (gn[1] - m[1]).powi(2)).sqrt();
-    let target = if dg < 0.5 {
-        [gn[0] + sc.v_eco * sc.dt, gn[1]]
-    } else {
-        gn
-    };
-    let (vm, azm) = steer(m, target);
-    let nm = [m[0] + vm * sc.dt * azm.cos(), m[1] + vm * sc.dt * azm.sin()];
-    let away = if gn[1] >= nm[1] { -1.0 } else { 1.0 };
-    let (va, aza) = steer([s.xa, s.ya], [nm[0], nm[1] + away * DEMO_SIDE_OFFSET]);
-    [vm, azm, sc.p_tmax, va, aza]
-}
-
-/// AID (not in the paper): `n` heuristic episodes, run on `n` environments with Gaussian noise of
-/// σ0 · DEMO_NOISE · i/n on env i's actions (env 0 noise-free), stored as demonstrations.
+/// AID (not in the paper): `n` teacher episodes (`learn::teacher`), run on `n` environments with
+/// Gaussian noise of σ0 · DEMO_NOISE · i/n on env i's actions (env 0 noise-free), stored as
+/// demonstrations labelled with the teacher's *noise-free* choice at every visited state (as in
+/// DART), so that imitation also learns how to recover from a perturbation.
 pub fn collect_demos(
     cfg: &Config,
     n: usize,
@@ -223,7 +230,6 @@ pub fn collect_demos(
     let spec = BatchSpec::uniform(cfg, n, seed ^ 0xdead_beef);
     let mut env = crate::env::cpu::CpuBackend::new(spec.clone()).with_threads(1);
     env.reset();
-    let mut runner = PolicyRunner::new(PolicyKind::Heuristic, &spec);
     let mut input = StepInput::new(n);
     let mut out = StepOutput::new(n, false);
     let mut obs = env.observe();
@@ -238,18 +244,20 @@ pub fn collect_demos(
             break;
         }
         let st = env.state();
-        runner.act(&spec, &st, &mut input);
-        for i in 0..n {
-            let gn = spec.layouts.linked(&sc, spec.params[i].layout, st.slot[i]);
-            input.actions[i] = demo_action(&sc, gn, &st.load(i), input.actions[i]);
-        }
         let mut units = vec![[0.0f32; ACT_DIM]; n];
+        let mut labels = Vec::with_capacity(n);
         for (i, unit) in units.iter_mut().enumerate() {
-            let scale = DEMO_NOISE * i as f32 / n as f32;
-            let sig = s0.map(|s| s * scale);
-            *unit = super::noise::perturb(unit_from_actions(cfg, input.actions[i]), &sig, &mut rng);
+            let (opt, physical) = teacher::act(&sc, &spec.layouts, &spec.params[i], &st.load(i));
+            let clean = unit_from_actions(cfg, physical);
+            labels.push((opt, clean));
+            input.options[i] = opt;
+            input.actions[i] = physical;
             if i > 0 {
+                let sig = s0.map(|s| s * DEMO_NOISE * i as f32 / n as f32);
+                *unit = super::noise::perturb(clean, &sig, &mut rng);
                 input.actions[i] = crate::env::actions_from_unit(&sc, *unit);
+            } else {
+                *unit = clean;
             }
         }
         env.step(&input, &mut out)?;
@@ -268,7 +276,7 @@ pub fn collect_demos(
                 returning,
                 &out,
                 i,
-                true,
+                Some(labels[i]),
             );
             if out.done[i] != 0 {
                 finished[i] = Some(out.episode[i]);
@@ -323,28 +331,29 @@ pub fn checkpoint_dir(out: &Path) -> PathBuf {
     out.join("checkpoint")
 }
 
+/// Writes the networks, `state.json` and (optionally) the replay buffers to `out/name/`,
+/// atomically: the previous copy stays intact until the new one is complete.
 fn save_checkpoint(
     out: &Path,
+    name: &str,
     agent: &mut dyn Agent,
     st: &CheckpointState,
-    buf_a: &Replay,
-    buf_w: &Replay,
-    with_replay: bool,
+    replay: Option<(&Replay, &Replay)>,
 ) -> Result<()> {
-    let dir = checkpoint_dir(out);
-    let tmp = out.join("checkpoint.tmp");
+    let dir = out.join(name);
+    let tmp = out.join(format!("{name}.tmp"));
     if tmp.exists() {
         std::fs::remove_dir_all(&tmp)?;
     }
     std::fs::create_dir_all(&tmp)?;
     super::ddpg::save_all(&tmp, agent.persist())?;
-    if with_replay {
+    if let Some((buf_a, buf_w)) = replay {
         std::fs::write(tmp.join("replay_a.bin"), buf_a.to_bytes())?;
         std::fs::write(tmp.join("replay_w.bin"), buf_w.to_bytes())?;
     }
     std::fs::write(tmp.join("state.json"), serde_json::to_string_pretty(st)?)?;
     // Swap directories: the old checkpoint stays intact until the new one is complete.
-    let old = out.join("checkpoint.old");
+    let old = out.join(format!("{name}.old"));
     if old.exists() {
         std::fs::remove_dir_all(&old)?;
     }
@@ -356,6 +365,42 @@ fn save_checkpoint(
         std::fs::remove_dir_all(&old)?;
     }
     Ok(())
+}
+
+/// One greedy episode on the canonical layout (CPU); appends its row to `evals` and, when it is
+/// the best so far without a crash, saves the policy to `out/best/`. Returns the new best.
+fn periodic_eval(
+    out: &Path,
+    agent: &mut dyn Agent,
+    cfg: &Config,
+    st: &mut CheckpointState,
+    evals: &mut String,
+    wall: f64,
+) -> Result<Option<f32>> {
+    let (res, _) = super::eval::rollout(agent, cfg, 1, BackendKind::Cpu, false, st.args.seed)?;
+    let m = &res.episodes[0];
+    let _ = writeln!(
+        evals,
+        "{},{},{},{},{},{},{},{},{},{:.3}",
+        st.episodes_done,
+        st.env_steps,
+        st.updates,
+        m.throughput,
+        m.n_tau,
+        m.charges,
+        m.crashed,
+        m.e_m_pct(),
+        m.e_a_pct(),
+        wall
+    );
+    write_atomic(&out.join("eval.csv"), evals.as_bytes())?;
+    if m.crashed == 0 && st.best_throughput.is_none_or(|b| m.throughput > b) {
+        st.best_throughput = Some(m.throughput);
+        st.wall_s = wall;
+        save_checkpoint(out, "best", agent, st, None)?;
+        return Ok(Some(m.throughput));
+    }
+    Ok(None)
 }
 
 /// Loads `DIR/checkpoint/state.json` (or `DIR/state.json`).
@@ -401,6 +446,8 @@ pub fn train(
         (args, c, None)
     };
     ensure!(args.envs >= 1, "--envs must be at least 1");
+    // Wall time counts demonstrations and pretraining too (time to solution).
+    let t_begin = Instant::now();
     let t = cfg.train.clone();
     std::fs::create_dir_all(out)?;
     let spec = BatchSpec::uniform(&cfg, args.envs, args.seed);
@@ -425,7 +472,10 @@ pub fn train(
         sample_rng: (sample_rng.state, sample_rng.inc),
         update_credit: 0.0,
         nonfinite_updates: 0,
+        best_throughput: None,
     };
+    let eval_path = out.join("eval.csv");
+    let mut evals = String::new();
     let metrics_path = out.join("metrics.csv");
     let mut metrics = String::new();
     let timing_path = out.join("timing.csv");
@@ -453,6 +503,15 @@ pub fn train(
             timing.push_str(line);
             timing.push('\n');
         }
+        // Evaluations up to the checkpoint (the header, then rows by episode).
+        let old = std::fs::read_to_string(&eval_path).unwrap_or_default();
+        for line in old.lines() {
+            let ep = line.split(',').next().and_then(|e| e.parse::<u64>().ok());
+            if ep.is_none_or(|e| e <= prev.episodes_done) {
+                evals.push_str(line);
+                evals.push('\n');
+            }
+        }
         st = CheckpointState {
             args: args.clone(),
             ..prev
@@ -468,6 +527,8 @@ pub fn train(
         metrics.push('\n');
         timing.push_str(TIMING_HEADER);
         timing.push('\n');
+        evals.push_str(EVAL_HEADER);
+        evals.push('\n');
         if t.demo_episodes > 0 {
             let eps = collect_demos(
                 &cfg,
@@ -479,9 +540,11 @@ pub fn train(
             let mean = eps.iter().map(|e| e.throughput as f64).sum::<f64>() / eps.len() as f64;
             buf_a.protect();
             buf_w.protect();
+            let crashed = eps.iter().filter(|e| e.crashed != 0).count();
             eprintln!(
-                "AID: {} heuristic demonstration episodes (mean throughput {mean:.0}) -> D_A {} / D_Ω {} rows",
+                "AID: {} teacher demonstration episodes (noise-free {:.0}, mean {mean:.0} bit/Hz, {crashed} crashed) -> D_A {} / D_Ω {} rows",
                 eps.len(),
+                eps[0].throughput,
                 buf_a.len(),
                 buf_w.len()
             );
@@ -513,6 +576,10 @@ pub fn train(
             }
         }
         write_atomic(&out.join("config.toml"), cfg.to_toml().as_bytes())?;
+        if t.eval_every > 0 && t.pretrain_updates > 0 {
+            let wall = t_begin.elapsed().as_secs_f64();
+            periodic_eval(out, agent.as_mut(), &cfg, &mut st, &mut evals, wall)?;
+        }
     }
 
     let bar = progress.then(|| {
@@ -536,7 +603,12 @@ pub fn train(
     let mut losses = LossAcc::default();
     let mut last = [f32::NAN; 4];
     let start = Instant::now();
-    let wall0 = st.wall_s;
+    let wall0 = st.wall_s
+        + if resume {
+            0.0
+        } else {
+            t_begin.elapsed().as_secs_f64()
+        };
     let mut last_ckpt = Instant::now();
     let (mut recent_ret, mut recent_thr) = (
         std::collections::VecDeque::new(),
@@ -578,8 +650,11 @@ pub fn train(
             input.options[i] = if returning[i] { TERM } else { opts[i] };
             input.actions[i] = crate::env::actions_from_unit(&spec.scenario, units[i]);
         }
+        // AID (DAgger): what the teacher would have done in the states the agent visits.
+        let labels = t.dagger.then(|| teacher_labels(&cfg, &spec, &state));
         env.step(&input, &mut step_out)?;
         st.env_steps += n as u64;
+        let mut eval_due = false;
         for i in 0..n {
             record(
                 &mut buf_a,
@@ -591,11 +666,12 @@ pub fn train(
                 returning[i],
                 &step_out,
                 i,
-                false,
+                labels.as_ref().map(|l| l[i]),
             );
             if step_out.done[i] != 0 && st.episodes_done < args.episodes {
                 let m = step_out.episode[i];
                 st.episodes_done += 1;
+                eval_due |= t.eval_every > 0 && st.episodes_done % t.eval_every as u64 == 0;
                 let l = losses.take();
                 for k in 0..4 {
                     if l[k].is_finite() {
@@ -662,6 +738,16 @@ pub fn train(
                 st.updates += 1;
             }
         }
+        if eval_due {
+            let wall = wall0 + start.elapsed().as_secs_f64();
+            let best = periodic_eval(out, agent.as_mut(), &cfg, &mut st, &mut evals, wall)?;
+            if let (Some(b), Some(v)) = (&bar, best) {
+                b.println(format!(
+                    "episode {}: greedy eval {v:.0} bit/Hz (new best)",
+                    st.episodes_done
+                ));
+            }
+        }
         if let Some(b) = &bar {
             let el = start.elapsed().as_secs_f64().max(1e-9);
             let k = recent_ret.len().max(1) as f64;
@@ -681,7 +767,14 @@ pub fn train(
             st.sample_rng = (sample_rng.state, sample_rng.inc);
             write_atomic(&metrics_path, metrics.as_bytes())?;
             write_atomic(&timing_path, timing.as_bytes())?;
-            save_checkpoint(out, agent.as_mut(), &st, &buf_a, &buf_w, true)?;
+            write_atomic(&eval_path, evals.as_bytes())?;
+            save_checkpoint(
+                out,
+                "checkpoint",
+                agent.as_mut(),
+                &st,
+                Some((&buf_a, &buf_w)),
+            )?;
             last_ckpt = Instant::now();
         }
     }

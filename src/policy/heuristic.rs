@@ -37,7 +37,7 @@ const ENERGY_MARGIN: f32 = 1.0;
 
 /// Velocity (speed, heading) that moves from `from` toward `to`, at most `vmax`, in one slot.
 #[inline(always)]
-fn steer(sc: &Scenario, from: [f32; 2], to: [f32; 2], vmax: f32) -> (f32, f32) {
+pub(crate) fn steer(sc: &Scenario, from: [f32; 2], to: [f32; 2], vmax: f32) -> (f32, f32) {
     let (dx, dy) = (to[0] - from[0], to[1] - from[1]);
     let d = (dx * dx + dy * dy).sqrt();
     if d == 0.0 {
@@ -126,13 +126,34 @@ pub fn act(
         return (COMM, action);
     }
 
+    (
+        plan_option(sc, p, s, &action, nm, na, ENERGY_MARGIN),
+        action,
+    )
+}
+
+/// The heuristic's option rule (P2) for a planned COMM action whose slot would end at `nm`, `na`:
+/// TERM just in time (keeping `term_margin` joules of leftover energy in hand), CHARGE in bursts
+/// when that lifts the bottleneck UAV, else COMM. Also the teacher's option rule
+/// (`learn::teacher`), with a wider margin.
+#[inline(always)]
+pub fn plan_option(
+    sc: &Scenario,
+    p: &EnvParams,
+    s: &EnvState,
+    action: &[f32; ACT_DIM],
+    nm: [f32; 2],
+    na: [f32; 2],
+    term_margin: f32,
+) -> u32 {
+    let (v_m, v_a) = (action[0], action[3]);
     // Terminate just in time: would the planned COMM slot leave a UAV unable to return?
-    let em_next = s.em - sc.dt * (propulsion_power(sc, v_m) + sc.p_tmax);
+    let em_next = s.em - sc.dt * (propulsion_power(sc, v_m) + action[2]);
     let ea_next = s.ea - sc.dt * propulsion_power(sc, v_a);
-    if leftover(sc, nm[0], nm[1], em_next) <= ENERGY_MARGIN
-        || leftover(sc, na[0], na[1], ea_next) <= ENERGY_MARGIN
+    if leftover(sc, nm[0], nm[1], em_next) <= term_margin
+        || leftover(sc, na[0], na[1], ea_next) <= term_margin
     {
-        return (TERM, action);
+        return TERM;
     }
 
     // Charge in bursts when it moves energy to the bottleneck UAV.
@@ -153,10 +174,11 @@ pub fn act(
         let before = (lm / cost_m).min(la / cost_a);
         let after = (lm_after / cost_m).min(la_after / cost_a);
         // Wait for room for a full transfer unless the AUAV is about to be forced home.
-        let urgent = la < CHARGE_RESERVE_SLOTS * cost_a;
-        if (room || urgent) && lm_after > ENERGY_MARGIN && after > before {
-            return (CHARGE, action);
+        // (A wider TERM margin moves the urgency threshold up with it; the heuristic adds 0.)
+        let urgent = la < CHARGE_RESERVE_SLOTS * cost_a + (term_margin - ENERGY_MARGIN);
+        if (room || urgent) && lm_after > term_margin.max(ENERGY_MARGIN) && after > before {
+            return CHARGE;
         }
     }
-    (COMM, action)
+    COMM
 }

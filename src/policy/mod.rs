@@ -1,9 +1,11 @@
-//! Policies without learning: `random` and the hand-written `heuristic` planner. Both are pure
-//! per-environment functions of the state (plus, for `random`, the environment's own random
-//! stream), so the GPU runs the very same decisions in `shaders/policy.wgsl`.
+//! Policies without learning: `random`, the hand-written `heuristic` planner and the `teacher`
+//! that learners may imitate. All are pure per-environment functions of the state (plus, for
+//! `random`, the environment's own random stream). The GPU runs the very same `random` and
+//! `heuristic` decisions in `shaders/policy.wgsl`; the teacher runs on the host only.
 
 pub mod heuristic;
 pub mod random;
+pub mod teacher;
 
 use crate::env::{BatchSpec, BatchState, StepInput};
 use crate::rng::Pcg32;
@@ -14,6 +16,7 @@ use std::str::FromStr;
 pub enum PolicyKind {
     Random,
     Heuristic,
+    Teacher,
 }
 
 impl FromStr for PolicyKind {
@@ -22,8 +25,9 @@ impl FromStr for PolicyKind {
         match s {
             "random" => Ok(PolicyKind::Random),
             "heuristic" => Ok(PolicyKind::Heuristic),
+            "teacher" => Ok(PolicyKind::Teacher),
             other => Err(format!(
-                "unknown policy {other:?} (expected heuristic or random)"
+                "unknown policy {other:?} (expected heuristic, random or teacher)"
             )),
         }
     }
@@ -34,6 +38,16 @@ impl PolicyKind {
         match self {
             PolicyKind::Random => "random",
             PolicyKind::Heuristic => "heuristic",
+            PolicyKind::Teacher => "teacher",
+        }
+    }
+
+    /// The policy's index in `shaders/policy.wgsl` (`None`: host only).
+    pub fn device_code(self) -> Option<u32> {
+        match self {
+            PolicyKind::Heuristic => Some(0),
+            PolicyKind::Random => Some(1),
+            PolicyKind::Teacher => None,
         }
     }
 }
@@ -62,6 +76,7 @@ impl PolicyRunner {
             let (o, a) = match self.kind {
                 PolicyKind::Heuristic => heuristic::act(sc, &spec.layouts, p, &s),
                 PolicyKind::Random => random::act(sc, p, &s, &mut self.rngs[i]),
+                PolicyKind::Teacher => teacher::act(sc, &spec.layouts, p, &s),
             };
             input.options[i] = o;
             input.actions[i] = a;

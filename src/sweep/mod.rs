@@ -541,9 +541,14 @@ fn run_learned(spec: &SweepSpec, job: &Job, out: &Path, exe: &Path) -> Result<Re
         .arg(&dir);
     let eval_dir = dir.join("eval");
     let mut eval = Command::new(exe);
+    let policy = if t.checkpoint == "best" {
+        dir.join("best")
+    } else {
+        dir.clone()
+    };
     eval.arg("eval")
         .arg("--checkpoint")
-        .arg(&dir)
+        .arg(&policy)
         .args(["--episodes", &t.eval_episodes.to_string()])
         .arg("--out")
         .arg(&eval_dir);

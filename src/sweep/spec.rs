@@ -32,6 +32,7 @@ episodes = 1500
 envs = 16
 seed = 0
 eval_episodes = 1
+checkpoint = "final"
 set = [""]
 "#;
 
@@ -91,6 +92,9 @@ pub struct TrainSpec {
     pub envs: u64,
     pub seed: u64,
     pub eval_episodes: u64,
+    /// Which policy `airis eval` scores: "final" (the end of training) or "best" (the best
+    /// periodic greedy evaluation without a crash, `DIR/best/`, which needs `train.eval_every`).
+    pub checkpoint: String,
     pub sets: Vec<String>,
 }
 
@@ -438,8 +442,30 @@ impl SweepSpec {
             envs: int("train.envs"),
             seed: int("train.seed"),
             eval_episodes: int("train.eval_episodes"),
+            checkpoint: g("train.checkpoint").as_str().expect("str").to_string(),
             sets: list("train.set"),
         };
+        if !["final", "best"].contains(&train.checkpoint.as_str()) {
+            return Err(err(
+                source,
+                "train.checkpoint",
+                format!("{:?}", train.checkpoint),
+                "must be \"final\" or \"best\"",
+            ));
+        }
+        let evaluates = base.train.eval_every > 0
+            || train
+                .sets
+                .iter()
+                .any(|s| s.starts_with("train.eval_every="));
+        if train.checkpoint == "best" && !evaluates {
+            return Err(err(
+                source,
+                "train.checkpoint",
+                "\"best\"",
+                "needs periodic evaluations: train.eval_every > 0 in the base config or in train.set",
+            ));
+        }
         for (key, v) in [
             ("train.episodes", train.episodes),
             ("train.envs", train.envs),
