@@ -427,7 +427,15 @@ fn periodic_evaluation_keeps_the_best_policy() {
         seed: 5,
         backend: "cpu".into(),
     };
+    let t0 = std::time::Instant::now();
     let st = train(args, &cfg, BackendKind::Cpu, dir.path(), false, false).unwrap();
+    // Regression: saving `best/` after the pretraining evaluation made the run count its
+    // pretraining time twice.
+    assert!(
+        st.wall_s <= t0.elapsed().as_secs_f64(),
+        "wall {} s",
+        st.wall_s
+    );
     let text = std::fs::read_to_string(dir.path().join("eval.csv")).unwrap();
     let rows: Vec<Vec<&str>> = text
         .lines()
@@ -436,6 +444,8 @@ fn periodic_evaluation_keeps_the_best_policy() {
         .collect();
     assert_eq!(rows.len(), 1 + 3, "{text}");
     assert_eq!(rows[0][0], "0");
+    let walls: Vec<f64> = rows.iter().map(|r| r[9].parse().unwrap()).collect();
+    assert!(walls.windows(2).all(|w| w[0] <= w[1]), "{walls:?}");
     let best = rows
         .iter()
         .filter(|r| r[6] == "0")

@@ -603,12 +603,12 @@ pub fn train(
     let mut losses = LossAcc::default();
     let mut last = [f32::NAN; 4];
     let start = Instant::now();
-    let wall0 = st.wall_s
-        + if resume {
-            0.0
-        } else {
-            t_begin.elapsed().as_secs_f64()
-        };
+    // A resumed run continues its clock; a new one counts demonstrations and pretraining.
+    let wall0 = if resume {
+        st.wall_s
+    } else {
+        t_begin.elapsed().as_secs_f64()
+    };
     let mut last_ckpt = Instant::now();
     let (mut recent_ret, mut recent_thr) = (
         std::collections::VecDeque::new(),
