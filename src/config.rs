@@ -564,6 +564,49 @@ fn conform(want: &toml::Value, value: &toml::Value) -> Option<toml::Value> {
     }
 }
 
+/// Checks `user` against `schema` — every key known, every value of the schema value's type
+/// (integers accepted as floats, pairs of numbers of length 2, finite numbers) — and returns the
+/// schema's tree with the user's values layered over it, and the origin of each given key
+/// (dotted). Shared by the main config and the sweep configs.
+pub fn layer_checked(
+    schema: &toml::Table,
+    user: &toml::Table,
+    source: &str,
+) -> Result<(toml::Table, BTreeMap<String, String>), ConfigError> {
+    let mut layered = Layered {
+        tree: schema.clone(),
+        origin: BTreeMap::new(),
+    };
+    merge_table(schema, &mut layered, user, "", source)?;
+    Ok((layered.tree, layered.origin))
+}
+
+/// What a value of the schema value `want`'s type is, for messages.
+fn expected(want: &toml::Value) -> &'static str {
+    use toml::Value as V;
+    match want {
+        V::Float(_) => "a finite number",
+        V::Integer(_) => "a non-negative integer",
+        V::Array(w) => match w.first() {
+            Some(V::Float(_)) if w.len() == 2 => "a pair of numbers [a, b]",
+            Some(V::String(_)) => "an array of strings",
+            Some(V::Integer(_)) => "an array of non-negative integers",
+            Some(V::Array(_)) => "an array of pairs of numbers [a, b]",
+            _ => "an array",
+        },
+        other => type_name(other),
+    }
+}
+
+/// Whether every number in `v` (recursively, through arrays) is finite.
+fn finite(v: &toml::Value) -> bool {
+    match v {
+        toml::Value::Float(f) => f.is_finite(),
+        toml::Value::Array(items) => items.iter().all(finite),
+        _ => true,
+    }
+}
+
 fn merge_table(
     schema: &toml::Table,
     layered: &mut Layered,
@@ -585,24 +628,15 @@ fn merge_table(
             continue;
         }
         let Some(conformed) = conform(want, v) else {
-            let expected = match want {
-                toml::Value::Array(w) if w.len() == 2 && matches!(w[0], toml::Value::Float(_)) => {
-                    "a pair of numbers [a, b]".to_string()
-                }
-                toml::Value::Integer(_) => "a non-negative integer".to_string(),
-                other => type_name(other).to_string(),
-            };
             return Err(err(
                 source,
                 &key,
                 v,
-                format!("wrong type: expected {expected}"),
+                format!("wrong type: expected {}", expected(want)),
             ));
         };
-        if let toml::Value::Float(f) = conformed {
-            if !f.is_finite() {
-                return Err(err(source, &key, v, "must be a finite number"));
-            }
+        if !finite(&conformed) {
+            return Err(err(source, &key, v, "must be a finite number"));
         }
         set_path(&mut layered.tree, &key, conformed);
         layered.origin.insert(key, source.to_string());

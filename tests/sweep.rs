@@ -434,6 +434,12 @@ fn bad_sweep_configs_exit_2_naming_file_key_and_value() {
             "random.episodes",
             "\"many\"",
         ),
+        // The sweep schema is checked by the main config's checker: types inside arrays too.
+        (
+            "[grid]\nenergy = [[35000, \"x\"]]\n",
+            "grid.energy",
+            "\"x\"",
+        ),
         (
             "[train]\ncheckpoint = \"last\"\n",
             "train.checkpoint",

@@ -4,7 +4,7 @@
 //! type; a key it does not have is unknown, and a value of another type or an impossible value is
 //! refused with a [`ConfigError`] naming the file, the key and the value.
 
-use crate::config::{Config, ConfigError};
+use crate::config::{layer_checked, Config, ConfigError};
 use crate::scenario::MAX_GNS;
 use std::path::{Path, PathBuf};
 
@@ -107,96 +107,6 @@ fn err(source: &str, key: &str, value: impl std::fmt::Display, reason: &str) -> 
     }
 }
 
-fn type_ok(want: &toml::Value, v: &toml::Value) -> bool {
-    use toml::Value as V;
-    match (want, v) {
-        (V::Float(_), V::Float(f)) => f.is_finite(),
-        (V::Float(_), V::Integer(_)) => true,
-        (V::Integer(_), V::Integer(i)) => *i >= 0,
-        (V::String(_), V::String(_)) | (V::Boolean(_), V::Boolean(_)) => true,
-        (V::Array(w), V::Array(items)) => {
-            let elem = &w[0];
-            // Pairs of numbers keep their length.
-            let pair = matches!(elem, V::Float(_)) && w.len() == 2;
-            (!pair || items.len() == 2) && items.iter().all(|it| type_ok(elem, it))
-        }
-        _ => false,
-    }
-}
-
-fn expected(want: &toml::Value) -> &'static str {
-    use toml::Value as V;
-    match want {
-        V::Float(_) => "a finite number",
-        V::Integer(_) => "a non-negative integer",
-        V::String(_) => "a string",
-        V::Boolean(_) => "a boolean",
-        V::Array(w) => match &w[0] {
-            V::String(_) => "an array of strings",
-            V::Integer(_) => "an array of non-negative integers",
-            V::Array(_) => "an array of pairs of numbers [a, b]",
-            _ => "an array",
-        },
-        _ => "a table",
-    }
-}
-
-/// Checks every key of `user` against the schema (recursively for tables).
-fn check_keys(
-    source: &str,
-    schema: &toml::Table,
-    user: &toml::Table,
-    prefix: &str,
-) -> Result<(), ConfigError> {
-    for (k, v) in user {
-        let key = if prefix.is_empty() {
-            k.clone()
-        } else {
-            format!("{prefix}.{k}")
-        };
-        let Some(want) = schema.get(k) else {
-            return Err(err(source, &key, v, "unknown key"));
-        };
-        match (want, v) {
-            (toml::Value::Table(ws), toml::Value::Table(us)) => check_keys(source, ws, us, &key)?,
-            (toml::Value::Table(_), _) => {
-                return Err(err(source, &key, v, "wrong type: expected a table"))
-            }
-            _ if !type_ok(want, v) => {
-                return Err(err(
-                    source,
-                    &key,
-                    v,
-                    &format!("wrong type: expected {}", expected(want)),
-                ))
-            }
-            _ => {}
-        }
-    }
-    Ok(())
-}
-
-fn get<'a>(t: &'a toml::Table, user: &'a toml::Table, dotted: &str) -> &'a toml::Value {
-    let (sec, key) = dotted.split_once('.').expect("dotted key");
-    user.get(sec)
-        .and_then(|s| s.as_table())
-        .and_then(|s| s.get(key))
-        .or_else(|| {
-            t.get(sec)
-                .and_then(|s| s.as_table())
-                .and_then(|s| s.get(key))
-        })
-        .expect("schema has the key")
-}
-
-/// Whether the user gave `dotted` (defaults of list keys in the schema are type witnesses only).
-fn given(user: &toml::Table, dotted: &str) -> bool {
-    let (sec, key) = dotted.split_once('.').expect("dotted key");
-    user.get(sec)
-        .and_then(|s| s.as_table())
-        .is_some_and(|s| s.contains_key(key))
-}
-
 fn num(v: &toml::Value) -> f64 {
     v.as_float()
         .or_else(|| v.as_integer().map(|i| i as f64))
@@ -249,10 +159,17 @@ impl SweepSpec {
         let user: toml::Table = text.parse().map_err(|e: toml::de::Error| {
             err(source, "", "", &format!("not valid TOML: {}", e.message()))
         })?;
-        check_keys(source, &schema, &user, "")?;
-        let g = |k: &str| get(&schema, &user, k);
+        // Defaults of list keys in the schema are type witnesses only: `given` tells them apart.
+        let (tree, origin) = layer_checked(&schema, &user, source)?;
+        let given = |k: &str| origin.contains_key(k);
+        let g = |k: &str| -> &toml::Value {
+            let (sec, key) = k.split_once('.').expect("dotted key");
+            tree.get(sec)
+                .and_then(|t| t.get(key))
+                .expect("schema has the key")
+        };
         let list = |k: &str| {
-            if given(&user, k) {
+            if given(k) {
                 strings(g(k))
             } else {
                 vec![]
@@ -376,7 +293,7 @@ impl SweepSpec {
                 ));
             }
         }
-        let k: Vec<u32> = if given(&user, "grid.k") {
+        let k: Vec<u32> = if given("grid.k") {
             ints(g("grid.k")).into_iter().map(|v| v as u32).collect()
         } else {
             vec![]
@@ -391,7 +308,7 @@ impl SweepSpec {
                 ));
             }
         }
-        let layout_seeds = if given(&user, "grid.layout_seeds") {
+        let layout_seeds = if given("grid.layout_seeds") {
             ints(g("grid.layout_seeds"))
         } else {
             vec![]
@@ -412,7 +329,7 @@ impl SweepSpec {
                 "seeds draw random layouts only for the K values of grid.k, which is empty",
             ));
         }
-        let trajectories = if given(&user, "grid.trajectories") {
+        let trajectories = if given("grid.trajectories") {
             pairs(g("grid.trajectories"))
         } else {
             vec![]
