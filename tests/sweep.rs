@@ -493,7 +493,7 @@ fn shipped_sweep_configs_are_valid() {
         match f {
             "sweep-energy" => {
                 assert_eq!(spec.energy.len(), 11);
-                assert_eq!(jobs.len(), 2 * 2 * 11);
+                assert_eq!(jobs.len(), 2 * 3 * 11);
             }
             "sweep-gns" => assert_eq!(spec.k, (2..=20).collect::<Vec<u32>>()),
             "sweep-train" => {

@@ -39,6 +39,7 @@ fn base_color(name: &str, i: usize) -> RGBColor {
     match base {
         "heuristic" => RGBColor(31, 119, 180),
         "random" => RGBColor(127, 127, 127),
+        "teacher" => RGBColor(23, 190, 207),
         "maddpoc" => RGBColor(214, 39, 40),
         "ct-maddpg" => RGBColor(44, 160, 44),
         "maddpoc-nm" => RGBColor(255, 127, 14),

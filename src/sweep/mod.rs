@@ -29,7 +29,7 @@ use crate::env::{
     BatchSpec, EnvParams, EpisodeMetrics, LayoutTable, StepBackend, StepInput, StepOutput,
 };
 use crate::io::write_atomic;
-use crate::policy::{heuristic, random};
+use crate::policy::{heuristic, random, teacher, PolicyKind};
 use crate::rng::Pcg32;
 use crate::rollout::{max_episode_slots, trajectory_csv, TrajectoryRow};
 use crate::scenario::{Layout, Scenario};
@@ -381,9 +381,9 @@ fn run_builtin(spec: &SweepSpec, jobs: &[&Job], out: &Path) -> Result<Vec<Result
             ));
         }
     }
-    let is_random: Vec<bool> = owner
+    let kinds: Vec<PolicyKind> = owner
         .iter()
-        .map(|&(ji, _)| jobs[ji].algorithm == "random")
+        .map(|&(ji, _)| jobs[ji].algorithm.parse().expect("a built-in policy"))
         .collect();
     let batch = BatchSpec {
         scenario,
@@ -417,10 +417,10 @@ fn run_builtin(spec: &SweepSpec, jobs: &[&Job], out: &Path) -> Result<Vec<Result
         for i in 0..n {
             let s = state.load(i);
             let p = &batch.params[i];
-            let (o, a) = if is_random[i] {
-                random::act(sc, p, &s, &mut rngs[i])
-            } else {
-                heuristic::act(sc, &batch.layouts, p, &s)
+            let (o, a) = match kinds[i] {
+                PolicyKind::Random => random::act(sc, p, &s, &mut rngs[i]),
+                PolicyKind::Heuristic => heuristic::act(sc, &batch.layouts, p, &s),
+                PolicyKind::Teacher => teacher::act(sc, &batch.layouts, p, &s),
             };
             input.options[i] = o;
             input.actions[i] = a;

@@ -37,7 +37,7 @@ set = [""]
 "#;
 
 /// Algorithms the sweep runs in-process on one batched CPU simulation.
-pub const BUILTIN: [&str; 2] = ["heuristic", "random"];
+pub const BUILTIN: [&str; 3] = ["heuristic", "random", "teacher"];
 /// Algorithms the sweep trains and evaluates with `airis train` / `airis eval` subprocesses.
 pub const LEARNED: [&str; 5] = ["ct-maddpg", "maddpoc", "maddpoc-nm", "ddpoc", "oc"];
 
