@@ -23,8 +23,8 @@ pub trait ActorSet: Sized {
     fn act(&self, o: Batch<OBS_DIM>) -> Vec<[f32; ACT_DIM]>;
     /// Target actions (a_M, a_A).
     fn act_target(&self, o: Batch<OBS_DIM>) -> (Batch<3>, Batch<2>);
-    /// Online actions with a tape to the actors' parameters.
-    fn act_taped(&self, o: Batch<OBS_DIM>) -> (Taped<3>, Taped<2>);
+    /// Online pre-tanh outputs z (u = tanh z) with a tape to the actors' parameters.
+    fn logits_taped(&self, o: Batch<OBS_DIM>) -> (Taped<3>, Taped<2>);
     /// Backpropagates `loss` and steps every actor's Adam. Returns (loss, finite).
     fn step(&mut self, loss: Tensor<Rank0, f32, Dev, OwnedTape<f32, Dev>>) -> (f32, bool);
     fn soft_update(&mut self, tau: f64);
@@ -67,10 +67,10 @@ impl<const H: usize> ActorSet for PairActors<H> {
         (self.m_t.forward(o.clone()), self.a_t.forward(o))
     }
 
-    fn act_taped(&self, o: Batch<OBS_DIM>) -> (Taped<3>, Taped<2>) {
-        let am = self.m.forward(o.clone().traced(self.m.alloc_grads()));
-        let aa = self.a.forward(o.traced(self.a.alloc_grads()));
-        (am, aa)
+    fn logits_taped(&self, o: Batch<OBS_DIM>) -> (Taped<3>, Taped<2>) {
+        let zm = self.m.0.forward(o.clone().traced(self.m.alloc_grads()));
+        let za = self.a.0.forward(o.traced(self.a.alloc_grads()));
+        (zm, za)
     }
 
     fn step(&mut self, loss: Tensor<Rank0, f32, Dev, OwnedTape<f32, Dev>>) -> (f32, bool) {
@@ -131,8 +131,8 @@ impl<const H: usize> ActorSet for JointActor<H> {
         (u.clone().matmul(self.sm.clone()), u.matmul(self.sa.clone()))
     }
 
-    fn act_taped(&self, o: Batch<OBS_DIM>) -> (Taped<3>, Taped<2>) {
-        let u = self.mu.forward(o.traced(self.mu.alloc_grads()));
+    fn logits_taped(&self, o: Batch<OBS_DIM>) -> (Taped<3>, Taped<2>) {
+        let u = self.mu.0.forward(o.traced(self.mu.alloc_grads()));
         let (uv, tape) = u.split_tape();
         let am = uv.clone().put_tape(tape).matmul(self.sm.clone());
         let aa = uv.retaped::<OwnedTape<f32, Dev>>().matmul(self.sa.clone());
@@ -222,32 +222,20 @@ impl<const H: usize, A: ActorSet> Intra<H, A> {
     /// Actor step: minimise −Q(o, μ(o)) (normalised by mean |Q| when behaviour cloning is on, as
     /// in TD3+BC) plus `bc_weight` × the behaviour-cloning loss on the taught rows.
     pub fn actor_step(&mut self, b: &DaBatch) -> (f32, bool) {
-        let (am, aa) = self.actors.act_taped(b.o.clone());
-        let (amv, tm) = am.split_tape();
-        let (aav, ta) = aa.split_tape();
+        let (zm, za) = self.actors.logits_taped(b.o.clone());
+        let (zmv, tm) = zm.split_tape();
+        let (zav, ta) = za.split_tape();
         let q = self.critic.q(
             b.o.clone().retaped(),
-            amv.clone().put_tape(tm),
-            aav.clone().put_tape(ta),
+            zmv.clone().put_tape(tm).tanh(),
+            zav.clone().put_tape(ta).tanh(),
         );
         let n_demo: f32 = b.demo.iter().sum();
         let loss = if self.bc_weight > 0.0 && n_demo > 0.0 {
             let qn = q.as_vec().iter().map(|v| v.abs()).sum::<f32>() / b.n as f32;
             let pg = q.mean() * (-1.0 / qn.max(1e-3));
-            let bc_m = bc_loss::<3>(
-                &self.dev,
-                amv.retaped(),
-                &b.label_m,
-                &b.demo,
-                [false, true, false],
-            );
-            let bc_a = bc_loss::<2>(
-                &self.dev,
-                aav.retaped(),
-                &b.label_a,
-                &b.demo,
-                [false, true, false],
-            );
+            let bc_m = bc_loss::<3>(&self.dev, zmv, &b.label_m, &b.demo, [false, true, false]);
+            let bc_a = bc_loss::<2>(&self.dev, zav, &b.label_a, &b.demo, [false, true, false]);
             pg + (bc_m + bc_a) * (self.bc_weight / n_demo)
         } else {
             -q.mean()
@@ -277,34 +265,51 @@ impl<const H: usize, A: ActorSet> Intra<H, A> {
     }
 }
 
-/// Behaviour cloning toward the teacher's labels on the rows that carry one: squared error on linear components
-/// (speeds, power) and 2(1 − cos π Δu) on headings (wrap-safe: u = ±1 are the same heading).
-/// Returns the sum over demo rows (the caller divides by their count).
-fn bc_loss<const W: usize>(
+/// Behaviour cloning toward the teacher's labels t on the rows that carry one, as a logistic
+/// loss on the pre-tanh outputs z: with q = (1 + tanh z)/2 = sigmoid(2z) and p = (1 + t)/2,
+/// `softplus(2z) − 2pz`, whose gradient in z is tanh z − t. Unlike a squared error on u = tanh z
+/// it does not vanish when the actor saturates, so a saturated actor (e.g. stuck flying into
+/// the border at heading ±π) is pulled back. Heading labels are first moved by ±2 to the copy
+/// nearest the current output (u = ±1 are the same heading), so a heading never unwinds through
+/// the opposite direction. Returns the sum over taught rows (the caller divides by their count).
+pub(crate) fn bc_loss<const W: usize>(
     dev: &Dev,
-    u: Taped<W>,
+    z: Batch<W>,
     target: &[f32],
     demo: &[f32],
     angle: [bool; 3],
 ) -> Tensor<Rank0, f32, Dev, OwnedTape<f32, Dev>> {
     let n = demo.len();
-    let mut wl = Vec::with_capacity(n * W);
-    let mut wa = Vec::with_capacity(n * W);
-    for d in demo {
-        for is_angle in angle.iter().take(W) {
-            wl.push(if *is_angle { 0.0 } else { *d });
-            wa.push(if *is_angle { 2.0 * d } else { 0.0 });
+    let zh = z.as_vec();
+    // The loss is applied as Σ c·z with c = w (tanh z − t) held constant, which has exactly the
+    // logistic loss's gradient everywhere (a softplus built from relu and |x| has a wrong
+    // subgradient at 0), plus a constant that makes its value the logistic loss.
+    let softplus = |x: f32| {
+        if x > 0.0 {
+            x + (-x).exp().ln_1p()
+        } else {
+            x.exp().ln_1p()
+        }
+    };
+    let mut c = Vec::with_capacity(n * W);
+    let mut value = 0.0f32;
+    for (i, d) in demo.iter().enumerate() {
+        for (j, is_angle) in angle.iter().take(W).enumerate() {
+            let zi = zh[i * W + j];
+            let u = zi.tanh();
+            let mut t = target[i * W + j];
+            if *is_angle {
+                t += 2.0 * ((u - t) / 2.0).round();
+            }
+            let t = t.clamp(-1.0, 1.0);
+            c.push(d * (u - t));
+            value += d * (softplus(2.0 * zi) - (1.0 + t) * zi);
         }
     }
-    let t: Batch<W> = dev.tensor_from_vec(target.to_vec(), (n, Const::<W>));
-    let wl: Batch<W> = dev.tensor_from_vec(wl, (n, Const::<W>));
-    let wa: Batch<W> = dev.tensor_from_vec(wa, (n, Const::<W>));
-    let _ = W;
-    let (dv, tape) = (u - t).split_tape();
-    let lin = (dv.clone().put_tape(tape).square() * wl).sum::<Rank0, _>();
-    let cos = (dv.retaped::<OwnedTape<f32, Dev>>() * std::f32::consts::PI).cos();
-    let ang = ((cos.negate() + 1.0) * wa).sum::<Rank0, _>();
-    lin + ang
+    let c: Batch<W> = dev.tensor_from_vec(c, (n, Const::<W>));
+    let lin = (z.retaped::<OwnedTape<f32, Dev>>() * c).sum::<Rank0, _>();
+    let offset = value - lin.array();
+    lin + offset
 }
 
 /// A D_A minibatch as tensors and host columns.

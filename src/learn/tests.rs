@@ -459,3 +459,48 @@ fn periodic_evaluation_keeps_the_best_policy() {
         assert_eq!(ev.result.episodes[0].crashed, 0);
     }
 }
+
+/// Regression (an actor stuck at heading ±π against the west border, where tanh had saturated
+/// and a squared error on u = tanh z had no gradient left): the behaviour-cloning gradient in z
+/// is tanh z − t, saturated or not, and a heading label is taken on the output's side of ±1.
+#[test]
+fn behaviour_cloning_gradient_survives_saturation() {
+    let dev = Dev::default();
+    // Row 0: saturated speed (z = 20, u = 1) with label −0.3; heading u ≈ −0.96 with label 0.96
+    // (the same direction within 0.25 rad: its copy −1.04 clips to −1).
+    let z0 = [20.0f32, -2.0, 0.0];
+    let z: super::nets::Batch<3> = dev.tensor_from_vec(z0.to_vec(), (1, Const::<3>));
+    let loss = super::ddpg::bc_loss::<3>(
+        &dev,
+        z.clone(),
+        &[-0.3, 0.96, 0.0],
+        &[1.0],
+        [false, true, false],
+    );
+    let g = loss.backward().get(&z).as_vec();
+    assert!(
+        (g[0] - (1.0 + 0.3)).abs() < 1e-4,
+        "saturated speed gradient {}",
+        g[0]
+    );
+    let u1 = (-2.0f32).tanh();
+    assert!(
+        (g[1] - (u1 + 1.0)).abs() < 1e-4,
+        "heading pulled toward −1, got {}",
+        g[1]
+    );
+    assert!(
+        g[2].abs() < 1e-6,
+        "z = 0 at label 0 is the minimum: {}",
+        g[2]
+    );
+    // Rows without a label contribute nothing.
+    let loss = super::ddpg::bc_loss::<3>(
+        &dev,
+        z.clone(),
+        &[-0.3, 0.96, 0.0],
+        &[0.0],
+        [false, true, false],
+    );
+    assert!(loss.backward().get(&z).as_vec().iter().all(|v| *v == 0.0));
+}
