@@ -51,7 +51,7 @@ enum Cmd {
     Rollout {
         #[command(flatten)]
         common: Common,
-        /// heuristic | random
+        /// heuristic | teacher (what the learning aids imitate; host only) | random
         #[arg(long, default_value = "heuristic")]
         policy: PolicyKind,
         #[arg(long, default_value_t = 0)]

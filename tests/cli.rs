@@ -105,6 +105,31 @@ fn rollout_random_with_overrides_and_p1_config() {
 }
 
 #[test]
+fn rollout_teacher_and_unknown_policy() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("t");
+    let o = airis(&[
+        "rollout",
+        "--policy",
+        "teacher",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(s["policy"], "teacher");
+    assert!(s["throughput"].as_f64().unwrap() > 4700.0, "{s}");
+    let o = airis(&["rollout", "--policy", "dqn", "--out", out.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(
+        text(&o.stderr).contains("heuristic, random or teacher"),
+        "{}",
+        text(&o.stderr)
+    );
+}
+
+#[test]
 fn bad_config_is_refused_with_exit_2_and_writes_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let bad = dir.path().join("bad.toml");

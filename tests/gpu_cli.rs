@@ -168,3 +168,33 @@ fn bench_gpu_json() {
         assert!(g["fused_gpu_env_steps_per_s"].as_f64().unwrap() > 0.0);
     }
 }
+
+/// The teacher has no WGSL port: on the GPU backend it is decided on the host and stepped on the
+/// device (not fused), and flies as well as on the CPU.
+#[test]
+fn host_only_policy_steps_the_gpu_backend_from_the_host() {
+    if !have_adapter() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("teacher-gpu");
+    let o = airis(&[
+        "rollout",
+        "--backend",
+        "gpu",
+        "--policy",
+        "teacher",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let backend = s["backend"].as_str().unwrap();
+    assert!(
+        backend.starts_with("gpu") && !backend.contains("fused"),
+        "{backend}"
+    );
+    assert_eq!(s["crashed"], false);
+    assert!(s["throughput"].as_f64().unwrap() > 4263.0, "{s}");
+}
