@@ -293,7 +293,13 @@ fn every_algorithm_acts_and_updates() {
 
 #[test]
 fn training_is_deterministic_and_resumable() {
-    let cfg = small_cfg();
+    // With the aids on (teacher demonstrations, DAgger labels, periodic evaluations), which
+    // must not disturb the run's random streams.
+    let mut cfg = small_cfg();
+    cfg.train.demo_episodes = 2;
+    cfg.train.bc_weight = 10.0;
+    cfg.train.dagger = true;
+    cfg.train.eval_every = 10;
     let run = |dir: &std::path::Path, episodes: u64, resume: bool| {
         let args = TrainArgs {
             algo: Algo::Maddpoc,
@@ -312,6 +318,15 @@ fn training_is_deterministic_and_resumable() {
     let mb = std::fs::read_to_string(b.path().join("metrics.csv")).unwrap();
     assert_eq!(ma, mb);
     assert_eq!(ma.lines().count(), 31);
+    let ea = std::fs::read_to_string(a.path().join("eval.csv")).unwrap();
+    let eb = std::fs::read_to_string(b.path().join("eval.csv")).unwrap();
+    let no_wall = |t: &str| -> Vec<String> {
+        t.lines()
+            .map(|l| l.rsplit_once(',').unwrap().0.to_string())
+            .collect()
+    };
+    assert_eq!(no_wall(&ea), no_wall(&eb));
+    assert_eq!(ea.lines().count(), 1 + 3);
     assert!(sa.updates > 0, "no updates ran");
     // Resume continues from the checkpoint to a larger episode count.
     let sr = run(a.path(), 40, true);
