@@ -6,13 +6,14 @@
 //! merged `results.csv` / `results.json` are byte for byte those of the unsharded run (every
 //! job's result depends on the job alone, not on which other jobs share its batch).
 //!
-//! * `heuristic` and `random` jobs run in-process, all jobs of a scenario in **one batched CPU
+//! * `heuristic`, `teacher` and `random` jobs run in-process, all jobs of a scenario in **one batched CPU
 //!   simulation** whose per-environment parameters ([`EnvParams`]) and layout table cover the
 //!   grid. A random job runs `random.episodes` environments, each with its own stream
 //!   `Pcg32::for_env(sweep.seed, job << 20 | replicate)`; its row holds the means.
 //! * learned algorithms run as subprocesses of this binary (or of `$AIRIS_EXE`):
 //!   `train --algo A --config POINT.toml --envs N --episodes M --seed S --out DIR/train/JOB`,
-//!   then `eval --checkpoint DIR/train/JOB --episodes E --out DIR/train/JOB/eval`, whose
+//!   then `eval --checkpoint DIR/train/JOB[/best] --episodes E --out DIR/train/JOB/eval` (`/best`
+//!   with `train.checkpoint = "best"`), whose
 //!   `summary.json` gives the row; `metrics.csv` stays for the report's reward curves.
 //!
 //! Output directory: `results.csv`, `results.json` (the rows), `sweep.toml` (the sweep file as
