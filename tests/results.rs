@@ -1,0 +1,42 @@
+//! The committed results stay true: every trained policy under `results/` still flies, on the
+//! current simulator, exactly the episode its row (and so docs/RESULTS.md and docs/SWEEPS.md)
+//! reports. Regression guard for the previous session's knife-edge checkpoints, whose numbers
+//! moved when the simulator changed at the ulp level after training.
+
+use airis::backend::BackendKind;
+use airis::learn::eval::eval;
+use std::path::Path;
+
+#[test]
+fn committed_policies_reproduce_their_rows() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("results");
+    let mut checked = 0;
+    for sweep in ["sweep-train-energy", "sweep-train"] {
+        let dir = root.join(sweep);
+        let text = std::fs::read_to_string(dir.join("results.json")).unwrap();
+        let res: serde_json::Value = serde_json::from_str(&text).unwrap();
+        for row in res["rows"].as_array().unwrap() {
+            let run = dir.join(row["run_dir"].as_str().unwrap()).join("best");
+            let ev = eval(&run, 1, BackendKind::Cpu, false, 0).unwrap();
+            let m = ev.result.episodes[0];
+            let what = format!("{sweep}/{}", row["run_dir"]);
+            assert_eq!(
+                m.throughput as f64,
+                row["throughput"].as_f64().unwrap(),
+                "{what}"
+            );
+            assert_eq!(m.n_tau as f64, row["n_tau"].as_f64().unwrap(), "{what}");
+            assert_eq!(m.charges as f64, row["charges"].as_f64().unwrap(), "{what}");
+            assert_eq!(m.crashed, 0, "{what}");
+            checked += 1;
+        }
+    }
+    assert_eq!(checked, 11 + 4);
+    // The pure-RL runs of the table in docs/RESULTS.md.
+    for (run, throughput) in [("maddpoc-pure", 32.0), ("ct-maddpg-p1", 1624.0)] {
+        let ev = eval(&root.join(run), 1, BackendKind::Cpu, false, 0).unwrap();
+        let m = ev.result.episodes[0];
+        assert_eq!(m.throughput.round(), throughput, "{run}");
+        assert_eq!(m.crashed, 0, "{run}");
+    }
+}
