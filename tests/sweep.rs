@@ -451,6 +451,12 @@ fn bad_sweep_configs_exit_2_naming_file_key_and_value() {
             "train.checkpoint",
             "\"best\"",
         ),
+        // Regression: a train.set that names eval_every but turns it off used to pass.
+        (
+            "[train]\ncheckpoint = \"best\"\nset = [\"train.eval_every=0\"]\n",
+            "train.checkpoint",
+            "\"best\"",
+        ),
     ] {
         let f = write(&d.path().join("bad.toml"), body);
         let out = d.path().join("out");

@@ -370,12 +370,12 @@ impl SweepSpec {
                 "must be \"final\" or \"best\"",
             ));
         }
-        let evaluates = base.train.eval_every > 0
-            || train
-                .sets
-                .iter()
-                .any(|s| s.starts_with("train.eval_every="));
-        if train.checkpoint == "best" && !evaluates {
+        // What `airis train` will run with: the base config and then train.set, in that order.
+        let evaluates = || -> Result<bool, ConfigError> {
+            let sets = [base_sets.clone(), train.sets.clone()].concat();
+            Ok(Config::load(base_file.as_deref(), &sets)?.train.eval_every > 0)
+        };
+        if train.checkpoint == "best" && !evaluates()? {
             return Err(err(
                 source,
                 "train.checkpoint",
