@@ -107,6 +107,22 @@ fn err(source: &str, key: &str, value: impl std::fmt::Display, reason: &str) -> 
     }
 }
 
+/// `key` lists `item` a second time.
+fn refuse_repeat(source: &str, key: &str, repeated: bool, item: &str) -> Result<(), ConfigError> {
+    if repeated {
+        return Err(err(source, key, format!("{item:?}"), "listed twice"));
+    }
+    Ok(())
+}
+
+/// `key` is an empty list of `what`s.
+fn refuse_empty(source: &str, key: &str, len: usize, what: &str) -> Result<(), ConfigError> {
+    if len == 0 {
+        return Err(err(source, key, "[]", &format!("name at least one {what}")));
+    }
+    Ok(())
+}
+
 fn num(v: &toml::Value) -> f64 {
     v.as_float()
         .or_else(|| v.as_integer().map(|i| i as f64))
@@ -215,24 +231,10 @@ impl SweepSpec {
                     ))
                 }
             };
-            if scenarios.contains(&kind) {
-                return Err(err(
-                    source,
-                    "sweep.scenarios",
-                    format!("{s:?}"),
-                    "listed twice",
-                ));
-            }
+            refuse_repeat(source, "sweep.scenarios", scenarios.contains(&kind), &s)?;
             scenarios.push(kind);
         }
-        if scenarios.is_empty() {
-            return Err(err(
-                source,
-                "sweep.scenarios",
-                "[]",
-                "name at least one scenario",
-            ));
-        }
+        refuse_empty(source, "sweep.scenarios", scenarios.len(), "scenario")?;
 
         let algorithms = strings(g("sweep.algorithms"));
         for (i, a) in algorithms.iter().enumerate() {
@@ -248,33 +250,12 @@ impl SweepSpec {
                     ),
                 ));
             }
-            if algorithms[..i].contains(a) {
-                return Err(err(
-                    source,
-                    "sweep.algorithms",
-                    format!("{a:?}"),
-                    "listed twice",
-                ));
-            }
+            refuse_repeat(source, "sweep.algorithms", algorithms[..i].contains(a), a)?;
         }
-        if algorithms.is_empty() {
-            return Err(err(
-                source,
-                "sweep.algorithms",
-                "[]",
-                "name at least one algorithm",
-            ));
-        }
+        refuse_empty(source, "sweep.algorithms", algorithms.len(), "algorithm")?;
 
         let energy = pairs(g("grid.energy"));
-        if energy.is_empty() {
-            return Err(err(
-                source,
-                "grid.energy",
-                "[]",
-                "name at least one [E_Mmax, E_Amax]",
-            ));
-        }
+        refuse_empty(source, "grid.energy", energy.len(), "[E_Mmax, E_Amax]")?;
         for (i, p) in energy.iter().enumerate() {
             if p[0] <= 0.0 || p[1] <= 0.0 {
                 return Err(err(
