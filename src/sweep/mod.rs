@@ -212,6 +212,33 @@ pub struct ResultRow {
     pub run_dir: String,
 }
 
+impl ResultRow {
+    /// The job's identity columns; no episodes, no metrics, no files yet.
+    fn of_job(job: &Job, k: u32) -> ResultRow {
+        ResultRow {
+            job: job.index,
+            algorithm: job.algorithm.clone(),
+            scenario: job.scenario.name().into(),
+            e_mmax: job.e_mmax,
+            e_amax: job.e_amax,
+            k,
+            layout: job.layout.tag(),
+            episodes: 0,
+            n_tau: 0.0,
+            charges: 0.0,
+            e_m_pct: 0.0,
+            e_a_pct: 0.0,
+            throughput: 0.0,
+            throughput_std: 0.0,
+            energy_efficiency: 0.0,
+            crashed: 0.0,
+            episode_return: None,
+            trajectory: String::new(),
+            run_dir: String::new(),
+        }
+    }
+}
+
 pub const RESULTS_HEADER: &str = "job,algorithm,scenario,e_mmax,e_amax,k,layout,episodes,n_tau,charges,e_m_pct,e_a_pct,throughput,throughput_std,energy_efficiency,crashed,episode_return,trajectory,run_dir";
 
 pub fn results_csv(rows: &[ResultRow]) -> String {
@@ -299,13 +326,6 @@ fn aggregate(job: &Job, k: u32, eps: &[EpisodeMetrics], returns: &[f64]) -> Resu
         .sum::<f64>()
         / n;
     ResultRow {
-        job: job.index,
-        algorithm: job.algorithm.clone(),
-        scenario: job.scenario.name().into(),
-        e_mmax: job.e_mmax,
-        e_amax: job.e_amax,
-        k,
-        layout: job.layout.tag(),
         episodes: eps.len() as u32,
         n_tau: mean(&|e| e.n_tau as f64),
         charges: mean(&|e| e.charges as f64),
@@ -316,8 +336,7 @@ fn aggregate(job: &Job, k: u32, eps: &[EpisodeMetrics], returns: &[f64]) -> Resu
         energy_efficiency: mean(&|e| e.energy_efficiency()),
         crashed: mean(&|e| (e.crashed != 0) as u32 as f64),
         episode_return: Some(returns.iter().sum::<f64>() / returns.len() as f64),
-        trajectory: String::new(),
-        run_dir: String::new(),
+        ..ResultRow::of_job(job, k)
     }
 }
 
@@ -586,13 +605,6 @@ fn run_learned(spec: &SweepSpec, job: &Job, out: &Path, exe: &Path) -> Result<Re
     let s: EvalSummary =
         serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
     let mut row = ResultRow {
-        job: job.index,
-        algorithm: job.algorithm.clone(),
-        scenario: job.scenario.name().into(),
-        e_mmax: job.e_mmax,
-        e_amax: job.e_amax,
-        k,
-        layout: job.layout.tag(),
         episodes: 1,
         n_tau: s.n_tau,
         charges: s.charges,
@@ -602,9 +614,8 @@ fn run_learned(spec: &SweepSpec, job: &Job, out: &Path, exe: &Path) -> Result<Re
         throughput_std: 0.0,
         energy_efficiency: s.energy_efficiency,
         crashed: s.crashed as u32 as f64,
-        episode_return: None,
-        trajectory: String::new(),
         run_dir: rel,
+        ..ResultRow::of_job(job, k)
     };
     if job.trajectory {
         let src = eval_dir.join("trajectory.csv");
