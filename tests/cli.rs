@@ -1,19 +1,8 @@
 //! End-to-end behaviour of the `airis` binary.
 
+mod common;
+use common::cli::{airis, text};
 use std::path::Path;
-use std::process::Command;
-
-fn airis(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_airis"))
-        .args(args)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .expect("airis runs")
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
-}
 
 #[test]
 fn rollout_writes_trajectory_summary_and_table_row() {

@@ -1,11 +1,12 @@
 //! The GPU backend through the `airis` binary and `make_backend` (lavapipe is enough; see
 //! tests/gpu_parity.rs for the skip/fail rule without an adapter).
 
+mod common;
 use airis::backend::{make_backend, BackendKind};
 use airis::config::Config;
 use airis::env::BatchSpec;
 use airis::gpu::{pick_adapter, AdapterChoice};
-use std::process::Command;
+use common::cli::airis;
 
 fn ci() -> bool {
     std::env::var("CI").is_ok_and(|v| !v.is_empty() && v != "false" && v != "0")
@@ -18,14 +19,6 @@ fn have_adapter() -> bool {
     assert!(!ci(), "CI: no wgpu adapter for the GPU tests");
     eprintln!("\n*** SKIPPED: no wgpu adapter; install mesa-vulkan-drivers for lavapipe ***\n");
     false
-}
-
-fn airis(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_airis"))
-        .args(args)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .expect("airis runs")
 }
 
 /// `gpu` takes any adapter (lavapipe included); `auto` takes only a real GPU, else the CPU.

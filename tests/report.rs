@@ -1,23 +1,8 @@
 //! `airis report`: figures (valid PNG + SVG with readable text) and Table 4 from sweep output.
 
+mod common;
+use common::cli::{airis, s, text};
 use std::path::Path;
-use std::process::{Command, Output};
-
-fn airis(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_airis"))
-        .args(args)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .expect("airis runs")
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
 
 /// Width and height from a PNG's IHDR chunk (after checking the signature).
 fn png_size(bytes: &[u8]) -> (u32, u32) {

@@ -1,33 +1,13 @@
 //! `airis sweep`: batched grids, shards and merge, learned jobs through `train`/`eval`
 //! subprocesses (a small script stands in for them), and config refusals.
 
+mod common;
+use common::cli::{airis, airis_env, s, text};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn airis_env(args: &[&str], env: &[(&str, &str)]) -> Output {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_airis"));
-    c.args(args).current_dir(env!("CARGO_MANIFEST_DIR"));
-    for (k, v) in env {
-        c.env(k, v);
-    }
-    c.output().expect("airis runs")
-}
-
-fn airis(args: &[&str]) -> Output {
-    airis_env(args, &[])
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
-}
 
 fn write(path: &Path, s: &str) -> PathBuf {
     std::fs::write(path, s).unwrap();
     path.to_path_buf()
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
 }
 
 const SMALL: &str = r#"
