@@ -125,7 +125,22 @@ pub struct TrainCfg {
     pub q_m: f64,
     pub xi_reg: f64,
     pub option_eps: f64,
-    pub updates_per_step: f64,
+    /// Gradient updates per environment step (the update-to-data ratio; the paper's single
+    /// environment with one update per slot is 1).
+    pub utd: f64,
+    /// n of the n-step returns in D_A and D_Ω (1: the paper's one-step targets).
+    pub n_step: u32,
+    /// Mean number of warm-up slots between random option draws (1: a new random option every
+    /// slot); COMM in between, so warm-up episodes cover the whole tour.
+    pub warmup_hold: f64,
+    /// Exploration noise: "schedule" (one σ for all, the paper's decay) or "per_env" (a fixed
+    /// level per environment, drawn from `noise_range` × σ0 at each episode start).
+    pub noise: String,
+    pub noise_range: [f64; 2],
+    /// Price of the MUAV's energy in the learners' rewards: λ per joule spent in a slot is
+    /// subtracted from r and r_ω (0: the paper's rewards). A Lagrangian price on the budget that
+    /// ends the episode, so a CHARGE (p_c·δ = 2500 J) is no longer free to a discounted learner.
+    pub energy_price: f64,
     pub reward_scale: f64,
     pub demo_episodes: u32,
     pub bc_weight: f64,
@@ -438,6 +453,50 @@ impl Config {
                 return Err(err(&origin(key), key, v, "must be in (0, 1]"));
             }
         }
+        if t.warmup > t.buffer {
+            return Err(err(
+                &origin("train.warmup"),
+                "train.warmup",
+                t.warmup,
+                format!(
+                    "warm-up waits for D_Ω to hold this many transitions, but train.buffer = {} holds fewer: it would never end",
+                    t.buffer
+                ),
+            ));
+        }
+        if t.n_step == 0 || t.n_step > 64 {
+            return Err(err(
+                &origin("train.n_step"),
+                "train.n_step",
+                t.n_step,
+                "must be in 1..=64",
+            ));
+        }
+        if !(t.warmup_hold >= 1.0) {
+            return Err(err(
+                &origin("train.warmup_hold"),
+                "train.warmup_hold",
+                t.warmup_hold,
+                "must be at least 1 (slots)",
+            ));
+        }
+        if !["schedule", "per_env"].contains(&t.noise.as_str()) {
+            return Err(err(
+                &origin("train.noise"),
+                "train.noise",
+                format!("{:?}", t.noise),
+                "must be \"schedule\" or \"per_env\"",
+            ));
+        }
+        let [lo, hi] = t.noise_range;
+        if !(lo >= 0.0 && hi >= lo) {
+            return Err(err(
+                &origin("train.noise_range"),
+                "train.noise_range",
+                fmt_pair(t.noise_range),
+                "must be [lo, hi] with 0 ≤ lo ≤ hi",
+            ));
+        }
         if !(0.0..=1.0).contains(&t.option_eps) {
             return Err(err(
                 &origin("train.option_eps"),
@@ -467,13 +526,14 @@ impl Config {
                 return Err(err(&origin(key), key, v, "must be at least 1"));
             }
         }
-        let nonneg: [(&str, f64); 11] = [
+        let nonneg: [(&str, f64); 12] = [
             ("train.lr_actor", t.lr_actor),
             ("train.lr_critic", t.lr_critic),
             ("train.lr_option", t.lr_option),
             ("train.m_f", t.m_f - f64::MIN_POSITIVE),
             ("train.q_m", t.q_m),
-            ("train.updates_per_step", t.updates_per_step),
+            ("train.utd", t.utd),
+            ("train.energy_price", t.energy_price),
             ("train.bc_weight", t.bc_weight),
             ("train.demo_margin", t.demo_margin),
             ("train.checkpoint_secs", t.checkpoint_secs),

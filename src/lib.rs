@@ -3,6 +3,7 @@
 
 pub mod backend;
 pub mod bench;
+pub mod bound;
 pub mod config;
 pub mod env;
 pub mod fastmath;

@@ -74,8 +74,9 @@ enum Cmd {
         algo: airis::learn::Algo,
         #[arg(long, default_value_t = 8)]
         envs: usize,
-        #[arg(long, default_value_t = 1500)]
-        episodes: u64,
+        /// Episodes to train for (default 1500; with --resume, the count the run was started with).
+        #[arg(long)]
+        episodes: Option<u64>,
         #[arg(long, default_value_t = 0)]
         seed: u64,
         #[arg(long, default_value = "out/train")]
@@ -102,6 +103,12 @@ enum Cmd {
         /// Output folder (default: CHECKPOINT/eval).
         #[arg(long)]
         out: Option<PathBuf>,
+    },
+    /// An upper bound on one episode's throughput for the config (rate, time and energy
+    /// budgets; see src/bound.rs), as JSON.
+    Bound {
+        #[command(flatten)]
+        common: Common,
     },
     /// Measure env-steps/s of the batched step with random actions.
     Bench {
@@ -184,18 +191,23 @@ fn run(cli: Cli) -> Result<()> {
             out,
             resume,
         } => {
+            use airis::learn::train::{train, Start, TrainArgs};
             let (cfg, kind) = common.load()?;
-            let resuming = resume.is_some();
-            let out = resume.unwrap_or(out);
             let backend = format!("{kind:?}").to_lowercase();
-            let args = airis::learn::train::TrainArgs {
-                algo,
-                envs,
-                episodes,
-                seed,
-                backend,
+            let (start, out) = match resume {
+                Some(dir) => (Start::Resume { episodes }, dir),
+                None => {
+                    let args = TrainArgs {
+                        algo,
+                        envs,
+                        episodes: episodes.unwrap_or(1500),
+                        seed,
+                        backend,
+                    };
+                    (Start::New { args, cfg: &cfg }, out)
+                }
             };
-            let st = airis::learn::train::train(args, &cfg, kind, &out, resuming, true)?;
+            let st = train(start, kind, &out, true)?;
             eprintln!(
                 "{} episodes, {} env steps, {} updates in {:.1} s -> {}",
                 st.episodes_done,
@@ -242,6 +254,12 @@ fn run(cli: Cli) -> Result<()> {
             );
             eprintln!("{}", rollout::TABLE4_HEADER);
             println!("{}", rollout::table4_row(&m));
+            Ok(())
+        }
+        Cmd::Bound { common } => {
+            let cfg = Config::load(common.config.as_deref(), &common.sets)?;
+            let b = airis::bound::throughput_bound(&cfg);
+            println!("{}", serde_json::to_string_pretty(&b)?);
             Ok(())
         }
         Cmd::Bench {

@@ -151,6 +151,12 @@ impl StepBackend for CpuBackend {
         self.state = BatchState::new(&self.spec);
     }
 
+    fn restore(&mut self, state: &BatchState) -> anyhow::Result<()> {
+        super::check_state_size(self.num_envs(), state)?;
+        self.state = state.clone();
+        Ok(())
+    }
+
     fn observe(&mut self) -> Vec<[f32; OBS_DIM]> {
         let sp = &self.spec;
         (0..self.num_envs())

@@ -154,7 +154,7 @@ impl EpisodeMetrics {
 macro_rules! soa_state {
     ($($(#[$m:meta])* $f:ident : $t:ty),* $(,)?) => {
         /// Struct-of-arrays state of N environments (SPEC §3).
-        #[derive(Clone, Debug, PartialEq, Default)]
+        #[derive(Clone, Debug, PartialEq, Default, serde::Serialize, serde::Deserialize)]
         pub struct BatchState { $($(#[$m])* pub $f: Vec<$t>,)* }
 
         /// Mutable borrowed chunk of a [`BatchState`].
@@ -486,6 +486,16 @@ pub fn actions_from_unit(sc: &Scenario, u: [f32; ACT_DIM]) -> [f32; ACT_DIM] {
 }
 
 /// Both backends refuse a step whose inputs or outputs are not sized for their N environments.
+pub fn check_state_size(n: usize, state: &BatchState) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        state.len() == n && state.slot.len() == n && state.nonfinite.len() == n,
+        "a saved state of {} environments does not fit a batch of {n}",
+        state.len()
+    );
+    Ok(())
+}
+
+/// Refuses step buffers whose sizes differ from the batch's.
 pub fn check_step_sizes(n: usize, input: &StepInput, out: &StepOutput) -> anyhow::Result<()> {
     anyhow::ensure!(
         input.options.len() == n && input.actions.len() == n,
@@ -515,6 +525,9 @@ pub trait StepBackend {
     fn step(&mut self, input: &StepInput, out: &mut StepOutput) -> anyhow::Result<()>;
     /// A copy of the full state (a download for the GPU backend).
     fn state(&mut self) -> BatchState;
+    /// Replaces the state of every environment (a resumed training run continues from the
+    /// saved state). Refused when the sizes differ from the batch's.
+    fn restore(&mut self, state: &BatchState) -> anyhow::Result<()>;
     /// The state for reading between steps: borrowed where it already is host memory (CPU),
     /// otherwise a downloaded copy.
     fn state_view(&mut self) -> std::borrow::Cow<'_, BatchState> {

@@ -505,21 +505,10 @@ impl GpuBackend {
         })
     }
 
-    /// Raw bytes of the whole state buffer (policy random streams included), for
-    /// determinism checks.
-    pub fn state_bytes(&self) -> Result<Vec<u8>> {
-        self.download(&self.buf.state, 0, self.buf.state.size())
-    }
-}
-
-impl StepBackend for GpuBackend {
-    fn spec(&self) -> &BatchSpec {
-        &self.spec
-    }
-
-    fn reset(&mut self) {
+    /// Writes `st` into the device's state buffer (policy streams from `Pcg32::for_env`) and
+    /// clears the fused accumulators.
+    fn upload_state(&self, st: &BatchState) {
         let n = self.num_envs();
-        let st = BatchState::new(&self.spec);
         let mut w = vec![0u32; STATE_FIELDS * n];
         for i in 0..n {
             let s = st.load(i);
@@ -551,6 +540,29 @@ impl StepBackend for GpuBackend {
         let zeros = vec![0u8; self.buf.acc.size() as usize];
         self.queue.write_buffer(&self.buf.acc, 0, &zeros);
         self.queue.submit([]);
+    }
+
+    /// Raw bytes of the whole state buffer (policy random streams included), for
+    /// determinism checks.
+    pub fn state_bytes(&self) -> Result<Vec<u8>> {
+        self.download(&self.buf.state, 0, self.buf.state.size())
+    }
+}
+
+impl StepBackend for GpuBackend {
+    fn spec(&self) -> &BatchSpec {
+        &self.spec
+    }
+
+    fn reset(&mut self) {
+        let st = BatchState::new(&self.spec);
+        self.upload_state(&st);
+    }
+
+    fn restore(&mut self, state: &BatchState) -> Result<()> {
+        crate::env::check_state_size(self.num_envs(), state)?;
+        self.upload_state(state);
+        Ok(())
     }
 
     fn observe(&mut self) -> Vec<[f32; OBS_DIM]> {

@@ -3,7 +3,7 @@
 //! in P2" is the same learner on the P2 scenario with charging switched off (P1 rules).
 
 use super::ddpg::{DaBatch, Intra, PairActors};
-use super::nets::Dev;
+use super::nets::{AdamState, Dev};
 use super::noise::perturb;
 use super::replay::Replay;
 use super::{Agent, Explore, Losses, Persist};
@@ -34,8 +34,8 @@ impl<const H: usize> Agent for CtMaddpg<H> {
         // Deterministic actors; Gaussian noise on u while exploring.
         let mut u = self.intra.act(obs);
         if let Some(e) = explore {
-            for ui in u.iter_mut() {
-                *ui = perturb(*ui, &e.sigma, rng);
+            for (ui, sg) in u.iter_mut().zip(&e.sigma) {
+                *ui = perturb(*ui, sg, rng);
             }
         }
         (vec![COMM; obs.len()], u)
@@ -58,5 +58,9 @@ impl<const H: usize> Agent for CtMaddpg<H> {
 
     fn persist(&mut self) -> Vec<(&'static str, Persist<'_>)> {
         self.intra.persist()
+    }
+
+    fn optimizers(&mut self) -> Vec<(&'static str, &mut AdamState)> {
+        self.intra.optimizers()
     }
 }

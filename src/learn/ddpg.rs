@@ -3,14 +3,14 @@
 //! The actor set is pluggable: one actor per UAV ([`PairActors`]) or one 12 → 5 actor ([`JointActor`]).
 
 use super::nets::{
-    adam, batch, rows, soft_update, split_matrices, step, ActorNet, Batch, CriticNet, Dev,
+    adam, batch, rows, soft_update, split_matrices, step, ActorNet, Adam, AdamState, Batch,
+    CriticNet, Dev,
 };
 use super::replay::da;
 use super::Persist;
 use crate::config::TrainCfg;
 use crate::env::{ACT_DIM, OBS_DIM};
 use anyhow::Result;
-use dfdx::optim::Adam;
 use dfdx::prelude::*;
 use std::path::Path;
 
@@ -29,6 +29,7 @@ pub trait ActorSet: Sized {
     fn step(&mut self, loss: Tensor<Rank0, f32, Dev, OwnedTape<f32, Dev>>) -> (f32, bool);
     fn soft_update(&mut self, tau: f64);
     fn persist(&mut self) -> Vec<(&'static str, Persist<'_>)>;
+    fn optimizers(&mut self) -> Vec<(&'static str, &mut AdamState)>;
 }
 
 pub struct PairActors<const H: usize> {
@@ -36,8 +37,8 @@ pub struct PairActors<const H: usize> {
     pub a: ActorNet<2, H>,
     pub m_t: ActorNet<3, H>,
     pub a_t: ActorNet<2, H>,
-    opt_m: Adam<ActorNet<3, H>, f32, Dev>,
-    opt_a: Adam<ActorNet<2, H>, f32, Dev>,
+    opt_m: Adam<ActorNet<3, H>>,
+    opt_a: Adam<ActorNet<2, H>>,
 }
 
 impl<const H: usize> ActorSet for PairActors<H> {
@@ -79,8 +80,8 @@ impl<const H: usize> ActorSet for PairActors<H> {
             return (v, false);
         }
         let grads = loss.backward();
-        let _ = self.opt_m.update(&mut self.m, &grads);
-        let _ = self.opt_a.update(&mut self.a, &grads);
+        self.opt_m.update(&mut self.m, &grads);
+        self.opt_a.update(&mut self.a, &grads);
         (v, true)
     }
 
@@ -97,6 +98,13 @@ impl<const H: usize> ActorSet for PairActors<H> {
             ("actor_a_target", Persist::new(&mut self.a_t)),
         ]
     }
+
+    fn optimizers(&mut self) -> Vec<(&'static str, &mut AdamState)> {
+        vec![
+            ("actor_m", &mut self.opt_m.state),
+            ("actor_a", &mut self.opt_a.state),
+        ]
+    }
 }
 
 /// DDPOC's single actor 12 → 5 for both UAVs; its output is split into (a_M, a_A) by constant
@@ -104,7 +112,7 @@ impl<const H: usize> ActorSet for PairActors<H> {
 pub struct JointActor<const H: usize> {
     pub mu: ActorNet<5, H>,
     pub mu_t: ActorNet<5, H>,
-    opt: Adam<ActorNet<5, H>, f32, Dev>,
+    opt: Adam<ActorNet<5, H>>,
     sm: Tensor<Rank2<5, 3>, f32, Dev>,
     sa: Tensor<Rank2<5, 2>, f32, Dev>,
 }
@@ -153,6 +161,10 @@ impl<const H: usize> ActorSet for JointActor<H> {
             ("actor_target", Persist::new(&mut self.mu_t)),
         ]
     }
+
+    fn optimizers(&mut self) -> Vec<(&'static str, &mut AdamState)> {
+        vec![("actor", &mut self.opt.state)]
+    }
 }
 
 /// Losses of one intra-option update.
@@ -168,7 +180,7 @@ pub struct Intra<const H: usize, A: ActorSet> {
     pub dev: Dev,
     pub critic: CriticNet<H>,
     pub critic_t: CriticNet<H>,
-    opt_c: Adam<CriticNet<H>, f32, Dev>,
+    opt_c: Adam<CriticNet<H>>,
     pub actors: A,
     pub gamma: f32,
     pub tau: f64,
@@ -176,12 +188,14 @@ pub struct Intra<const H: usize, A: ActorSet> {
     pub bc_weight: f32,
 }
 
-/// TD target `y = s·r + γ (1 − done) q'` (host side; `q_next` from the target networks).
-pub fn td_target(r: &[f32], done: &[f32], q_next: &[f32], gamma: f32, scale: f32) -> Vec<f32> {
+/// TD target `y = s·r + γ^k (1 − done) q'` (host side; `q_next` from the target networks, `disc`
+/// the row's γ^k: γ for one-step rows, γ^k for an n-step row over k slots).
+pub fn td_target(r: &[f32], done: &[f32], q_next: &[f32], disc: &[f32], scale: f32) -> Vec<f32> {
     r.iter()
         .zip(done)
         .zip(q_next)
-        .map(|((r, d), q)| scale * r + gamma * (1.0 - d) * q)
+        .zip(disc)
+        .map(|(((r, d), q), g)| scale * r + g * (1.0 - d) * q)
         .collect()
 }
 
@@ -209,7 +223,7 @@ impl<const H: usize, A: ActorSet> Intra<H, A> {
     pub fn critic_step(&mut self, b: &DaBatch) -> (f32, bool) {
         let (tm, ta) = self.actors.act_target(b.o2.clone());
         let q_next = self.critic_t.q(b.o2.clone(), tm, ta).as_vec();
-        let y = td_target(&b.r, &b.done, &q_next, self.gamma, self.reward_scale);
+        let y = td_target(&b.r, &b.done, &q_next, &b.disc, self.reward_scale);
         let y = self.dev.tensor_from_vec(y, (b.n, Const::<1>));
         let q = self.critic.q(
             b.o.clone().traced(self.critic.alloc_grads()),
@@ -219,8 +233,8 @@ impl<const H: usize, A: ActorSet> Intra<H, A> {
         step(&mut self.opt_c, &mut self.critic, mse_loss(q, y))
     }
 
-    /// Actor step: minimise −Q(o, μ(o)) (normalised by mean |Q| when behaviour cloning is on, as
-    /// in TD3+BC) plus `bc_weight` × the behaviour-cloning loss on the taught rows.
+    /// Actor step: minimise −Q(o, μ(o)) (with the labelled behaviour-cloning aid on, its loss
+    /// instead: [`super::aids::actor_loss_with_bc`]).
     pub fn actor_step(&mut self, b: &DaBatch) -> (f32, bool) {
         let (zm, za) = self.actors.logits_taped(b.o.clone());
         let (zmv, tm) = zm.split_tape();
@@ -232,11 +246,7 @@ impl<const H: usize, A: ActorSet> Intra<H, A> {
         );
         let n_demo: f32 = b.demo.iter().sum();
         let loss = if self.bc_weight > 0.0 && n_demo > 0.0 {
-            let qn = q.as_vec().iter().map(|v| v.abs()).sum::<f32>() / b.n as f32;
-            let pg = q.mean() * (-1.0 / qn.max(1e-3));
-            let bc_m = bc_loss::<3>(&self.dev, zmv, &b.label_m, &b.demo, [false, true, false]);
-            let bc_a = bc_loss::<2>(&self.dev, zav, &b.label_a, &b.demo, [false, true, false]);
-            pg + (bc_m + bc_a) * (self.bc_weight / n_demo)
+            super::aids::actor_loss_with_bc(&self.dev, q, zmv, zav, b, self.bc_weight)
         } else {
             -q.mean()
         };
@@ -263,53 +273,12 @@ impl<const H: usize, A: ActorSet> Intra<H, A> {
         v.extend(self.actors.persist());
         v
     }
-}
 
-/// Behaviour cloning toward the teacher's labels t on the rows that carry one, as a logistic
-/// loss on the pre-tanh outputs z: with q = (1 + tanh z)/2 = sigmoid(2z) and p = (1 + t)/2,
-/// `softplus(2z) − 2pz`, whose gradient in z is tanh z − t. Unlike a squared error on u = tanh z
-/// it does not vanish when the actor saturates, so a saturated actor (e.g. stuck flying into
-/// the border at heading ±π) is pulled back. Heading labels are first moved by ±2 to the copy
-/// nearest the current output (u = ±1 are the same heading), so a heading never unwinds through
-/// the opposite direction. Returns the sum over taught rows (the caller divides by their count).
-pub(crate) fn bc_loss<const W: usize>(
-    dev: &Dev,
-    z: Batch<W>,
-    target: &[f32],
-    demo: &[f32],
-    angle: [bool; 3],
-) -> Tensor<Rank0, f32, Dev, OwnedTape<f32, Dev>> {
-    let n = demo.len();
-    let zh = z.as_vec();
-    // The loss is applied as Σ c·z with c = w (tanh z − t) held constant, which has exactly the
-    // logistic loss's gradient everywhere (a softplus built from relu and |x| has a wrong
-    // subgradient at 0), plus a constant that makes its value the logistic loss.
-    let softplus = |x: f32| {
-        if x > 0.0 {
-            x + (-x).exp().ln_1p()
-        } else {
-            x.exp().ln_1p()
-        }
-    };
-    let mut c = Vec::with_capacity(n * W);
-    let mut value = 0.0f32;
-    for (i, d) in demo.iter().enumerate() {
-        for (j, is_angle) in angle.iter().take(W).enumerate() {
-            let zi = zh[i * W + j];
-            let u = zi.tanh();
-            let mut t = target[i * W + j];
-            if *is_angle {
-                t += 2.0 * ((u - t) / 2.0).round();
-            }
-            let t = t.clamp(-1.0, 1.0);
-            c.push(d * (u - t));
-            value += d * (softplus(2.0 * zi) - (1.0 + t) * zi);
-        }
+    pub fn optimizers(&mut self) -> Vec<(&'static str, &mut AdamState)> {
+        let mut v = vec![("critic", &mut self.opt_c.state)];
+        v.extend(self.actors.optimizers());
+        v
     }
-    let c: Batch<W> = dev.tensor_from_vec(c, (n, Const::<W>));
-    let lin = (z.retaped::<OwnedTape<f32, Dev>>() * c).sum::<Rank0, _>();
-    let offset = value - lin.array();
-    lin + offset
 }
 
 /// A D_A minibatch as tensors and host columns.
@@ -321,6 +290,8 @@ pub struct DaBatch {
     pub o2: Batch<OBS_DIM>,
     pub r: Vec<f32>,
     pub done: Vec<f32>,
+    /// The bootstrap's discount γ^k.
+    pub disc: Vec<f32>,
     /// 1 where the row carries the teacher's label.
     pub demo: Vec<f32>,
     /// The teacher's unit actions (behaviour-cloning targets) of the MUAV and the AUAV.
@@ -345,6 +316,7 @@ impl DaBatch {
             o2: batch(dev, &column(rows, w, da::O2, da::O2 + OBS_DIM)),
             r: column(rows, w, da::R, da::R + 1),
             done: column(rows, w, da::DONE, da::DONE + 1),
+            disc: column(rows, w, da::DISC, da::DISC + 1),
             demo: column(rows, w, da::TAUGHT, da::TAUGHT + 1),
         }
     }

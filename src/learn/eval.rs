@@ -8,7 +8,7 @@ use super::train::{config_from_state, load_state};
 use super::{build_agent, Agent, Algo, Explore};
 use crate::backend::{make_backend, BackendKind};
 use crate::config::Config;
-use crate::env::{flags, BatchSpec, EpisodeMetrics, StepInput, StepOutput, ACT_DIM, TERM};
+use crate::env::{flags, BatchSpec, EpisodeMetrics, StepInput, StepOutput, TERM};
 use crate::rng::Pcg32;
 use crate::rollout::{max_episode_slots, RolloutResult, TrajectoryRow};
 use anyhow::{bail, Result};
@@ -62,10 +62,7 @@ pub fn rollout(
     let mut finished: Vec<Option<EpisodeMetrics>> = vec![None; n];
     let mut trajectory = Vec::new();
     let mut rng = Pcg32::for_env(seed, 0xe7a1);
-    let ex = Explore {
-        sigma: [0.0; ACT_DIM],
-        option_eps: 0.0,
-    };
+    let ex = Explore::none(n);
     let limit = max_episode_slots(&spec);
     for slot in 0.. {
         if finished.iter().all(|f| f.is_some()) {

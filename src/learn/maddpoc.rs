@@ -4,7 +4,7 @@
 //! MADDPOC-NM is the same learner with the mask off. DDPOC reuses it with a joint actor.
 
 use super::ddpg::{ActorSet, DaBatch, Intra, PairActors};
-use super::nets::Dev;
+use super::nets::{AdamState, Dev};
 use super::noise::perturb;
 use super::options::{Mask, OptionLearner};
 use super::replay::Replay;
@@ -48,8 +48,8 @@ impl<const H: usize, A: ActorSet> Agent for Maddpoc<H, A> {
         // Intra-option policy of COMM (CHARGE and TERM are fixed policies in the environment).
         let mut u = self.intra.act(obs);
         if let Some(e) = explore {
-            for ui in u.iter_mut() {
-                *ui = perturb(*ui, &e.sigma, rng);
+            for (ui, sg) in u.iter_mut().zip(&e.sigma) {
+                *ui = perturb(*ui, sg, rng);
             }
         }
         (opts, u)
@@ -76,6 +76,12 @@ impl<const H: usize, A: ActorSet> Agent for Maddpoc<H, A> {
     fn persist(&mut self) -> Vec<(&'static str, Persist<'_>)> {
         let mut v = self.intra.persist();
         v.extend(self.options.persist());
+        v
+    }
+
+    fn optimizers(&mut self) -> Vec<(&'static str, &mut AdamState)> {
+        let mut v = self.intra.optimizers();
+        v.extend(self.options.optimizers());
         v
     }
 }

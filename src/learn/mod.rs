@@ -4,8 +4,11 @@
 //!   [`noise`] (Gaussian exploration schedule), [`ddpg`] (the intra-option actor-critic π_1),
 //!   [`options`] (Q_Ω, β, the option target and selection with masking);
 //! * algorithms, one file each: [`ct_maddpg`], [`maddpoc`] (also MADDPOC-NM), [`ddpoc`], [`oc`];
-//! * [`train`] (`airis train`) and [`eval`] (`airis eval`).
+//! * [`transitions`] (slots → n-step replay rows), [`train`] (`airis train`) and [`eval`]
+//!   (`airis eval`);
+//! * [`aids`]: the teacher-aided recipe's labelled aids, which pure-RL training never uses.
 
+pub mod aids;
 pub mod ct_maddpg;
 pub mod ddpg;
 pub mod ddpoc;
@@ -17,6 +20,7 @@ pub mod oc;
 pub mod options;
 pub mod replay;
 pub mod train;
+pub mod transitions;
 
 use crate::config::Config;
 use crate::env::{ACT_DIM, OBS_DIM};
@@ -73,11 +77,23 @@ impl Algo {
     }
 }
 
-/// Exploration settings of one decision step (absent = greedy).
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// Exploration settings of one decision step, per environment (absent = greedy).
+#[derive(Clone, Debug, PartialEq)]
 pub struct Explore {
-    pub sigma: [f32; ACT_DIM],
-    pub option_eps: f32,
+    /// Gaussian σ on each environment's actor outputs.
+    pub sigma: Vec<[f32; ACT_DIM]>,
+    /// Each environment's probability of a random allowed option at a decision.
+    pub option_eps: Vec<f32>,
+}
+
+impl Explore {
+    /// No noise and no ε, but stochastic option termination (`airis eval --stochastic-beta`).
+    pub fn none(n: usize) -> Explore {
+        Explore {
+            sigma: vec![[0.0; ACT_DIM]; n],
+            option_eps: vec![0.0; n],
+        }
+    }
 }
 
 /// Losses of one update (NaN where an algorithm has no such network).
@@ -118,6 +134,8 @@ pub trait Agent {
     fn update(&mut self, da: &Replay, dw: &Replay, batch: usize, rng: &mut Pcg32) -> Losses;
     /// The networks, by file name.
     fn persist(&mut self) -> Vec<(&'static str, Persist<'_>)>;
+    /// The optimisers' states, by network name (checkpointed for a bit-identical resume).
+    fn optimizers(&mut self) -> Vec<(&'static str, &mut nets::AdamState)>;
 }
 
 /// Builds the agent for `algo` at the configured width.

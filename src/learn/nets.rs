@@ -4,8 +4,9 @@
 //! Every network has two hidden ReLU layers of width `H` (SPEC §6 decision; `train.hidden`).
 
 use crate::env::OBS_DIM;
-use dfdx::optim::{Adam, AdamConfig};
+use anyhow::{ensure, Result};
 use dfdx::prelude::*;
+use std::marker::PhantomData;
 
 pub type Dev = Cpu;
 /// A batch of rows of width `W`.
@@ -103,21 +104,150 @@ pub fn soft_update<M: TensorCollection<f32, Dev>>(target: &mut M, online: &M, ta
     target.ema(online, 1.0 - tau);
 }
 
-/// Adam with the given learning rate and dfdx's defaults otherwise.
-pub fn adam<M: TensorCollection<f32, Dev>>(m: &M, lr: f64) -> Adam<M, f32, Dev> {
-    Adam::new(
-        m,
-        AdamConfig {
-            lr,
+/// Adam (β = 0.9, 0.999, ε = 1e-8: dfdx's defaults, and the same arithmetic as dfdx's CPU kernel)
+/// with its step count and moments in host memory, so that a checkpoint holds them and a resumed
+/// run continues bit for bit (dfdx's own `Adam` keeps them private).
+pub struct Adam<M> {
+    pub lr: f32,
+    pub state: AdamState,
+    model: PhantomData<fn(&M)>,
+}
+
+/// Adam's state: the step count and both moments of every trained tensor, in visiting order.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct AdamState {
+    pub t: i32,
+    pub m: Vec<Vec<f32>>,
+    pub v: Vec<Vec<f32>>,
+}
+
+impl AdamState {
+    /// Raw little-endian bytes: t, tensor count, then per tensor its length, m and v.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut b = Vec::new();
+        b.extend_from_slice(&(self.t as i64).to_le_bytes());
+        b.extend_from_slice(&(self.m.len() as u64).to_le_bytes());
+        for (m, v) in self.m.iter().zip(&self.v) {
+            b.extend_from_slice(&(m.len() as u64).to_le_bytes());
+            b.extend_from_slice(bytemuck::cast_slice(m));
+            b.extend_from_slice(bytemuck::cast_slice(v));
+        }
+        b
+    }
+
+    pub fn from_bytes(b: &[u8]) -> Result<AdamState> {
+        let mut at = 0usize;
+        let word = |at: &mut usize| -> Result<u64> {
+            ensure!(b.len() >= *at + 8, "optimiser state file is truncated");
+            let w = u64::from_le_bytes(b[*at..*at + 8].try_into().expect("8 bytes"));
+            *at += 8;
+            Ok(w)
+        };
+        let t = word(&mut at)? as i64 as i32;
+        let n = word(&mut at)? as usize;
+        let mut s = AdamState {
+            t,
             ..Default::default()
-        },
-    )
+        };
+        for _ in 0..n {
+            let len = word(&mut at)? as usize;
+            ensure!(b.len() >= at + 8 * len, "optimiser state file is truncated");
+            let read = |lo: usize| -> Vec<f32> {
+                b[lo..lo + 4 * len]
+                    .chunks_exact(4)
+                    .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
+                    .collect()
+            };
+            s.m.push(read(at));
+            s.v.push(read(at + 4 * len));
+            at += 8 * len;
+        }
+        ensure!(at == b.len(), "optimiser state file has trailing bytes");
+        Ok(s)
+    }
+}
+
+struct AdamVisit<'a> {
+    lr: f32,
+    state: &'a mut AdamState,
+    grads: &'a Gradients<f32, Dev>,
+    k: usize,
+}
+
+impl TensorVisitor<f32, Dev> for AdamVisit<'_> {
+    type Viewer = ViewTensorMut;
+    type Err = <Dev as HasErr>::Err;
+    type E2 = f32;
+    type D2 = Dev;
+
+    fn visit<S: Shape>(
+        &mut self,
+        opts: TensorOptions<S, f32, Dev>,
+        p: &mut Tensor<S, f32, Dev>,
+    ) -> Result<Option<Tensor<S, f32, Dev>>, Self::Err> {
+        if !opts.do_gradient_update {
+            return Ok(None);
+        }
+        let k = self.k;
+        self.k += 1;
+        let g = self.grads.get(p).as_vec();
+        let mut w = p.as_vec();
+        let s = &mut *self.state;
+        if s.m.len() <= k {
+            s.m.resize(k + 1, Vec::new());
+            s.v.resize(k + 1, Vec::new());
+        }
+        if s.m[k].len() != w.len() {
+            s.m[k] = vec![0.0; w.len()];
+            s.v[k] = vec![0.0; w.len()];
+        }
+        let (b1, b2, eps) = (0.9f32, 0.999f32, 1e-8f32);
+        let c1 = (1.0 - b1.powi(s.t)).recip();
+        let c2 = (1.0 - b2.powi(s.t)).recip();
+        for ((p, g), (m, v)) in w
+            .iter_mut()
+            .zip(&g)
+            .zip(s.m[k].iter_mut().zip(s.v[k].iter_mut()))
+        {
+            *m = *m * b1 + g * (1.0 - b1);
+            *v = *v * b2 + g.powi(2) * (1.0 - b2);
+            let m_hat = *m * c1;
+            let v_hat = *v * c2;
+            *p -= self.lr * m_hat / (v_hat.sqrt() + eps);
+        }
+        p.copy_from(&w);
+        Ok(None)
+    }
+}
+
+impl<M: TensorCollection<f32, Dev>> Adam<M> {
+    /// One Adam step of every trained tensor of `m` from `grads`.
+    pub fn update(&mut self, m: &mut M, grads: &Gradients<f32, Dev>) {
+        self.state.t = self.state.t.checked_add(1).expect("Adam step count");
+        let mut visit = AdamVisit {
+            lr: self.lr,
+            state: &mut self.state,
+            grads,
+            k: 0,
+        };
+        // The CPU device cannot fail here; every trained tensor of our graphs has a gradient.
+        let _ = M::iter_tensors(&mut RecursiveWalker { m, f: &mut visit });
+    }
+}
+
+/// Adam with the given learning rate.
+pub fn adam<M: TensorCollection<f32, Dev>>(_m: &M, lr: f64) -> Adam<M> {
+    Adam {
+        lr: lr as f32,
+        state: AdamState::default(),
+        model: PhantomData,
+    }
 }
 
 /// Applies an optimiser step. Returns false (and changes nothing) when the loss is not finite, so
 /// a diverging run is reported instead of poisoning the weights.
 pub fn step<M: TensorCollection<f32, Dev>>(
-    opt: &mut Adam<M, f32, Dev>,
+    opt: &mut Adam<M>,
     m: &mut M,
     loss: Tensor<Rank0, f32, Dev, OwnedTape<f32, Dev>>,
 ) -> (f32, bool) {
@@ -126,8 +256,7 @@ pub fn step<M: TensorCollection<f32, Dev>>(
         return (v, false);
     }
     let grads = loss.backward();
-    // Parameters without a gradient (none in our graphs) are not an error worth stopping for.
-    let _ = opt.update(m, &grads);
+    opt.update(m, &grads);
     (v, true)
 }
 

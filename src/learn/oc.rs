@@ -1,18 +1,17 @@
 //! OC (option-critic baseline, SPEC §6): the option level of MADDPOC (Q_Ω, β, masking), and for
 //! COMM a Gaussian intra-option policy π(a|o) = N(μ(o), diag σ²) with a learned, state-independent
 //! log σ, trained by the policy gradient −A_Ω(o, a) log π(a|o). A_Ω is the one-step option
-//! advantage `s·r + γ(1 − done) Q_Ω(o', COMM) − Q_Ω(o, COMM)` from the current Q_Ω (no
+//! advantage `s·r + γ^k(1 − done) Q_Ω(o', COMM) − Q_Ω(o, COMM)` from the current Q_Ω (no
 //! importance weights for replayed actions). No noise schedule: exploration is π's own σ.
 
 use super::maddpoc::mask_of;
-use super::nets::{adam, batch, rows, step, Batch, Dev, Mlp};
+use super::nets::{adam, batch, rows, step, Adam, AdamState, Batch, Dev, Mlp};
 use super::options::OptionLearner;
 use super::replay::{column, da, Replay};
 use super::{Agent, Explore, Losses, Persist};
 use crate::config::Config;
 use crate::env::{ACT_DIM, COMM, OBS_DIM};
 use crate::rng::Pcg32;
-use dfdx::optim::Adam;
 use dfdx::prelude::*;
 use rand_distr::{Distribution, StandardNormal};
 
@@ -64,9 +63,8 @@ const LOG_STD: (f32, f32) = (-5.0, 0.5);
 pub struct Oc<const H: usize> {
     pub dev: Dev,
     pub pi: Gaussian<H>,
-    opt: Adam<Gaussian<H>, f32, Dev>,
+    opt: Adam<Gaussian<H>>,
     pub options: OptionLearner<H>,
-    gamma: f32,
     reward_scale: f32,
 }
 
@@ -84,7 +82,6 @@ impl<const H: usize> Oc<H> {
             opt: adam(&pi, cfg.train.lr_actor),
             pi,
             options: OptionLearner::new(dev, &cfg.train, mask_of(cfg, true)),
-            gamma: cfg.train.gamma as f32,
             reward_scale: cfg.train.reward_scale as f32,
         }
     }
@@ -98,13 +95,14 @@ impl<const H: usize> Oc<H> {
         let a = column(rows_, w, da::A, da::A + ACT_DIM);
         let r = column(rows_, w, da::R, da::R + 1);
         let done = column(rows_, w, da::DONE, da::DONE + 1);
+        let disc = column(rows_, w, da::DISC, da::DISC + 1);
         let o: Batch<OBS_DIM> = batch(&self.dev, &o_flat);
         let o2: Batch<OBS_DIM> = batch(&self.dev, &o2_flat);
         let q = rows(&self.options.q.forward(o.clone()));
         let q2 = rows(&self.options.q.forward(o2));
         let c = COMM as usize;
         let adv: Vec<f32> = (0..n)
-            .map(|i| self.reward_scale * r[i] + self.gamma * (1.0 - done[i]) * q2[i][c] - q[i][c])
+            .map(|i| self.reward_scale * r[i] + disc[i] * (1.0 - done[i]) * q2[i][c] - q[i][c])
             .collect();
         // log π(a|o) = Σ_j −(a_j − μ_j)² / (2σ_j²) − log σ_j  (+ const).
         let mu = self.pi.mu.forward(o.traced(self.pi.alloc_grads()));
@@ -141,9 +139,12 @@ impl<const H: usize> Agent for Oc<H> {
                 .forward(batch::<OBS_DIM>(&self.dev, obs.as_flattened())),
         );
         // Sample from π while exploring (σ = 0 requests the mean, as in greedy evaluation).
-        if explore.is_some_and(|e| e.sigma.iter().any(|s| *s > 0.0)) {
+        if let Some(e) = explore {
             let ls = self.pi.log_std.array();
-            for ui in u.iter_mut() {
+            for (ui, sg) in u.iter_mut().zip(&e.sigma) {
+                if sg.iter().all(|s| *s == 0.0) {
+                    continue;
+                }
                 for (j, v) in ui.iter_mut().enumerate() {
                     let z: f32 = StandardNormal.sample(rng);
                     *v = (*v + ls[j].clamp(LOG_STD.0, LOG_STD.1).exp() * z).clamp(-1.0, 1.0);
@@ -172,6 +173,12 @@ impl<const H: usize> Agent for Oc<H> {
     fn persist(&mut self) -> Vec<(&'static str, Persist<'_>)> {
         let mut v = vec![("policy", Persist::new(&mut self.pi))];
         v.extend(self.options.persist());
+        v
+    }
+
+    fn optimizers(&mut self) -> Vec<(&'static str, &mut AdamState)> {
+        let mut v = vec![("policy", &mut self.opt.state)];
+        v.extend(self.options.optimizers());
         v
     }
 }

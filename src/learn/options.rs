@@ -2,13 +2,14 @@
 //! β(o) = sigmoid(·) ∈ [0, 1]³ with target copies; the double-Q option target; the β loss with
 //! the advantage held constant; option selection with the TERM mask.
 
-use super::nets::{adam, batch, rows, soft_update, step, Batch, Dev, Mlp, OptionNet};
+use super::nets::{
+    adam, batch, rows, soft_update, step, Adam, AdamState, Batch, Dev, Mlp, OptionNet,
+};
 use super::replay::{column, dw};
 use super::Persist;
 use crate::config::TrainCfg;
 use crate::env::{OBS_DIM, TERM};
 use crate::rng::Pcg32;
-use dfdx::optim::Adam;
 use dfdx::prelude::*;
 
 /// Options allowed at an observation: TERM is masked while E_M > E_th (obs[8] = E_M/E_Mmax),
@@ -25,7 +26,8 @@ impl Mask {
         !self.enabled || o[8] <= self.frac
     }
 
-    /// argmax over the allowed options of `q` (ties: lowest index).
+    /// argmax over the allowed options of `q` (ties: lowest index, so evaluation is
+    /// deterministic).
     pub fn argmax(&self, q: &[f32; 3], o: &[f32; OBS_DIM]) -> usize {
         let n = if self.term_allowed(o) { 3 } else { 2 };
         let mut best = 0;
@@ -36,10 +38,24 @@ impl Mask {
         }
         best
     }
+
+    /// argmax over the allowed options with ties broken uniformly at random (exploration: a
+    /// tie must not always go to CHARGE, the lowest index).
+    pub fn argmax_random_ties(&self, q: &[f32; 3], o: &[f32; OBS_DIM], rng: &mut Pcg32) -> usize {
+        let n = if self.term_allowed(o) { 3 } else { 2 };
+        let best = self.argmax(q, o);
+        let ties: Vec<usize> = (0..n).filter(|&w| q[w] == q[best]).collect();
+        if ties.len() == 1 {
+            return best;
+        }
+        ties[((rng.draw() as u64 * ties.len() as u64) >> 32) as usize]
+    }
 }
 
-/// The option target `r_ω + γ(1−done)[(1−β'(o',ω)) Q'(o',ω) + β'(o',ω) Q'(o', argmax_ω' Q(o'))]`
-/// for one transition (`q_online_next` picks the argmax, `q_target_next` evaluates it).
+/// The option target `r_ω + γ^k(1−done)[(1−β'(o',ω')) Q'(o',ω') + β'(o',ω') Q'(o', argmax Q(o'))]`
+/// for one transition (`q_online_next` picks the argmax, `q_target_next` evaluates it). `opt` is
+/// ω', the option in force when o' was reached (the row's own option for one-step rows), and
+/// `disc` the row's γ^k.
 #[allow(clippy::too_many_arguments)]
 pub fn option_target(
     r: f32,
@@ -50,11 +66,11 @@ pub fn option_target(
     q_online_next: &[f32; 3],
     o_next: &[f32; OBS_DIM],
     mask: &Mask,
-    gamma: f32,
+    disc: f32,
 ) -> f32 {
     let best = mask.argmax(q_online_next, o_next);
     let b = beta_target_next[opt];
-    r + gamma * (1.0 - done) * ((1.0 - b) * q_target_next[opt] + b * q_target_next[best])
+    r + disc * (1.0 - done) * ((1.0 - b) * q_target_next[opt] + b * q_target_next[best])
 }
 
 /// The β-loss weight `(Q_Ω(o',ω) − V_Ω(o') + ξ)(1 − done)`, V_Ω = max over allowed options.
@@ -72,8 +88,9 @@ pub fn beta_weight(
 }
 
 /// Selects the option for one decision: keep `prev` with probability 1 − β(o, prev) (greedy:
-/// keep iff β ≤ ½), else the masked argmax of Q_Ω — or, with probability `eps`, a random
-/// allowed option.
+/// keep iff β ≤ ½), else the masked argmax of Q_Ω (ties at random unless greedy). With
+/// probability `eps` (exploring only) the decision is a random allowed option instead, whether
+/// or not `prev` terminated: ε-greedy over the unmasked options.
 #[allow(clippy::too_many_arguments)]
 pub fn select(
     q: &[f32; 3],
@@ -85,6 +102,9 @@ pub fn select(
     eps: f32,
     rng: &mut Pcg32,
 ) -> u32 {
+    if !greedy && eps > 0.0 && rng.uniform() < eps {
+        return random_option(o, mask, rng);
+    }
     let p = prev.min(TERM) as usize;
     let keep = if greedy {
         beta[p] <= 0.5
@@ -94,10 +114,11 @@ pub fn select(
     if keep && prev != TERM {
         return prev;
     }
-    if !greedy && eps > 0.0 && rng.uniform() < eps {
-        return random_option(o, mask, rng);
+    if greedy {
+        mask.argmax(q, o) as u32
+    } else {
+        mask.argmax_random_ties(q, o, rng) as u32
     }
-    mask.argmax(q, o) as u32
 }
 
 /// A uniformly random allowed option.
@@ -119,8 +140,8 @@ pub struct OptionLearner<const H: usize> {
     pub q_t: OptionNet<H>,
     pub beta: OptionNet<H>,
     pub beta_t: OptionNet<H>,
-    opt_q: Adam<OptionNet<H>, f32, Dev>,
-    opt_b: Adam<OptionNet<H>, f32, Dev>,
+    opt_q: Adam<OptionNet<H>>,
+    opt_b: Adam<OptionNet<H>>,
     pub mask: Mask,
     pub gamma: f32,
     pub tau: f64,
@@ -128,9 +149,6 @@ pub struct OptionLearner<const H: usize> {
     pub reward_scale: f32,
     pub margin_weight: f32,
 }
-
-/// Large-margin gap of DQfD on a taught row (ω_E = the teacher's option): `max_ω [Q(ω) + l·[ω ≠ ω_E]] − Q(ω_E)`.
-const MARGIN: f32 = 0.8;
 
 fn one_hot(idx: &[usize]) -> Vec<f32> {
     let mut v = vec![0.0; idx.len() * 3];
@@ -179,7 +197,6 @@ impl<const H: usize> OptionLearner<H> {
         rng: &mut Pcg32,
     ) -> Vec<u32> {
         let (q, beta) = self.values(obs);
-        let eps = explore.map_or(0.0, |e| e.option_eps);
         (0..obs.len())
             .map(|i| {
                 select(
@@ -189,7 +206,7 @@ impl<const H: usize> OptionLearner<H> {
                     &obs[i],
                     &self.mask,
                     explore.is_none(),
-                    eps,
+                    explore.map_or(0.0, |e| e.option_eps[i]),
                     rng,
                 )
             })
@@ -206,8 +223,14 @@ impl<const H: usize> OptionLearner<H> {
             .iter()
             .map(|v| (*v as usize).min(2))
             .collect();
+        // The option in force at o' (ω' of n-step rows) is what continues there.
+        let opt2: Vec<usize> = column(rows_, w, dw::OPT2, dw::OPT2 + 1)
+            .iter()
+            .map(|v| (*v as usize).min(2))
+            .collect();
         let r = column(rows_, w, dw::R, dw::R + 1);
         let done = column(rows_, w, dw::DONE, dw::DONE + 1);
+        let disc = column(rows_, w, dw::DISC, dw::DISC + 1);
         let demo = column(rows_, w, dw::TAUGHT, dw::TAUGHT + 1);
         let label = column(rows_, w, dw::LABEL, dw::LABEL + 1);
         let o: Batch<OBS_DIM> = batch(&self.dev, &o_flat);
@@ -229,19 +252,19 @@ impl<const H: usize> OptionLearner<H> {
                 option_target(
                     self.reward_scale * r[i],
                     done[i],
-                    opt[i],
+                    opt2[i],
                     &q_t2[i],
                     &b_t2[i],
                     &q_on2[i],
                     &obs2[i],
                     &self.mask,
-                    self.gamma,
+                    disc[i],
                 )
             })
             .collect();
 
-        // Q_Ω: squared TD error on the taken option (+ the DQfD margin toward the teacher's option on
-        // taught rows).
+        // Q_Ω: squared TD error on the taken option (+ the labelled aid's DQfD margin toward the
+        // teacher's option on taught rows, `aids::margin_coefficients`).
         let q_all = self.q.forward(o.traced(self.q.alloc_grads()));
         let q_host = rows(&q_all);
         let (qv, tape) = q_all.split_tape();
@@ -251,42 +274,19 @@ impl<const H: usize> OptionLearner<H> {
         let mut loss = mse_loss(q_sel, y_t);
         let n_demo: f32 = demo.iter().sum();
         if self.margin_weight > 0.0 && n_demo > 0.0 {
-            let mut coef = vec![0.0f32; n * 3];
-            for i in 0..n {
-                if demo[i] == 0.0 {
-                    continue;
-                }
-                let allowed = if self.mask.term_allowed(&obs[i]) {
-                    3
-                } else {
-                    2
-                };
-                let e = label[i] as usize;
-                if e >= allowed {
-                    continue; // the teacher chose a masked TERM: nothing to imitate
-                }
-                let best = (0..allowed)
-                    .max_by(|&a, &b| {
-                        let va = q_host[i][a] + if a == e { 0.0 } else { MARGIN };
-                        let vb = q_host[i][b] + if b == e { 0.0 } else { MARGIN };
-                        va.total_cmp(&vb)
-                    })
-                    .unwrap_or(e);
-                coef[i * 3 + best] += 1.0;
-                coef[i * 3 + e] -= 1.0;
-            }
+            let coef = super::aids::margin_coefficients(&q_host, &obs, &demo, &label, &self.mask);
             let c: Batch<3> = batch(&self.dev, &coef);
             let m = (qv.retaped::<OwnedTape<f32, Dev>>() * c).sum::<Rank0, _>();
             loss = loss + m * (self.margin_weight / n_demo);
         }
         let (lq, ok_q) = step(&mut self.opt_q, &mut self.q, loss);
 
-        // β: β(o', ω) · (Q_Ω(o', ω) − V_Ω(o') + ξ)(1 − done), advantage held constant.
+        // β: β(o', ω') · (Q_Ω(o', ω') − V_Ω(o') + ξ)(1 − done), advantage held constant.
         let wts: Vec<f32> = (0..n)
             .flat_map(|i| {
-                let wv = beta_weight(&q_on2[i], opt[i], &obs2[i], &self.mask, self.xi, done[i]);
+                let wv = beta_weight(&q_on2[i], opt2[i], &obs2[i], &self.mask, self.xi, done[i]);
                 let mut row = [0.0f32; 3];
-                row[opt[i]] = wv / n as f32;
+                row[opt2[i]] = wv / n as f32;
                 row
             })
             .collect();
@@ -313,6 +313,13 @@ impl<const H: usize> OptionLearner<H> {
             ("q_omega_target", Persist::new(&mut self.q_t)),
             ("beta", Persist::new(&mut self.beta)),
             ("beta_target", Persist::new(&mut self.beta_t)),
+        ]
+    }
+
+    pub fn optimizers(&mut self) -> Vec<(&'static str, &mut AdamState)> {
+        vec![
+            ("q_omega", &mut self.opt_q.state),
+            ("beta", &mut self.opt_b.state),
         ]
     }
 }

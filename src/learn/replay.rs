@@ -1,7 +1,9 @@
 //! Replay buffers: fixed-width f32 rows in a ring (oldest overwritten first), sampled uniformly.
-//! D_A holds COMM-slot transitions ⟨o, a, r, o', done⟩, D_Ω every option decision
-//! ⟨o, ω^n, ω^{n−1}, r_ω, o', done⟩ (a TERM decision is one SMDP transition over the whole
-//! return). Each row also carries a `TAUGHT` flag and the teacher's choice in `LABEL`
+//! D_A holds COMM-slot transitions ⟨o, a, r, o', done, γ^k⟩, D_Ω every option decision
+//! ⟨o, ω^n, ω^{n−1}, r_ω, o', done, ω', γ^k⟩ (a TERM decision is one SMDP transition over the whole
+//! return). With n-step returns (`train.n_step`) r is the discounted sum over k ≤ n steps, o' the
+//! observation k steps later and γ^k the bootstrap's discount (γ for the paper's one-step rows);
+//! ω' is the option in force when o' was reached. Each row also carries a `TAUGHT` flag and the teacher's choice in `LABEL`
 //! (`learn::teacher`, a SPEC-external aid): 1 for demonstrations and, with `train.dagger`, for
 //! the agent's own transitions relabelled with what the teacher would have done.
 
@@ -17,7 +19,9 @@ pub mod da {
     pub const R: usize = A + ACT_DIM;
     pub const O2: usize = R + 1;
     pub const DONE: usize = O2 + OBS_DIM;
-    pub const TAUGHT: usize = DONE + 1;
+    /// Discount of the bootstrap, γ^k.
+    pub const DISC: usize = DONE + 1;
+    pub const TAUGHT: usize = DISC + 1;
     /// The teacher's unit action u ∈ [−1, 1]^5 (behaviour-cloning target).
     pub const LABEL: usize = TAUGHT + 1;
     pub const WIDTH: usize = LABEL + ACT_DIM;
@@ -32,7 +36,11 @@ pub mod dw {
     pub const R: usize = PREV + 1;
     pub const O2: usize = R + 1;
     pub const DONE: usize = O2 + OBS_DIM;
-    pub const TAUGHT: usize = DONE + 1;
+    /// The option in force when o' was reached (ω^n for one-step rows).
+    pub const OPT2: usize = DONE + 1;
+    /// Discount of the bootstrap, γ^k.
+    pub const DISC: usize = OPT2 + 1;
+    pub const TAUGHT: usize = DISC + 1;
     /// The teacher's option (large-margin target).
     pub const LABEL: usize = TAUGHT + 1;
     pub const WIDTH: usize = LABEL + 1;

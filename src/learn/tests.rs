@@ -1,10 +1,11 @@
 //! Unit tests of the learning building blocks on small hand-made batches.
 
+use super::aids::unit_from_actions;
 use super::ddpg::{td_target, DaBatch, Intra, PairActors};
 use super::nets::{batch, soft_update, Dev};
 use super::options::{beta_weight, option_target, select, Mask, OptionLearner};
 use super::replay::{da, dw, Replay};
-use super::train::{train, unit_from_actions, TrainArgs};
+use super::train::{train, Start, TrainArgs};
 use super::{build_agent, Algo};
 use crate::backend::BackendKind;
 use crate::config::Config;
@@ -36,7 +37,7 @@ fn obs_with_energy(e_frac: f32) -> [f32; OBS_DIM] {
 
 #[test]
 fn td_target_matches_hand_computation() {
-    let y = td_target(&[1.0, 2.0], &[0.0, 1.0], &[10.0, 10.0], 0.9, 0.5);
+    let y = td_target(&[1.0, 2.0], &[0.0, 1.0], &[10.0, 10.0], &[0.9, 0.9], 0.5);
     assert_eq!(y, vec![0.5 + 9.0, 1.0]);
 }
 
@@ -162,6 +163,7 @@ fn fixed_da(n: usize, seed: u64) -> Vec<f32> {
         }
         r[da::R] = 50.0 * rng.uniform();
         r[da::DONE] = (rng.uniform() < 0.1) as u32 as f32;
+        r[da::DISC] = 0.95;
         r[da::TAUGHT] = 0.0;
         rows.extend_from_slice(&r);
     }
@@ -220,6 +222,8 @@ fn option_and_beta_losses_fall_on_a_fixed_batch() {
         r[dw::PREV] = COMM as f32;
         r[dw::R] = 100.0 * rng.uniform();
         r[dw::DONE] = 0.0;
+        r[dw::OPT2] = r[dw::OPT];
+        r[dw::DISC] = 0.95;
         r[dw::TAUGHT] = 0.0;
         rows.extend_from_slice(&r);
     }
@@ -300,6 +304,8 @@ fn training_is_deterministic_and_resumable() {
     cfg.train.bc_weight = 10.0;
     cfg.train.dagger = true;
     cfg.train.eval_every = 10;
+    // Only the final checkpoint of each run (a checkpoint every step is slow).
+    cfg.train.checkpoint_secs = 1e9;
     let run = |dir: &std::path::Path, episodes: u64, resume: bool| {
         let args = TrainArgs {
             algo: Algo::Maddpoc,
@@ -308,7 +314,14 @@ fn training_is_deterministic_and_resumable() {
             seed: 11,
             backend: "cpu".into(),
         };
-        train(args, &cfg, BackendKind::Cpu, dir, resume, false).unwrap()
+        let start = if resume {
+            Start::Resume {
+                episodes: Some(episodes),
+            }
+        } else {
+            Start::New { args, cfg: &cfg }
+        };
+        train(start, BackendKind::Cpu, dir, false).unwrap()
     };
     let a = tempfile::tempdir().unwrap();
     let b = tempfile::tempdir().unwrap();
@@ -317,7 +330,8 @@ fn training_is_deterministic_and_resumable() {
     let ma = std::fs::read_to_string(a.path().join("metrics.csv")).unwrap();
     let mb = std::fs::read_to_string(b.path().join("metrics.csv")).unwrap();
     assert_eq!(ma, mb);
-    assert_eq!(ma.lines().count(), 31);
+    // The last batched step's finished episodes all count.
+    assert!((31..=33).contains(&ma.lines().count()));
     let ea = std::fs::read_to_string(a.path().join("eval.csv")).unwrap();
     let eb = std::fs::read_to_string(b.path().join("eval.csv")).unwrap();
     let no_wall = |t: &str| -> Vec<String> {
@@ -328,13 +342,20 @@ fn training_is_deterministic_and_resumable() {
     assert_eq!(no_wall(&ea), no_wall(&eb));
     assert_eq!(ea.lines().count(), 1 + 3);
     assert!(sa.updates > 0, "no updates ran");
-    // Resume continues from the checkpoint to a larger episode count.
+    // Resume continues from the checkpoint to a larger episode count, through exactly the
+    // states of a run that went on (metrics.csv and the evaluations bit for bit).
     let sr = run(a.path(), 40, true);
-    assert_eq!(sr.episodes_done, 40);
+    assert!(sr.episodes_done >= 40);
     assert!(sr.updates > sa.updates);
+    let c = tempfile::tempdir().unwrap();
+    run(c.path(), 40, false);
     let mr = std::fs::read_to_string(a.path().join("metrics.csv")).unwrap();
-    assert_eq!(mr.lines().count(), 41);
+    let mc = std::fs::read_to_string(c.path().join("metrics.csv")).unwrap();
     assert!(mr.starts_with(&ma));
+    assert_eq!(mr, mc, "resumed != uninterrupted");
+    let er = std::fs::read_to_string(a.path().join("eval.csv")).unwrap();
+    let ec = std::fs::read_to_string(c.path().join("eval.csv")).unwrap();
+    assert_eq!(no_wall(&er), no_wall(&ec));
     let ev = super::eval::eval(a.path(), 2, BackendKind::Cpu, false, 0).unwrap();
     assert_eq!(ev.result.episodes.len(), 2);
     assert!(!ev.result.trajectory.is_empty());
@@ -345,7 +366,7 @@ fn demonstrations_are_protected_and_flagged() {
     let cfg = small_cfg();
     let mut a = Replay::new(da::WIDTH, 5000);
     let mut w = Replay::new(dw::WIDTH, 5000);
-    let eps = super::train::collect_demos(&cfg, 2, 0, &mut a, &mut w).unwrap();
+    let eps = super::aids::collect_demos(&cfg, 2, 0, &mut a, &mut w).unwrap();
     assert_eq!(eps.len(), 2);
     assert_eq!(eps[0].crashed, 0);
     assert!(
@@ -383,7 +404,13 @@ fn dagger_labels_every_visited_state_with_the_teacher() {
             seed: 3,
             backend: "cpu".into(),
         };
-        train(args, &cfg, BackendKind::Cpu, dir.path(), false, false).unwrap();
+        train(
+            Start::New { args, cfg: &cfg },
+            BackendKind::Cpu,
+            dir.path(),
+            false,
+        )
+        .unwrap();
         let ck = super::train::checkpoint_dir(dir.path());
         let a = Replay::from_bytes(&std::fs::read(ck.join("replay_a.bin")).unwrap()).unwrap();
         let w = Replay::from_bytes(&std::fs::read(ck.join("replay_w.bin")).unwrap()).unwrap();
@@ -443,7 +470,13 @@ fn periodic_evaluation_keeps_the_best_policy() {
         backend: "cpu".into(),
     };
     let t0 = std::time::Instant::now();
-    let st = train(args, &cfg, BackendKind::Cpu, dir.path(), false, false).unwrap();
+    let st = train(
+        Start::New { args, cfg: &cfg },
+        BackendKind::Cpu,
+        dir.path(),
+        false,
+    )
+    .unwrap();
     // Regression: saving `best/` after the pretraining evaluation made the run count its
     // pretraining time twice.
     assert!(
@@ -485,7 +518,7 @@ fn behaviour_cloning_gradient_survives_saturation() {
     // (the same direction within 0.25 rad: its copy −1.04 clips to −1).
     let z0 = [20.0f32, -2.0, 0.0];
     let z: super::nets::Batch<3> = dev.tensor_from_vec(z0.to_vec(), (1, Const::<3>));
-    let loss = super::ddpg::bc_loss::<3>(
+    let loss = super::aids::bc_loss::<3>(
         &dev,
         z.clone(),
         &[-0.3, 0.96, 0.0],
@@ -510,7 +543,7 @@ fn behaviour_cloning_gradient_survives_saturation() {
         g[2]
     );
     // Rows without a label contribute nothing.
-    let loss = super::ddpg::bc_loss::<3>(
+    let loss = super::aids::bc_loss::<3>(
         &dev,
         z.clone(),
         &[-0.3, 0.96, 0.0],
