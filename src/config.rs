@@ -749,6 +749,32 @@ mod tests {
         assert_eq!(c.run.backend, "cpu");
     }
 
+    /// Regression (pure-RL issue, defect 6): warm-up waits for D_Ω to hold `train.warmup` rows,
+    /// which a smaller buffer never does, so the run stayed random forever.
+    #[test]
+    fn warmup_longer_than_the_buffer_is_refused() {
+        let e = Config::load(
+            None,
+            &["train.buffer=1000".into(), "train.warmup=1001".into()],
+        )
+        .unwrap_err();
+        assert_eq!((e.key.as_str(), e.value.as_str()), ("train.warmup", "1001"));
+        assert!(e.reason.contains("never end"), "{e}");
+        assert!(e.to_string().contains("--set train.warmup=1001"), "{e}");
+        assert!(Config::load(None, &["train.warmup=30000".into()]).is_ok());
+        for bad in [
+            "train.n_step=0",
+            "train.warmup_hold=0.5",
+            "train.noise=\"pink\"",
+            "train.noise_range=[0.5, 0.1]",
+            "train.energy_price=-1",
+            "train.utd=-1",
+        ] {
+            let e = set(bad).unwrap_err();
+            assert!(bad.starts_with(&e.key), "{bad}: {e}");
+        }
+    }
+
     #[test]
     fn unknown_key_is_named() {
         let e = set("scenario.e_max=1").unwrap_err();

@@ -65,6 +65,8 @@ enum Cmd {
     Sweep(airis::sweep::cli::SweepArgs),
     /// Render the figures and Table 4 of sweep (and training) results found under DIR.
     Report(airis::report::ReportArgs),
+    /// Learning curves (greedy evaluations vs wall time and episodes) of training runs.
+    Curves(airis::report::curves::CurvesArgs),
     /// Train CT-MADDPG, MADDPOC or a baseline; writes DIR/metrics.csv and DIR/checkpoint/.
     Train {
         #[command(flatten)]
@@ -182,6 +184,7 @@ fn run(cli: Cli) -> Result<()> {
         }
         Cmd::Sweep(args) => airis::sweep::cli::run(args),
         Cmd::Report(args) => airis::report::run(args),
+        Cmd::Curves(args) => airis::report::curves::run(args),
         Cmd::Train {
             common,
             algo,

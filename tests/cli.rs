@@ -193,3 +193,87 @@ fn bench_prints_json() {
     assert!(o.status.success());
     assert!(text(&o.stdout).contains("irs_bits 2"));
 }
+
+/// A run killed with SIGKILL and continued with `train --resume DIR` (no --episodes) finishes
+/// where it was asked to and writes the uninterrupted run's metrics.csv byte for byte (the
+/// environments, recorders, every random stream and the optimisers are in the checkpoint).
+#[test]
+fn killed_training_resumes_bit_for_bit() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    let args = |out: &Path| -> Vec<String> {
+        [
+            "train",
+            "--algo",
+            "maddpoc",
+            "--envs",
+            "2",
+            "--episodes",
+            "12",
+            "--seed",
+            "3",
+            "--set",
+            "train.hidden=64",
+            "--set",
+            "train.warmup=300",
+            "--set",
+            "train.buffer=4000",
+            "--set",
+            "train.batch=32",
+            "--set",
+            "train.reward_scale=0.01",
+            "--set",
+            "train.n_step=3",
+            "--set",
+            "train.noise=\"per_env\"",
+            "--set",
+            "train.option_eps=0.1",
+            "--set",
+            "train.checkpoint_secs=0.2",
+            "--out",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .chain([out.to_str().unwrap().to_string()])
+        .collect()
+    };
+    fn strs(v: &[String]) -> Vec<&str> {
+        v.iter().map(|s| s.as_str()).collect()
+    }
+    let o = airis(&strs(&args(&a)));
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_airis"))
+        .args(args(&b))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // Kill it once a checkpoint past a few episodes exists.
+    let state = b.join("checkpoint/state.json");
+    let t0 = std::time::Instant::now();
+    loop {
+        let done = std::fs::read_to_string(&state)
+            .ok()
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+            .and_then(|v| v["episodes_done"].as_u64())
+            .unwrap_or(0);
+        if done >= 3 || t0.elapsed().as_secs() > 120 {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    let o = airis(&["train", "--resume", b.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let ma = std::fs::read_to_string(a.join("metrics.csv")).unwrap();
+    let mb = std::fs::read_to_string(b.join("metrics.csv")).unwrap();
+    assert!(ma.lines().count() > 12);
+    assert_eq!(ma, mb, "resumed metrics differ from the uninterrupted run");
+    let st: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&state).unwrap()).unwrap();
+    assert!(
+        st["episodes_done"].as_u64().unwrap() < 20,
+        "it stopped where asked: {st}"
+    );
+}

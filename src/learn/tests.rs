@@ -295,6 +295,115 @@ fn every_algorithm_acts_and_updates() {
     }
 }
 
+/// Regression (pure-RL issue, defect 2): with a new random option every slot, warm-up chose
+/// CHARGE half the time and 70 % of its episodes ended before slot 30, so D_A never saw most of
+/// the tour. Holding COMM between random option draws lets warm-up episodes run the tour.
+#[test]
+fn warmup_episodes_cover_the_tour() {
+    use crate::env::{cpu::CpuBackend, BatchSpec, StepBackend, StepInput, StepOutput};
+    let cfg = Config::default_paper();
+    let mask = super::maddpoc::mask_of(&cfg, true);
+    let median_len = |hold: f64| {
+        let n = 64;
+        let spec = BatchSpec::uniform(&cfg, n, 1);
+        let mut env = CpuBackend::new(spec.clone()).with_threads(1);
+        env.reset();
+        let mut obs = env.observe();
+        let mut input = StepInput::new(n);
+        let mut out = StepOutput::new(n, false);
+        let mut rng = Pcg32::for_env(2, 0);
+        let mut len = vec![None; n];
+        for slot in 0..2000u32 {
+            for i in 0..n {
+                input.options[i] =
+                    super::train::warmup_option(Algo::Maddpoc, &obs[i], &mask, hold, &mut rng);
+                let u: [f32; ACT_DIM] = std::array::from_fn(|_| rng.symmetric());
+                input.actions[i] = actions_from_unit(&spec.scenario, u);
+            }
+            env.step(&input, &mut out).unwrap();
+            for i in out.finished() {
+                len[i].get_or_insert(slot + 1);
+            }
+            obs.clone_from(&out.obs);
+        }
+        let mut l: Vec<u32> = len.into_iter().map(|l| l.unwrap_or(2000)).collect();
+        l.sort();
+        l[n / 2]
+    };
+    let every_slot = median_len(1.0);
+    let held = median_len(20.0);
+    // Each GN is linked for N_u = 30 slots: the held warm-up reaches well past the first ones.
+    assert!(
+        every_slot < 60,
+        "a random option every slot: median {every_slot} slots"
+    );
+    assert!(held > 150, "held random options: median {held} slots");
+}
+
+/// Regression (pure-RL issue, defect 3): updates are `train.utd` per *environment* step, so N
+/// environments get N times the updates of one.
+#[test]
+fn updates_follow_the_update_to_data_ratio() {
+    for (envs, utd) in [(1usize, 1.0f64), (4, 0.5)] {
+        let mut cfg = small_cfg();
+        cfg.train.utd = utd;
+        cfg.train.warmup = 0;
+        let dir = tempfile::tempdir().unwrap();
+        let args = TrainArgs {
+            algo: Algo::CtMaddpg,
+            envs,
+            episodes: 2,
+            seed: 1,
+            backend: "cpu".into(),
+        };
+        let st = train(
+            Start::New { args, cfg: &cfg },
+            BackendKind::Cpu,
+            dir.path(),
+            false,
+        )
+        .unwrap();
+        // Updates start once D_A holds a minibatch (32 rows, fewer than 40 slots of N envs).
+        let want = utd * st.env_steps as f64;
+        assert!(
+            st.updates as f64 <= want && st.updates as f64 >= want - 40.0 * envs as f64 * utd,
+            "{envs} envs, utd {utd}: {} updates for {} env steps",
+            st.updates,
+            st.env_steps
+        );
+    }
+}
+
+/// Regression (pure-RL issue, defect 5): ties went to CHARGE (the lowest index) and ε was
+/// only drawn where β terminated, so once Q_Ω(CHARGE) ≥ Q_Ω(COMM) COMM was never tried again.
+#[test]
+fn exploring_option_choice_breaks_ties_at_random_and_takes_epsilon() {
+    let mask = Mask {
+        enabled: true,
+        frac: 0.2,
+    };
+    let o = obs_with_energy(0.9);
+    let mut rng = Pcg32::for_env(4, 0);
+    let tie = [1.0, 1.0, 5.0];
+    let picks: Vec<u32> = (0..400)
+        .map(|_| select(&tie, &[1.0; 3], COMM, &o, &mask, false, 0.0, &mut rng))
+        .collect();
+    let comm = picks.iter().filter(|p| **p == COMM).count();
+    assert!((150..250).contains(&comm), "COMM {comm} of 400 ties");
+    assert!(picks.iter().all(|p| *p != TERM), "TERM stays masked");
+    assert_eq!(
+        select(&tie, &[1.0; 3], COMM, &o, &mask, true, 0.0, &mut rng),
+        CHARGE,
+        "greedy evaluation stays deterministic"
+    );
+    // ε-greedy even where β keeps the option.
+    let q = [0.0, 9.0, 0.0];
+    let other = (0..1000)
+        .filter(|_| select(&q, &[0.0; 3], COMM, &o, &mask, false, 0.3, &mut rng) != COMM)
+        .count();
+    assert!((100..200).contains(&other), "{other} of 1000 ≈ 0.3 · ½");
+}
+
 #[test]
 fn training_is_deterministic_and_resumable() {
     // With the aids on (teacher demonstrations, DAgger labels, periodic evaluations), which

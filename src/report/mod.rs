@@ -7,6 +7,7 @@
 //! (the paper's published Table 4, labelled "paper", next to ours) and `report.md` (what was
 //! drawn from what, and what was skipped for lack of data).
 
+pub mod curves;
 pub mod plot;
 pub mod traj;
 

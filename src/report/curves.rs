@@ -1,0 +1,100 @@
+//! `airis curves`: learning curves of training runs — each run's periodic greedy evaluations
+//! (`eval.csv`) against wall time and against episodes, with the paper's MADDPOC, the heuristic
+//! and the throughput bound as reference lines.
+
+use super::plot::{color_of, line_chart, LineChart, Series};
+use anyhow::{bail, Context, Result};
+use std::path::{Path, PathBuf};
+
+#[derive(clap::Args, Debug)]
+pub struct CurvesArgs {
+    /// Training output folders, each as NAME=DIR (NAME labels the line).
+    #[arg(long = "run", value_name = "NAME=DIR", required = true)]
+    pub runs: Vec<String>,
+    /// Horizontal reference lines as NAME=VALUE (bit/Hz), e.g. "paper MADDPOC=4263".
+    #[arg(long = "reference", value_name = "NAME=VALUE")]
+    pub references: Vec<String>,
+    /// Output path without extension: writes OUT_wall.{png,svg} and OUT_episode.{png,svg}.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// (episode, wall s, throughput) of every crash-free greedy evaluation; a crashed one counts 0.
+pub fn read_evals(dir: &Path) -> Result<Vec<(f64, f64, f64)>> {
+    let p = dir.join("eval.csv");
+    let text = std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+    let mut out = Vec::new();
+    for line in text.lines().skip(1).filter(|l| !l.trim().is_empty()) {
+        let c: Vec<&str> = line.split(',').collect();
+        let num = |k: usize| c.get(k).and_then(|v| v.trim().parse::<f64>().ok());
+        if let (Some(ep), Some(thr), Some(crashed), Some(wall)) = (num(0), num(3), num(6), num(9)) {
+            out.push((ep, wall, if crashed == 0.0 { thr } else { 0.0 }));
+        }
+    }
+    Ok(out)
+}
+
+fn pair(s: &str) -> Result<(String, String)> {
+    match s.split_once('=') {
+        Some((a, b)) if !a.is_empty() && !b.is_empty() => Ok((a.to_string(), b.to_string())),
+        _ => bail!("expected NAME=VALUE, got {s:?}"),
+    }
+}
+
+pub fn run(args: CurvesArgs) -> Result<()> {
+    let mut runs = Vec::new();
+    for r in &args.runs {
+        let (name, dir) = pair(r)?;
+        runs.push((name, read_evals(Path::new(&dir))?));
+    }
+    let mut refs = Vec::new();
+    for r in &args.references {
+        let (name, v) = pair(r)?;
+        let v: f64 = v
+            .parse()
+            .with_context(|| format!("--reference {r}: not a number"))?;
+        refs.push((name, v));
+    }
+    if let Some(parent) = args.out.parent() {
+        std::fs::create_dir_all(parent)?;
+    }
+    for (axis, label, pick) in [
+        ("wall", "wall time [s]", 1usize),
+        ("episode", "training episodes", 0),
+    ] {
+        let mut series = Vec::new();
+        let mut x_max: f64 = 1.0;
+        for (i, (name, ev)) in runs.iter().enumerate() {
+            let pts: Vec<(f64, f64)> = ev
+                .iter()
+                .map(|e| (if pick == 1 { e.1 } else { e.0 }, e.2))
+                .collect();
+            x_max = pts.iter().map(|p| p.0).fold(x_max, f64::max);
+            let mut s = Series::new(name, color_of(name, i), pts);
+            s.markers = false;
+            series.push(s);
+        }
+        for (j, (name, v)) in refs.iter().enumerate() {
+            let mut s = Series::new(
+                name,
+                color_of(name, runs.len() + j),
+                vec![(0.0, *v), (x_max, *v)],
+            );
+            s.markers = false;
+            s.dashed = true;
+            series.push(s);
+        }
+        let base = PathBuf::from(format!("{}_{axis}", args.out.display()));
+        line_chart(
+            &base,
+            &LineChart {
+                title: "Greedy evaluation during training (crashed = 0)".into(),
+                x_label: label.into(),
+                y_label: "throughput [bit/Hz]".into(),
+                series,
+                headroom: 0.25,
+            },
+        )?;
+    }
+    Ok(())
+}
