@@ -30,7 +30,8 @@ pub struct Bound {
     pub valid_slots: u32,
     pub slots: u32,
     pub charges: u32,
-    /// Its constant transmit power [W] and rate bound R* [bit/s/Hz].
+    /// Its constant transmit power [W] (the lower end of the grid interval whose energy it
+    /// pays) and rate bound R* [bit/s/Hz] (at the interval's upper end).
     pub p_t: f64,
     pub rate: f64,
 }
@@ -110,12 +111,16 @@ pub fn throughput_bound(cfg: &Config) -> Bound {
         rate: 0.0,
     };
     // R* is the same for every GN in the closed form; with explicit phases take the best GN.
-    for pi in 0..=40 {
-        let p_t = cfg.power.p_tmax * pi as f64 / 40.0;
+    // p_t ∈ [p_lo, p_hi] on a grid of intervals: the rate at p_hi with the energy of p_lo bounds
+    // every p_t of the interval (R grows with p_t), so the grid loses nothing.
+    const STEPS: u32 = 80;
+    for pi in 0..STEPS {
+        let p_t = cfg.power.p_tmax * pi as f64 / STEPS as f64;
+        let p_hi = cfg.power.p_tmax * (pi + 1) as f64 / STEPS as f64;
         let r = layout
             .tour
             .iter()
-            .map(|g| best_rate(&sc, p_t as f32, *g))
+            .map(|g| best_rate(&sc, p_hi as f32, *g))
             .fold(0.0f32, f32::max) as f64;
         let max_charges = if charging { 64 } else { 0 };
         for c in 0..=max_charges {

@@ -32,7 +32,46 @@ fn committed_policies_reproduce_their_rows() {
         }
     }
     assert_eq!(checked, 11 + 4);
-    // The pure-RL runs of the table in docs/RESULTS.md.
+    // This session's pure-RL runs (results/pure/NAME/{best,final}): each policy flies exactly the
+    // episode of its committed `eval/summary.json`, which docs/RESULTS.md reports.
+    let pure = root.join("pure");
+    let mut n_pure = 0;
+    for run in std::fs::read_dir(&pure).unwrap() {
+        let run = run.unwrap().path();
+        for which in ["best", "final"] {
+            let dir = run.join(which);
+            let want: serde_json::Value = serde_json::from_str(
+                &std::fs::read_to_string(dir.join("eval/summary.json")).unwrap(),
+            )
+            .unwrap();
+            let m = eval(&dir, 1, BackendKind::Cpu, false, 0)
+                .unwrap()
+                .result
+                .episodes[0];
+            let what = dir.display().to_string();
+            assert_eq!(
+                m.throughput as f64,
+                want["throughput"].as_f64().unwrap(),
+                "{what}"
+            );
+            assert_eq!(m.n_tau as f64, want["n_tau"].as_f64().unwrap(), "{what}");
+            assert_eq!(m.crashed != 0, want["crashed"].as_bool().unwrap(), "{what}");
+            // Pure RL: every labelled aid was off in the run that produced the policy.
+            let st: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(dir.join("state.json")).unwrap())
+                    .unwrap();
+            let cfg: toml::Table = st["config_toml"].as_str().unwrap().parse().unwrap();
+            let t = &cfg["train"];
+            assert_eq!(t["demo_episodes"].as_integer(), Some(0), "{what}");
+            assert_eq!(t["pretrain_updates"].as_integer(), Some(0), "{what}");
+            assert_eq!(t["bc_weight"].as_float(), Some(0.0), "{what}");
+            assert_eq!(t["demo_margin"].as_float(), Some(0.0), "{what}");
+            assert_eq!(t["dagger"].as_bool(), Some(false), "{what}");
+            n_pure += 1;
+        }
+    }
+    assert_eq!(n_pure, 2 * 8);
+    // The previous session's pure-RL runs with the paper's settings.
     for (run, throughput) in [("maddpoc-pure", 32.0), ("ct-maddpg-p1", 1624.0)] {
         let ev = eval(&root.join(run), 1, BackendKind::Cpu, false, 0).unwrap();
         let m = ev.result.episodes[0];
