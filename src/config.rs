@@ -472,7 +472,7 @@ impl Config {
                 "must be in 1..=64",
             ));
         }
-        if !(t.warmup_hold >= 1.0) {
+        if t.warmup_hold.is_nan() || t.warmup_hold < 1.0 {
             return Err(err(
                 &origin("train.warmup_hold"),
                 "train.warmup_hold",

@@ -314,9 +314,9 @@ fn warmup_episodes_cover_the_tour() {
         let mut rng = Pcg32::for_env(2, 0);
         let mut len = vec![None; n];
         for slot in 0..2000u32 {
-            for i in 0..n {
+            for (i, o) in obs.iter().enumerate() {
                 input.options[i] =
-                    super::train::warmup_option(Algo::Maddpoc, &obs[i], &mask, hold, &mut rng);
+                    super::train::warmup_option(Algo::Maddpoc, o, &mask, hold, &mut rng);
                 let u: [f32; ACT_DIM] = std::array::from_fn(|_| rng.symmetric());
                 input.actions[i] = actions_from_unit(&spec.scenario, u);
             }
