@@ -108,25 +108,11 @@ pub fn collect_demos(
             if finished[i].is_some() {
                 continue;
             }
-            let done = out.done[i] != 0;
-            let t = Transition {
-                o: obs[i],
-                u: units[i],
-                prev: st.prev_opt[i],
-                returning: st.flags[i] & flags::RETURNING != 0,
-                executed: out.option[i],
-                reward: out.reward[i],
-                reward_option: out.reward_option[i],
-                o2: if done {
-                    out.terminal_obs[i]
-                } else {
-                    out.obs[i]
-                },
-                done,
-                label: Some(labels[i]),
-            };
+            let returning = st.flags[i] & flags::RETURNING != 0;
+            let decided = (obs[i], units[i], st.prev_opt[i], returning);
+            let t = Transition::of_step(&out, i, decided, Some(labels[i]));
             rec[i].record(&t, ns, buf_a, buf_w);
-            if done {
+            if t.done {
                 finished[i] = Some(out.episode[i]);
             }
         }

@@ -29,6 +29,25 @@ fn small_cfg() -> Config {
     .unwrap()
 }
 
+/// A new CPU training run of `cfg` into `dir`, without a progress bar.
+fn train_new(
+    cfg: &Config,
+    algo: Algo,
+    envs: usize,
+    episodes: u64,
+    seed: u64,
+    dir: &std::path::Path,
+) -> super::train::CheckpointState {
+    let args = TrainArgs {
+        algo,
+        envs,
+        episodes,
+        seed,
+        backend: "cpu".into(),
+    };
+    train(Start::New { args, cfg }, BackendKind::Cpu, dir, false).unwrap()
+}
+
 fn obs_with_energy(e_frac: f32) -> [f32; OBS_DIM] {
     let mut o = [0.0; OBS_DIM];
     o[8] = e_frac;
@@ -349,20 +368,7 @@ fn updates_follow_the_update_to_data_ratio() {
         cfg.train.utd = utd;
         cfg.train.warmup = 0;
         let dir = tempfile::tempdir().unwrap();
-        let args = TrainArgs {
-            algo: Algo::CtMaddpg,
-            envs,
-            episodes: 2,
-            seed: 1,
-            backend: "cpu".into(),
-        };
-        let st = train(
-            Start::New { args, cfg: &cfg },
-            BackendKind::Cpu,
-            dir.path(),
-            false,
-        )
-        .unwrap();
+        let st = train_new(&cfg, Algo::CtMaddpg, envs, 2, 1, dir.path());
         // Updates start once D_A holds a minibatch (32 rows, fewer than 40 slots of N envs).
         let want = utd * st.env_steps as f64;
         assert!(
@@ -506,20 +512,7 @@ fn dagger_labels_every_visited_state_with_the_teacher() {
         cfg.train.bc_weight = 10.0;
         cfg.train.demo_margin = 1.0;
         let dir = tempfile::tempdir().unwrap();
-        let args = TrainArgs {
-            algo: Algo::Maddpoc,
-            envs: 2,
-            episodes: 6,
-            seed: 3,
-            backend: "cpu".into(),
-        };
-        train(
-            Start::New { args, cfg: &cfg },
-            BackendKind::Cpu,
-            dir.path(),
-            false,
-        )
-        .unwrap();
+        train_new(&cfg, Algo::Maddpoc, 2, 6, 3, dir.path());
         let ck = super::train::checkpoint_dir(dir.path());
         let a = Replay::from_bytes(&std::fs::read(ck.join("replay_a.bin")).unwrap()).unwrap();
         let w = Replay::from_bytes(&std::fs::read(ck.join("replay_w.bin")).unwrap()).unwrap();
@@ -571,21 +564,8 @@ fn periodic_evaluation_keeps_the_best_policy() {
     cfg.train.eval_every = 2;
     cfg.train.dagger = true;
     let dir = tempfile::tempdir().unwrap();
-    let args = TrainArgs {
-        algo: Algo::Maddpoc,
-        envs: 2,
-        episodes: 6,
-        seed: 5,
-        backend: "cpu".into(),
-    };
     let t0 = std::time::Instant::now();
-    let st = train(
-        Start::New { args, cfg: &cfg },
-        BackendKind::Cpu,
-        dir.path(),
-        false,
-    )
-    .unwrap();
+    let st = train_new(&cfg, Algo::Maddpoc, 2, 6, 5, dir.path());
     // Regression: saving `best/` after the pretraining evaluation made the run count its
     // pretraining time twice.
     assert!(

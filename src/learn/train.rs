@@ -545,44 +545,33 @@ pub fn train(
     let mut recent_thr = std::collections::VecDeque::new();
     let dagger = t.dagger;
     while run.st.episodes_done < run.args.episodes {
-        // 1. Decide. Returning envs execute TERM whatever is asked.
-        let state = run.env.state_view().into_owned();
-        let (opts, units) = run.decide(&state.prev_opt);
-        let returning: Vec<bool> = state
-            .flags
-            .iter()
-            .map(|f| f & flags::RETURNING != 0)
-            .collect();
+        // 1. Decide. Returning envs execute TERM whatever is asked. The state is only read
+        // (borrowed on the CPU backend, not copied).
+        let (prev, returning, labels) = {
+            let state = run.env.state_view();
+            let returning: Vec<bool> = state
+                .flags
+                .iter()
+                .map(|f| f & flags::RETURNING != 0)
+                .collect();
+            let labels = dagger.then(|| super::aids::teacher_labels(&run.cfg, &run.spec, &state));
+            (state.prev_opt.clone(), returning, labels)
+        };
+        let (opts, units) = run.decide(&prev);
         for i in 0..n {
             input.options[i] = if returning[i] { TERM } else { opts[i] };
             input.actions[i] = crate::env::actions_from_unit(&run.spec.scenario, units[i]);
         }
-        let labels = dagger.then(|| super::aids::teacher_labels(&run.cfg, &run.spec, &state));
         // 2. Step and record.
         run.env.step(&input, &mut out_buf)?;
         run.st.env_steps += n as u64;
         let ns = run.n_step();
         let mut eval_due = false;
         for i in 0..n {
-            let done = out_buf.done[i] != 0;
-            let tr = Transition {
-                o: run.lp.obs[i],
-                u: units[i],
-                prev: state.prev_opt[i],
-                returning: returning[i],
-                executed: out_buf.option[i],
-                reward: out_buf.reward[i],
-                reward_option: out_buf.reward_option[i],
-                o2: if done {
-                    out_buf.terminal_obs[i]
-                } else {
-                    out_buf.obs[i]
-                },
-                done,
-                label: labels.as_ref().map(|l| l[i]),
-            };
+            let decided = (run.lp.obs[i], units[i], prev[i], returning[i]);
+            let tr = Transition::of_step(&out_buf, i, decided, labels.as_ref().map(|l| l[i]));
             run.lp.recorders[i].record(&tr, ns, &mut run.buf_a, &mut run.buf_w);
-            if done {
+            if tr.done {
                 let m = out_buf.episode[i];
                 run.episode_row(i, &m, wall());
                 run.lp.recorders[i].end_episode();

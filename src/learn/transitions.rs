@@ -15,7 +15,7 @@
 //! slot's r and r_ω are stored less λ × the MUAV energy it spent (read off the observations).
 
 use super::replay::{da, dw, Replay};
-use crate::env::{ACT_DIM, CHARGE, COMM, OBS_DIM, TERM};
+use crate::env::{StepOutput, ACT_DIM, CHARGE, COMM, OBS_DIM, TERM};
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 
@@ -42,6 +42,41 @@ pub struct Transition {
     pub done: bool,
     /// The teacher's choice at `o` (labelled aids only).
     pub label: Option<Label>,
+}
+
+impl Transition {
+    /// Env `i`'s slot of a batched step: `o`, `u`, `prev`, `returning` as decided before it,
+    /// the rest from the step's output.
+    pub fn of_step(
+        out: &StepOutput,
+        i: usize,
+        decided: ([f32; OBS_DIM], [f32; ACT_DIM], u32, bool),
+        label: Option<Label>,
+    ) -> Transition {
+        let (o, u, prev, returning) = decided;
+        let done = out.done[i] != 0;
+        Transition {
+            o,
+            u,
+            prev,
+            returning,
+            executed: out.option[i],
+            reward: out.reward[i],
+            reward_option: out.reward_option[i],
+            o2: if done {
+                out.terminal_obs[i]
+            } else {
+                out.obs[i]
+            },
+            done,
+            label,
+        }
+    }
+}
+
+/// `Σ_j γ^j r_j` over `rewards` and the bootstrap discount γ^k after them.
+fn discounted(rewards: impl Iterator<Item = f32>, gamma: f32) -> (f32, f32) {
+    rewards.fold((0.0, 1.0), |(r, g), x| (r + g * x, g * gamma))
 }
 
 #[derive(Clone, Copy, Debug, Serialize, Deserialize)]
@@ -170,11 +205,7 @@ impl Recorder {
     }
 
     fn emit_front_a(&mut self, o2: &[f32; OBS_DIM], done: bool, ns: NStep, buf: &mut Replay) {
-        let (mut r, mut g) = (0.0f32, 1.0f32);
-        for s in &self.comm {
-            r += g * s.r;
-            g *= ns.gamma;
-        }
+        let (r, g) = discounted(self.comm.iter().map(|s| s.r), ns.gamma);
         let s = self.comm.pop_front().expect("a pending COMM slot");
         let mut row = [0.0f32; da::WIDTH];
         row[da::O..da::O + OBS_DIM].copy_from_slice(&s.o);
@@ -205,11 +236,7 @@ impl Recorder {
         ns: NStep,
         buf: &mut Replay,
     ) {
-        let (mut r, mut g) = (0.0f32, 1.0f32);
-        for d in &self.decisions {
-            r += g * d.r;
-            g *= ns.gamma;
-        }
+        let (r, g) = discounted(self.decisions.iter().map(|d| d.r), ns.gamma);
         let d = self.decisions.pop_front().expect("a pending decision");
         let mut row = [0.0f32; dw::WIDTH];
         row[dw::O..dw::O + OBS_DIM].copy_from_slice(&d.o);
