@@ -1,4 +1,4 @@
-// Two layouts of the explicit b-bit IRS sum |Σ exp(j(β + φ_q))|² (SPEC §2.2), for measuring
+// Two layouts of the explicit b-bit IRS sum |Σ exp(j(β + φ_q))|² (MODEL.md §2.2), for measuring
 // which one to use inside the slot kernel (src/gpu/irs_layouts.rs, benches/gpu.rs). Needs
 // fastmath.wgsl prepended. Input: per env the direction differences (a, c); output: the power.
 

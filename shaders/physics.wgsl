@@ -1,4 +1,4 @@
-// Line-by-line port of src/physics.rs (SPEC §2).
+// Line-by-line port of src/physics.rs (MODEL.md §2).
 
 const DEG_PER_RAD: f32 = 180.0f / F_PI;
 
@@ -14,7 +14,7 @@ fn path_gain(d: f32, dh: f32) -> f32 {
     return sc.fspl_k / (d * d) * fm_exp2(sc.ex_a + gamma * sc.ex_b);
 }
 
-// |Σ exp(j(β + φ_q))|² of the explicit b-bit IRS (SPEC §2.2) inside the env's own invocation,
+// |Σ exp(j(β + φ_q))|² of the explicit b-bit IRS (MODEL.md §2.2) inside the env's own invocation,
 // in the CPU's fixed order: element m1 goes to partial sum m1 mod 8 (the inner loop of 8 has a
 // constant trip count, so the partial sums stay in registers), then the eight are added
 // pairwise.

@@ -1,4 +1,4 @@
-// Port of src/env/slot.rs: one slot of one environment (SPEC §3–5). The state update is written
+// Port of src/env/slot.rs: one slot of one environment (MODEL.md §3–5). The state update is written
 // in the same order with the same f32 operations as the CPU kernel.
 
 struct SlotRes {
@@ -244,7 +244,7 @@ fn step_env(p: EnvParams, s: ptr<function, Env>, option_in: u32, action: array<f
     return res;
 }
 
-// The 12-dimensional observation (SPEC §4) of state s, written to `o`.
+// The 12-dimensional observation (MODEL.md §4) of state s, written to `o`.
 fn observe(p: EnvParams, s: Env) -> array<f32, 12> {
     let g = linked(p.lay_id, s.slot);
     return array<f32, 12>(

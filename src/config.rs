@@ -104,7 +104,7 @@ pub struct RewardCfg {
     pub kappa_po: f64,
 }
 
-/// Learning hyper-parameters (SPEC §6; `src/learn`).
+/// Learning hyper-parameters (MODEL.md §6; `src/learn`).
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct TrainCfg {
@@ -137,6 +137,12 @@ pub struct TrainCfg {
     /// level per environment, drawn from `noise_range` × σ0 at each episode start).
     pub noise: String,
     pub noise_range: [f64; 2],
+    /// How actor outputs become actions: "polar" (the paper's speed and heading) or "xy" (each
+    /// UAV's velocity as a Cartesian vector, its norm clipped to v_max; see learn::action_head).
+    pub action_head: String,
+    /// What the learners see: "paper" (the observation as it is) or "offset" (the constant height
+    /// entries carry the AUAV's offset from the MUAV at 10 m per unit; see learn::features).
+    pub features: String,
     /// Price of the MUAV's energy in the learners' rewards: λ per joule spent in a slot is
     /// subtracted from r and r_ω (0: the paper's rewards). A Lagrangian price on the budget that
     /// ends the episode, so a CHARGE (p_c·δ = 2500 J) is no longer free to a discounted learner.
@@ -149,6 +155,18 @@ pub struct TrainCfg {
     pub dagger: bool,
     pub eval_every: u32,
     pub checkpoint_secs: f64,
+}
+
+impl TrainCfg {
+    /// Whether any of the teacher-aided recipe's labelled aids is on (demonstrations, BC, the
+    /// margin loss, pretraining, DAgger). Pure RL has them all off.
+    pub fn aids_on(&self) -> bool {
+        self.demo_episodes > 0
+            || self.bc_weight != 0.0
+            || self.demo_margin != 0.0
+            || self.pretrain_updates > 0
+            || self.dagger
+    }
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -480,13 +498,30 @@ impl Config {
                 "must be at least 1 (slots)",
             ));
         }
-        if !["schedule", "per_env"].contains(&t.noise.as_str()) {
-            return Err(err(
-                &origin("train.noise"),
-                "train.noise",
-                format!("{:?}", t.noise),
-                "must be \"schedule\" or \"per_env\"",
-            ));
+        // The string-valued choices: (key, value, the names it accepts).
+        let choices: [(&str, &str, &[&str]); 3] = [
+            ("train.noise", &t.noise, &["schedule", "per_env"]),
+            (
+                "train.action_head",
+                &t.action_head,
+                &crate::learn::action_head::ActionHead::NAMES,
+            ),
+            (
+                "train.features",
+                &t.features,
+                &crate::learn::features::Features::NAMES,
+            ),
+        ];
+        for (key, value, names) in choices {
+            if !names.contains(&value) {
+                let quoted: Vec<String> = names.iter().map(|n| format!("\"{n}\"")).collect();
+                return Err(err(
+                    &origin(key),
+                    key,
+                    format!("{value:?}"),
+                    format!("must be {}", quoted.join(" or ")),
+                ));
+            }
         }
         let [lo, hi] = t.noise_range;
         if !(lo >= 0.0 && hi >= lo) {
@@ -766,6 +801,8 @@ mod tests {
             "train.n_step=0",
             "train.warmup_hold=0.5",
             "train.noise=\"pink\"",
+            "train.action_head=\"spherical\"",
+            "train.features=\"all\"",
             "train.noise_range=[0.5, 0.1]",
             "train.energy_price=-1",
             "train.utd=-1",

@@ -1,5 +1,5 @@
 //! airis — a batched simulator of a master-UAV-powered, aerial-IRS-assisted IoT network
-//! (SPEC.md), with a CPU backend and a wgpu backend behind one step contract.
+//! (docs/MODEL.md), with a CPU backend and a wgpu backend behind one step contract.
 
 pub mod backend;
 pub mod bench;

@@ -133,7 +133,28 @@ enum Cmd {
     },
 }
 
+/// The Vulkan loader prints "error: XDG_RUNTIME_DIR is invalid or not set" on every adapter probe
+/// of a headless machine (CI, batch nodes). Give it a private runtime directory, as a login
+/// session would, before any thread exists.
+fn ensure_runtime_dir() {
+    if std::env::var_os("XDG_RUNTIME_DIR").is_some() {
+        return;
+    }
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        let user = std::env::var("USER").unwrap_or_else(|_| "user".into());
+        let dir = std::env::temp_dir().join(format!("airis-runtime-{user}"));
+        let ok = std::fs::create_dir_all(&dir).is_ok()
+            && std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700)).is_ok();
+        if ok {
+            std::env::set_var("XDG_RUNTIME_DIR", &dir);
+        }
+    }
+}
+
 fn main() {
+    ensure_runtime_dir();
     let cli = Cli::parse();
     if let Err(e) = run(cli) {
         // Bad input (configs, overrides) is a usage error: exit code 2, like clap's.

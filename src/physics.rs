@@ -1,4 +1,4 @@
-//! The physics of SPEC §2 as pure f32 functions of a [`Scenario`] — the single source of truth
+//! The physics of MODEL.md §2 as pure f32 functions of a [`Scenario`] — the single source of truth
 //! for the CPU backend (and, line by line, for `shaders/physics.wgsl`).
 //!
 //! Everything stays in linear units: path loss is never converted through dB in the hot loop
@@ -10,7 +10,7 @@ use crate::scenario::Scenario;
 
 const DEG_PER_RAD: f32 = 180.0 / std::f32::consts::PI;
 
-/// Rotary-wing propulsion power P(v) [W] (SPEC §2.4).
+/// Rotary-wing propulsion power P(v) [W] (MODEL.md §2.4).
 #[inline(always)]
 pub fn propulsion_power(sc: &Scenario, v: f32) -> f32 {
     let v2 = v * v;
@@ -18,7 +18,7 @@ pub fn propulsion_power(sc: &Scenario, v: f32) -> f32 {
     sc.p_p0 + sc.p_c1 * v2 + sc.p_pi * induced.sqrt() + sc.p_c4 * v2 * v
 }
 
-/// Linear PLoS channel gain α(d, ΔH) = 10^(−PL/10) (SPEC §2.1); d is the 3-D distance.
+/// Linear PLoS channel gain α(d, ΔH) = 10^(−PL/10) (MODEL.md §2.1); d is the 3-D distance.
 #[inline(always)]
 pub fn path_gain(sc: &Scenario, d: f32, dh: f32) -> f32 {
     let theta = DEG_PER_RAD * fastmath::asin(dh / d);
@@ -31,7 +31,7 @@ pub fn path_loss_db(sc: &Scenario, d: f32, dh: f32) -> f32 {
     -10.0 * fastmath::log2(path_gain(sc, d, dh)) / std::f32::consts::LOG2_10
 }
 
-/// Squared magnitude |Σ exp(j(β + φ_q))|² of the explicit IRS sum (SPEC §2.2) for the direction
+/// Squared magnitude |Σ exp(j(β + φ_q))|² of the explicit IRS sum (MODEL.md §2.2) for the direction
 /// differences `a = u_RG,x − u_RM,x`, `c = u_RG,z − u_RM,z`.
 ///
 /// With φ = (−β) mod 2π the term phase is β + φ_q ≡ φ_q − φ (mod 2π), and with
@@ -74,7 +74,7 @@ pub struct LinkGeometry {
     pub g: [f32; 2],
 }
 
-/// Achievable rate R = log2(1 + p_t G / σ²) [bit/s/Hz] of SPEC §2.2 (closed form or explicit
+/// Achievable rate R = log2(1 + p_t G / σ²) [bit/s/Hz] of MODEL.md §2.2 (closed form or explicit
 /// element sum, by the scenario's IRS mode).
 #[inline(always)]
 pub fn rate(sc: &Scenario, p_t: f32, geo: LinkGeometry) -> f32 {
@@ -131,7 +131,7 @@ pub fn rate_explicit(sc: &Scenario, p_t: f32, geo: LinkGeometry) -> f32 {
     fastmath::log2(1.0 + p_t * h.gain * snr_k)
 }
 
-/// Energy of the slotted straight return over horizontal distance d (SPEC §3, E_r):
+/// Energy of the slotted straight return over horizontal distance d (MODEL.md §3, E_r):
 /// ⌊d / (v_mee δ)⌋ δ P(v_mee) + [rem > 0] δ P(rem / δ).
 #[inline(always)]
 pub fn return_energy(sc: &Scenario, d: f32) -> f32 {
@@ -165,7 +165,7 @@ mod tests {
             let got = path_loss_db(&sc, d, dh);
             assert!(
                 (got - want).abs() < 2e-3,
-                "PL({d}, {dh}) = {got}, SPEC {want}"
+                "PL({d}, {dh}) = {got}, MODEL.md {want}"
             );
         }
     }

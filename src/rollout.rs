@@ -1,5 +1,5 @@
 //! Policy rollouts over a batch: run every environment to the end of its first episode, keeping
-//! env 0's slot-by-slot trajectory (SPEC §5 metrics, the paper's Table-4 row).
+//! env 0's slot-by-slot trajectory (MODEL.md §5 metrics, the paper's Table-4 row).
 
 use crate::env::{BatchSpec, EpisodeMetrics, SlotTrace, StepBackend, StepInput, StepOutput};
 use crate::policy::{PolicyKind, PolicyRunner};
@@ -75,7 +75,7 @@ pub fn trajectory_csv(rows: &[TrajectoryRow]) -> String {
     s
 }
 
-/// The `summary.json` of a rollout (SPEC §5 metrics of env 0, plus batch statistics).
+/// The `summary.json` of a rollout (MODEL.md §5 metrics of env 0, plus batch statistics).
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct Summary {
     pub n_tau: u32,

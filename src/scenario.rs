@@ -69,7 +69,7 @@ pub struct Scenario {
     pub _pad: [u32; 2],
 }
 
-/// f64 propulsion power P(v) of SPEC §2.4 (the literal formula), used for derived constants.
+/// f64 propulsion power P(v) of MODEL.md §2.4 (the literal formula), used for derived constants.
 pub fn propulsion_f64(cfg: &Config, v: f64) -> f64 {
     let p = &cfg.propulsion;
     let u_tip2 = (p.omega * p.r).powi(2);
@@ -124,7 +124,7 @@ pub fn min_power_speed(cfg: &Config) -> f64 {
     0.5 * (lo + hi)
 }
 
-/// f64 path loss in dB, SPEC §2.1 (used for derived constants and reporting).
+/// f64 path loss in dB, MODEL.md §2.1 (used for derived constants and reporting).
 pub fn path_loss_db_f64(cfg: &Config, d: f64, dh: f64) -> f64 {
     let ch = &cfg.channel;
     let theta = (dh / d).clamp(-1.0, 1.0).asin().to_degrees();

@@ -1,4 +1,4 @@
-//! The explicit IRS array gain (SPEC §2.2): continuous phases reproduce the closed form, the
+//! The explicit IRS array gain (MODEL.md §2.2): continuous phases reproduce the closed form, the
 //! kernel's b-bit sum matches the literal f64 formula, and its mean over random geometry follows
 //! the b-bit law S_R² sinc²(1/2^b) (+ the S_R(1 − sinc²) incoherent floor).
 
@@ -84,7 +84,7 @@ fn mean_b_bit_gain_follows_the_sinc_law() {
         let mean = sum / n as f64 / (s * s);
         let x = 1.0 / (1u32 << bits) as f64;
         let sinc2 = ((std::f64::consts::PI * x).sin() / (std::f64::consts::PI * x)).powi(2);
-        assert!((sinc2 - spec_ratio).abs() < 1e-3, "SPEC's quoted value");
+        assert!((sinc2 - spec_ratio).abs() < 1e-3, "MODEL.md's quoted value");
         // E|Σ|² = S² sinc² + S (1 − sinc²) for independent uniform quantisation errors.
         let law = sinc2 + (1.0 - sinc2) / s;
         assert!(

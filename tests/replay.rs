@@ -1,4 +1,4 @@
-//! Replays rollouts of the CPU backend through the independent f64 implementation of SPEC
+//! Replays rollouts of the CPU backend through the independent f64 implementation of docs/MODEL.md
 //! (`tests/common/reference.rs`), slot by slot: each slot starts from the kernel's previous
 //! end-of-slot state (so f32 rounding cannot accumulate) and must reproduce the kernel's option,
 //! positions, energies, rate, validity and rewards.

@@ -137,6 +137,14 @@ layout_seeds = [1, 2]
     // Every "ours" row has a paper row of the same energies just above it.
     assert_eq!(t4.matches("ours: heuristic").count(), 4);
     assert_eq!(t4.matches("**paper**").count(), 12);
+    // The upper bound once per grid point (Table 4 lists 37500 J twice): `airis bound` at the
+    // default point is 5843 bit/Hz (docs/RESULTS.md).
+    assert_eq!(t4.matches("upper bound (`airis bound`)").count(), 11);
+    assert!(
+        t4.contains("| 3 | 35000 | 15000 | upper bound (`airis bound`) |")
+            && t4.contains("**5843**"),
+        "{t4}"
+    );
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(md.contains("fig7_throughput_vs_k.png"));
 }
@@ -147,16 +155,20 @@ fn reward_figures_come_from_training_metrics() {
     // A hand-made sweep directory with two learned rows and their metrics.csv.
     let dir = d.path().join("train");
     let mut rows = Vec::new();
-    for (job, (algo, em, ea)) in [
-        ("maddpoc", 35000.0, 15000.0),
-        ("ddpoc", 35000.0, 15000.0),
-        ("maddpoc", 45000.0, 7500.0),
-        ("maddpoc", 45000.0, 15000.0),
+    // Each run's config.toml says its recipe: the teacher-aided run sits beside the pure-RL run
+    // at the same point, and both keep their rows, labelled.
+    let aided = "[train]\ndemo_episodes = 8\nbc_weight = 1.0\n";
+    for (job, (algo, em, ea, config)) in [
+        ("maddpoc", 35000.0, 15000.0, ""),
+        ("ddpoc", 35000.0, 15000.0, ""),
+        ("maddpoc", 45000.0, 7500.0, ""),
+        ("maddpoc", 45000.0, 15000.0, ""),
+        ("maddpoc", 35000.0, 15000.0, aided),
     ]
     .iter()
     .enumerate()
     {
-        let run_dir = format!("train/{algo}_{em}_{ea}");
+        let run_dir = format!("train/{algo}_{em}_{ea}_{job}");
         let mut m = String::from("episode,return,option_return\n");
         for i in 1..=200 {
             m.push_str(&format!(
@@ -167,6 +179,7 @@ fn reward_figures_come_from_training_metrics() {
         }
         std::fs::create_dir_all(dir.join(&run_dir)).unwrap();
         std::fs::write(dir.join(&run_dir).join("metrics.csv"), m).unwrap();
+        std::fs::write(dir.join(&run_dir).join("config.toml"), config).unwrap();
         rows.push(serde_json::json!({
             "job": job, "algorithm": algo, "scenario": "P2", "e_mmax": em, "e_amax": ea, "k": 10,
             "layout": "base", "episodes": 1, "n_tau": 300.0, "charges": 3.0, "e_m_pct": 1.0,
@@ -176,7 +189,7 @@ fn reward_figures_come_from_training_metrics() {
     }
     // A built-in row at the default point: its episode return is drawn as a reference line.
     rows.push(serde_json::json!({
-        "job": 4, "algorithm": "heuristic", "scenario": "P2", "e_mmax": 35000.0, "e_amax": 15000.0,
+        "job": 5, "algorithm": "heuristic", "scenario": "P2", "e_mmax": 35000.0, "e_amax": 15000.0,
         "k": 10, "layout": "base", "episodes": 1, "n_tau": 384.0, "charges": 3.0, "e_m_pct": 0.3,
         "e_a_pct": 1.5, "throughput": 5254.0, "throughput_std": 0.0, "energy_efficiency": 0.105,
         "crashed": 0.0, "episode_return": 520.0, "trajectory": "", "run_dir": ""
@@ -190,13 +203,16 @@ fn reward_figures_come_from_training_metrics() {
     let o = airis(&["report", s(d.path()), "--out", s(&out)]);
     assert!(o.status.success(), "{}", text(&o.stderr));
     let svg = std::fs::read_to_string(out.join("fig6_reward_convergence.svg")).unwrap();
-    assert!(svg.contains("maddpoc (P2)") && svg.contains("ddpoc (P2)"));
+    assert!(svg.contains("maddpoc (P2, pure RL)") && svg.contains("ddpoc (P2, pure RL)"));
+    assert!(svg.contains("maddpoc (P2, teacher-aided)"), "{svg}");
     assert!(svg.contains("heuristic (P2) (reference)"));
     let svg = std::fs::read_to_string(out.join("fig9_reward_vs_eamax.svg")).unwrap();
     assert!(svg.contains("E_Amax = 7500 J") && svg.contains("E_Amax = 15000 J"));
+    assert!(svg.contains("MADDPOC (pure RL)"));
     png_size(&std::fs::read(out.join("fig9_reward_vs_eamax.png")).unwrap());
     let t4 = std::fs::read_to_string(out.join("table4.md")).unwrap();
-    assert!(t4.contains("ours: maddpoc"));
+    assert!(t4.contains("| ours: maddpoc, pure RL |"), "{t4}");
+    assert!(t4.contains("| ours: maddpoc, teacher-aided |"), "{t4}");
 }
 
 #[test]

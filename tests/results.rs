@@ -11,13 +11,21 @@ use std::path::Path;
 fn committed_policies_reproduce_their_rows() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("results");
     let mut checked = 0;
-    for sweep in ["sweep-train-energy", "sweep-train"] {
+    for sweep in ["sweep-train-energy", "sweep-train", "sweep-pure-energy"] {
         let dir = root.join(sweep);
         let text = std::fs::read_to_string(dir.join("results.json")).unwrap();
         let res: serde_json::Value = serde_json::from_str(&text).unwrap();
         for row in res["rows"].as_array().unwrap() {
-            let run = dir.join(row["run_dir"].as_str().unwrap()).join("best");
-            let ev = eval(&run, 1, BackendKind::Cpu, false, 0).unwrap();
+            // The best crash-free policy, or the final one where no evaluation was crash-free.
+            let run = dir.join(row["run_dir"].as_str().unwrap());
+            let best = run.join("best");
+            let has_best = best.is_dir();
+            let policy = if has_best {
+                best
+            } else {
+                run.join("checkpoint")
+            };
+            let ev = eval(&policy, 1, BackendKind::Cpu, false, 0).unwrap();
             let m = ev.result.episodes[0];
             let what = format!("{sweep}/{}", row["run_dir"]);
             assert_eq!(
@@ -27,12 +35,15 @@ fn committed_policies_reproduce_their_rows() {
             );
             assert_eq!(m.n_tau as f64, row["n_tau"].as_f64().unwrap(), "{what}");
             assert_eq!(m.charges as f64, row["charges"].as_f64().unwrap(), "{what}");
-            assert_eq!(m.crashed, 0, "{what}");
+            let row_crashed = row["crashed"].as_f64().unwrap() != 0.0;
+            assert_eq!(m.crashed != 0, row_crashed, "{what}");
+            // best/ holds a crash-free policy by construction.
+            assert!(!(has_best && row_crashed), "{what}");
             checked += 1;
         }
     }
-    assert_eq!(checked, 11 + 4);
-    // This session's pure-RL runs (results/pure/NAME/{best,final}): each policy flies exactly the
+    assert_eq!(checked, 11 + 4 + 11);
+    // The pure-RL runs (results/pure/NAME/{best,final}): each policy flies exactly the
     // episode of its committed `eval/summary.json`, which docs/RESULTS.md reports.
     let pure = root.join("pure");
     let mut n_pure = 0;
@@ -70,7 +81,7 @@ fn committed_policies_reproduce_their_rows() {
             n_pure += 1;
         }
     }
-    assert_eq!(n_pure, 2 * 8);
+    assert_eq!(n_pure, 2 * 12);
     // The previous session's pure-RL runs with the paper's settings.
     for (run, throughput) in [("maddpoc-pure", 32.0), ("ct-maddpg-p1", 1624.0)] {
         let ev = eval(&root.join(run), 1, BackendKind::Cpu, false, 0).unwrap();

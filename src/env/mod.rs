@@ -1,7 +1,7 @@
 //! The batched environment: struct-of-arrays state for N environments and one `step` contract
 //! ([`StepBackend`]) with a CPU backend ([`cpu::CpuBackend`]) and a wgpu backend behind it.
 //!
-//! Contract of one `step` (SPEC §3–5), for every environment i at once:
+//! Contract of one `step` (MODEL.md §3–5), for every environment i at once:
 //! * in: `options[i]` ∈ {CHARGE, COMM, TERM} and `actions[i]` = (v_M, az_M, p_t, v_A, az_A) in
 //!   physical units (use [`actions_from_unit`] for actor outputs in [−1, 1]);
 //! * out: the observation of the next decision, the shared reward r, the option reward r_ω,
@@ -118,7 +118,7 @@ impl BatchSpec {
     }
 }
 
-/// Metrics of one finished episode (SPEC §5). `#[repr(C)]`: the GPU writes the same struct.
+/// Metrics of one finished episode (MODEL.md §5). `#[repr(C)]`: the GPU writes the same struct.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq, Default)]
 pub struct EpisodeMetrics {
@@ -153,7 +153,7 @@ impl EpisodeMetrics {
 /// (one per worker thread) without copying.
 macro_rules! soa_state {
     ($($(#[$m:meta])* $f:ident : $t:ty),* $(,)?) => {
-        /// Struct-of-arrays state of N environments (SPEC §3).
+        /// Struct-of-arrays state of N environments (MODEL.md §3).
         #[derive(Clone, Debug, PartialEq, Default, serde::Serialize, serde::Deserialize)]
         pub struct BatchState { $($(#[$m])* pub $f: Vec<$t>,)* }
 
@@ -231,7 +231,7 @@ pub struct EnvState {
 }
 
 impl EnvState {
-    /// Start of an episode: both UAVs at the station with full batteries (SPEC §3).
+    /// Start of an episode: both UAVs at the station with full batteries (MODEL.md §3).
     pub fn initial(sc: &Scenario, p: &EnvParams) -> EnvState {
         EnvState {
             xm: sc.station_x,
@@ -472,7 +472,7 @@ impl<'a> OutputView<'a> {
     }
 }
 
-/// Maps actor outputs u ∈ [−1, 1] to physical actions (SPEC §4).
+/// Maps actor outputs u ∈ [−1, 1] to physical actions (MODEL.md §4).
 #[inline(always)]
 pub fn actions_from_unit(sc: &Scenario, u: [f32; ACT_DIM]) -> [f32; ACT_DIM] {
     let pi = std::f32::consts::PI;

@@ -1,4 +1,4 @@
-//! One slot of one environment (SPEC §3–5): the CPU backend's kernel and the reference that
+//! One slot of one environment (MODEL.md §3–5): the CPU backend's kernel and the reference that
 //! `shaders/step.wgsl` mirrors. Pure: state and inputs in, state and outputs out.
 
 use super::{
@@ -31,7 +31,7 @@ pub fn leftover(sc: &Scenario, x: f32, y: f32, e: f32) -> f32 {
     e - physics::return_energy(sc, (dx * dx + dy * dy).sqrt())
 }
 
-/// The 12-dimensional observation of SPEC §4 (shared by both agents and the critic).
+/// The 12-dimensional observation of MODEL.md §4 (shared by both agents and the critic).
 #[inline(always)]
 pub fn observe(
     sc: &Scenario,

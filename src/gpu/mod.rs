@@ -64,11 +64,14 @@ pub enum AdapterChoice {
     RealGpu,
 }
 
-/// Finds an adapter (backends from `WGPU_BACKEND`, else all). Real GPUs come first.
+/// Finds an adapter (backends from `WGPU_BACKEND`, else Vulkan, Metal and DX12). Real GPUs come
+/// first. GL is left out unless asked for: its EGL probe prints "XDG_RUNTIME_DIR is invalid" on
+/// headless machines, and the compute kernels need the primary backends anyway.
 pub fn pick_adapter(choice: AdapterChoice) -> Option<wgpu::Adapter> {
-    let instance =
-        wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
-    let backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::all());
+    let backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::PRIMARY);
+    let mut desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
+    desc.backends = backends;
+    let instance = wgpu::Instance::new(desc);
     let mut adapters = pollster::block_on(instance.enumerate_adapters(backends));
     // Discrete, integrated, virtual, other, then CPU; stable, so enumeration order breaks ties.
     adapters.sort_by_key(|a| match a.get_info().device_type {

@@ -7,6 +7,7 @@
 //! * behaviour cloning of the actors toward the labels next to a TD3+BC-normalised −Q;
 //! * the DQfD large-margin loss of Q_Ω toward the teacher's option.
 
+use super::action_head::ActionHead;
 use super::ddpg::DaBatch;
 use super::nets::{Batch, Dev};
 use super::options::Mask;
@@ -22,22 +23,9 @@ use crate::rng::Pcg32;
 use anyhow::{Context, Result};
 use dfdx::prelude::*;
 
-/// Unit actor outputs that reproduce physical actions (inverse of `actions_from_unit`).
+/// Unit actor outputs that reproduce physical actions under the config's action head.
 pub fn unit_from_actions(cfg: &Config, a: [f32; ACT_DIM]) -> [f32; ACT_DIM] {
-    let pi = std::f32::consts::PI;
-    let vm = cfg.power.v_max as f32;
-    let pm = cfg.power.p_tmax as f32;
-    let wrap = |az: f32| {
-        let t = std::f32::consts::TAU;
-        az - t * (az / t).round()
-    };
-    [
-        (2.0 * a[0] / vm - 1.0).clamp(-1.0, 1.0),
-        (wrap(a[1]) / pi).clamp(-1.0, 1.0),
-        (2.0 * a[2] / pm - 1.0).clamp(-1.0, 1.0),
-        (2.0 * a[3] / vm - 1.0).clamp(-1.0, 1.0),
-        (wrap(a[4]) / pi).clamp(-1.0, 1.0),
-    ]
+    ActionHead::of(&cfg.train).to_unit(cfg, a)
 }
 
 /// The teacher's labels for every environment of a batch (DAgger).
@@ -74,7 +62,9 @@ pub fn collect_demos(
     env.reset();
     let mut input = StepInput::new(n);
     let mut out = StepOutput::new(n, false);
+    let features = super::features::Features::of(&cfg.train);
     let mut obs = env.observe();
+    features.apply_all(&mut obs);
     let mut rec = vec![Recorder::default(); n];
     let ns = NStep::of(&cfg.train, cfg.scenario.e_mmax);
     let mut finished = vec![None; n];
@@ -82,6 +72,7 @@ pub fn collect_demos(
     let s0 = super::noise::sigma0(&cfg.train);
     let limit = crate::rollout::max_episode_slots(&spec);
     let sc = spec.scenario;
+    let head = ActionHead::of(&cfg.train);
     for _ in 0..=limit {
         if finished.iter().all(|f: &Option<_>| f.is_some()) {
             break;
@@ -97,13 +88,14 @@ pub fn collect_demos(
             input.actions[i] = physical;
             if i > 0 {
                 let sig = s0.map(|s| s * DEMO_NOISE * i as f32 / n as f32);
-                *unit = super::noise::perturb(clean, &sig, &mut rng);
-                input.actions[i] = crate::env::actions_from_unit(&sc, *unit);
+                *unit = super::noise::perturb(clean, &sig, &head.wraps(), &mut rng);
+                input.actions[i] = head.to_physical(&sc, *unit);
             } else {
                 *unit = clean;
             }
         }
         env.step(&input, &mut out)?;
+        features.apply_step(&mut out);
         for i in 0..n {
             if finished[i].is_some() {
                 continue;

@@ -1,4 +1,4 @@
-//! CT-MADDPG (SPEC §6): one actor per UAV, one centralised critic, the whole episode one COMM
+//! CT-MADDPG (MODEL.md §6): one actor per UAV, one centralised critic, the whole episode one COMM
 //! option. Used for P1 (the environment forces COMM and terminates by its safety rule); "CT-MADDPG
 //! in P2" is the same learner on the P2 scenario with charging switched off (P1 rules).
 
@@ -35,7 +35,7 @@ impl<const H: usize> Agent for CtMaddpg<H> {
         let mut u = self.intra.act(obs);
         if let Some(e) = explore {
             for (ui, sg) in u.iter_mut().zip(&e.sigma) {
-                *ui = perturb(*ui, sg, rng);
+                *ui = perturb(*ui, sg, &e.wraps, rng);
             }
         }
         (vec![COMM; obs.len()], u)

@@ -1,5 +1,5 @@
 //! The intra-option learner π_1 shared by CT-MADDPG, MADDPOC(-NM) and DDPOC: deterministic tanh
-//! actors, one centralised critic Q(o, a_M, a_A), target copies, soft updates (SPEC §6).
+//! actors, one centralised critic Q(o, a_M, a_A), target copies, soft updates (MODEL.md §6).
 //! The actor set is pluggable: one actor per UAV ([`PairActors`]) or one 12 → 5 actor ([`JointActor`]).
 
 use super::nets::{

@@ -1,4 +1,4 @@
-//! DDPOC (paper baseline, SPEC §6): MADDPOC with a single actor 12 → 5 that controls both UAVs
+//! DDPOC (paper baseline, MODEL.md §6): MADDPOC with a single actor 12 → 5 that controls both UAVs
 //! (no per-agent decomposition); the option level, critic, buffers and masking are MADDPOC's.
 
 use super::ddpg::JointActor;

@@ -56,13 +56,16 @@ pub fn rollout(
     let n = spec.num_envs();
     let mut env = make_backend(kind, spec.clone())?;
     env.reset();
+    let features = super::features::Features::of(&cfg.train);
     let mut obs = env.observe();
+    features.apply_all(&mut obs);
     let mut input = StepInput::new(n);
     let mut out = StepOutput::new(n, true);
     let mut finished: Vec<Option<EpisodeMetrics>> = vec![None; n];
     let mut trajectory = Vec::new();
     let mut rng = Pcg32::for_env(seed, 0xe7a1);
     let ex = Explore::none(n);
+    let head = super::action_head::ActionHead::of(&cfg.train);
     let limit = max_episode_slots(&spec);
     for slot in 0.. {
         if finished.iter().all(|f| f.is_some()) {
@@ -77,9 +80,10 @@ pub fn rollout(
         for i in 0..n {
             let returning = state.flags[i] & flags::RETURNING != 0;
             input.options[i] = if returning { TERM } else { opts[i] };
-            input.actions[i] = crate::env::actions_from_unit(&spec.scenario, units[i]);
+            input.actions[i] = head.to_physical(&spec.scenario, units[i]);
         }
         env.step(&input, &mut out)?;
+        features.apply_step(&mut out);
         if finished[0].is_none() {
             let s0 = state.slot[0];
             trajectory.push(TrajectoryRow::env0(&spec, s0, &out));

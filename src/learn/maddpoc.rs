@@ -1,4 +1,4 @@
-//! MADDPOC (SPEC §6): CT-MADDPG as the intra-option policy π_1 of COMM, plus the option level
+//! MADDPOC (MODEL.md §6): CT-MADDPG as the intra-option policy π_1 of COMM, plus the option level
 //! Q_Ω(o) and β(o). Options are global; selection keeps ω^{n−1} with probability 1 − β(o, ω^{n−1})
 //! and otherwise takes argmax(Q_Ω(o) − q_mask), q_mask = [0, 0, q_m] while E_M > E_th.
 //! MADDPOC-NM is the same learner with the mask off. DDPOC reuses it with a joint actor.
@@ -49,7 +49,7 @@ impl<const H: usize, A: ActorSet> Agent for Maddpoc<H, A> {
         let mut u = self.intra.act(obs);
         if let Some(e) = explore {
             for (ui, sg) in u.iter_mut().zip(&e.sigma) {
-                *ui = perturb(*ui, sg, rng);
+                *ui = perturb(*ui, sg, &e.wraps, rng);
             }
         }
         (opts, u)

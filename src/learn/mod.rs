@@ -1,6 +1,7 @@
-//! Learning (SPEC §6): CT-MADDPG, MADDPOC and the paper's baselines over batched rollouts.
+//! Learning (MODEL.md §6): CT-MADDPG, MADDPOC and the paper's baselines over batched rollouts.
 //!
-//! * building blocks: [`nets`] (MLPs, critic, soft updates, Adam), [`replay`] (D_A, D_Ω),
+//! * building blocks: [`action_head`] (actor outputs → physical actions), [`features`] (the
+//!   learners' view of the observation), [`nets`] (MLPs, critic, soft updates, Adam), [`replay`] (D_A, D_Ω),
 //!   [`noise`] (Gaussian exploration schedule), [`ddpg`] (the intra-option actor-critic π_1),
 //!   [`options`] (Q_Ω, β, the option target and selection with masking);
 //! * algorithms, one file each: [`ct_maddpg`], [`maddpoc`] (also MADDPOC-NM), [`ddpoc`], [`oc`];
@@ -8,11 +9,13 @@
 //!   (`airis eval`);
 //! * [`aids`]: the teacher-aided recipe's labelled aids, which pure-RL training never uses.
 
+pub mod action_head;
 pub mod aids;
 pub mod ct_maddpg;
 pub mod ddpg;
 pub mod ddpoc;
 pub mod eval;
+pub mod features;
 pub mod maddpoc;
 pub mod nets;
 pub mod noise;
@@ -84,6 +87,8 @@ pub struct Explore {
     pub sigma: Vec<[f32; ACT_DIM]>,
     /// Each environment's probability of a random allowed option at a decision.
     pub option_eps: Vec<f32>,
+    /// The action components that wrap under noise (the head's headings).
+    pub wraps: [bool; ACT_DIM],
 }
 
 impl Explore {
@@ -92,6 +97,7 @@ impl Explore {
         Explore {
             sigma: vec![[0.0; ACT_DIM]; n],
             option_eps: vec![0.0; n],
+            wraps: [false; ACT_DIM],
         }
     }
 }

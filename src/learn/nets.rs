@@ -1,7 +1,7 @@
 //! Networks shared by every algorithm (dfdx 0.13, CPU): tanh actors, the centralised critic with a
 //! split first layer (`W_o·o + W_M·a_M + W_A·a_A`, so no concatenation is needed), the option-value
 //! head Q_Ω(o) ∈ R³ and the termination head β(o) ∈ [0, 1]³ (sigmoid applied by the caller).
-//! Every network has two hidden ReLU layers of width `H` (SPEC §6 decision; `train.hidden`).
+//! Every network has two hidden ReLU layers of width `H` (MODEL.md §6 decision; `train.hidden`).
 
 use crate::env::OBS_DIM;
 use anyhow::{ensure, Result};

@@ -1,4 +1,4 @@
-//! Exploration (SPEC §6): Gaussian noise on the actor outputs u ∈ [−1, 1] with the paper's
+//! Exploration (MODEL.md §6): Gaussian noise on the actor outputs u ∈ [−1, 1] with the paper's
 //! per-dimension σ0, in one of two modes (`train.noise`):
 //! * `schedule` (the paper): one σ for every environment, σ = σ0 · decay^((e − M_d)/M_f) once
 //!   e ≥ M_d, where e counts the episodes finished *since the policy started acting* (warm-up
@@ -15,9 +15,6 @@ use crate::config::TrainCfg;
 use crate::env::ACT_DIM;
 use crate::rng::Pcg32;
 use rand_distr::{Distribution, StandardNormal};
-
-/// The heading components of u (az_M, az_A): they wrap instead of being clipped.
-pub const HEADINGS: [bool; ACT_DIM] = [false, true, false, false, true];
 
 /// σ0 for (v_M, az_M, p_t, v_A, az_A).
 pub fn sigma0(t: &TrainCfg) -> [f32; ACT_DIM] {
@@ -87,14 +84,20 @@ pub fn wrap_unit(u: f32) -> f32 {
     }
 }
 
-/// Adds N(0, σ²) per dimension; speeds and power are clipped to [−1, 1], headings wrapped.
-pub fn perturb(u: [f32; ACT_DIM], sigma: &[f32; ACT_DIM], rng: &mut Pcg32) -> [f32; ACT_DIM] {
+/// Adds N(0, σ²) per dimension; the components marked in `wraps` (headings, see
+/// [`super::action_head::ActionHead::wraps`]) wrap around, the others are clipped to [−1, 1].
+pub fn perturb(
+    u: [f32; ACT_DIM],
+    sigma: &[f32; ACT_DIM],
+    wraps: &[bool; ACT_DIM],
+    rng: &mut Pcg32,
+) -> [f32; ACT_DIM] {
     let mut out = u;
-    for ((o, s), heading) in out.iter_mut().zip(sigma).zip(HEADINGS) {
+    for ((o, s), heading) in out.iter_mut().zip(sigma).zip(wraps) {
         if *s > 0.0 {
             let z: f32 = StandardNormal.sample(rng);
             *o += s * z;
-            if heading {
+            if *heading {
                 *o = wrap_unit(*o);
             }
         }
@@ -107,6 +110,10 @@ pub fn perturb(u: [f32; ACT_DIM], sigma: &[f32; ACT_DIM], rng: &mut Pcg32) -> [f
 mod tests {
     use super::*;
     use crate::config::Config;
+    use crate::learn::action_head::ActionHead;
+    fn polar() -> [bool; ACT_DIM] {
+        ActionHead::Polar.wraps()
+    }
 
     #[test]
     fn schedule_holds_then_decays() {
@@ -119,7 +126,12 @@ mod tests {
         let mut sum = 0.0;
         let mut sq = 0.0;
         for _ in 0..20000 {
-            let u = perturb([0.0; ACT_DIM], &[0.0, 0.3, 0.0, 0.0, 0.0], &mut rng);
+            let u = perturb(
+                [0.0; ACT_DIM],
+                &[0.0, 0.3, 0.0, 0.0, 0.0],
+                &polar(),
+                &mut rng,
+            );
             assert_eq!(u[0], 0.0);
             sum += u[1] as f64;
             sq += (u[1] as f64).powi(2);
@@ -127,7 +139,7 @@ mod tests {
         let sd = (sq / 20000.0 - (sum / 20000.0).powi(2)).sqrt();
         assert!((sd - 0.3).abs() < 0.01, "{sd}");
         assert_eq!(
-            perturb([0.99; ACT_DIM], &[1.0; ACT_DIM], &mut rng)
+            perturb([0.99; ACT_DIM], &[1.0; ACT_DIM], &polar(), &mut rng)
                 .iter()
                 .filter(|v| **v > 1.0)
                 .count(),
@@ -149,6 +161,7 @@ mod tests {
             let u = perturb(
                 [0.98, 0.98, 0.0, 0.0, 0.0],
                 &[0.0, 0.2, 0.0, 0.0, 0.0],
+                &polar(),
                 &mut rng,
             );
             assert!((-1.0..=1.0).contains(&u[1]));

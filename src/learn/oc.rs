@@ -1,4 +1,4 @@
-//! OC (option-critic baseline, SPEC §6): the option level of MADDPOC (Q_Ω, β, masking), and for
+//! OC (option-critic baseline, MODEL.md §6): the option level of MADDPOC (Q_Ω, β, masking), and for
 //! COMM a Gaussian intra-option policy π(a|o) = N(μ(o), diag σ²) with a learned, state-independent
 //! log σ, trained by the policy gradient −A_Ω(o, a) log π(a|o). A_Ω is the one-step option
 //! advantage `s·r + γ^k(1 − done) Q_Ω(o', COMM) − Q_Ω(o, COMM)` from the current Q_Ω (no

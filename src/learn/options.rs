@@ -1,4 +1,4 @@
-//! The option level shared by MADDPOC, MADDPOC-NM, DDPOC and OC (SPEC §6): Q_Ω(o) ∈ R³ and
+//! The option level shared by MADDPOC, MADDPOC-NM, DDPOC and OC (MODEL.md §6): Q_Ω(o) ∈ R³ and
 //! β(o) = sigmoid(·) ∈ [0, 1]³ with target copies; the double-Q option target; the β loss with
 //! the advantage held constant; option selection with the TERM mask.
 

@@ -641,3 +641,54 @@ fn behaviour_cloning_gradient_survives_saturation() {
     );
     assert!(loss.backward().get(&z).as_vec().iter().all(|v| *v == 0.0));
 }
+
+/// The `xy` action head and the `offset` features (configs/pure.toml) reach every replay row and
+/// the evaluation: the two height entries of o and o' hold the AUAV's offset from the MUAV, and
+/// `airis eval` of `best/` flies exactly what the periodic evaluation measured.
+#[test]
+fn offset_features_and_xy_head_reach_replay_and_evaluation() {
+    let mut cfg = small_cfg();
+    cfg.train.action_head = "xy".into();
+    cfg.train.features = "offset".into();
+    cfg.train.eval_every = 2;
+    let dir = tempfile::tempdir().unwrap();
+    let st = train_new(&cfg, Algo::Maddpoc, 3, 8, 4, dir.path());
+    let ck = dir.path().join("checkpoint");
+    let a = Replay::from_bytes(&std::fs::read(ck.join("replay_a.bin")).unwrap()).unwrap();
+    assert!(a.len() > 50, "{}", a.len());
+    let mut apart = 0;
+    for i in 0..a.len() {
+        let r = a.row(i);
+        for o in [&r[da::O..da::O + OBS_DIM], &r[da::O2..da::O2 + OBS_DIM]] {
+            let dx = ((o[3] - o[0]) * 10.0).clamp(-4.0, 4.0);
+            let dy = ((o[4] - o[1]) * 10.0).clamp(-4.0, 4.0);
+            assert!(
+                (o[2] - dx).abs() < 1e-5 && (o[5] - dy).abs() < 1e-5,
+                "{o:?}"
+            );
+            apart += (dx != 0.0) as usize;
+        }
+    }
+    assert!(apart > 0, "the UAVs never separated");
+    let text = std::fs::read_to_string(dir.path().join("eval.csv")).unwrap();
+    let measured: Vec<(f32, bool)> = text
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let c: Vec<&str> = l.split(',').collect();
+            (c[3].parse().unwrap(), c[6] == "1")
+        })
+        .collect();
+    let ev = super::eval::eval(&ck, 1, BackendKind::Cpu, false, 0).unwrap();
+    // The run ends on an evaluation (8 episodes, one every 2), so the final policy is the last
+    // one evaluated.
+    assert_eq!(st.episodes_done, 8);
+    let (thr, crashed) = *measured.last().unwrap();
+    assert_eq!(ev.result.episodes[0].throughput, thr);
+    assert_eq!(ev.result.episodes[0].crashed != 0, crashed);
+    if let Some(b) = st.best_throughput {
+        let ev =
+            super::eval::eval(&dir.path().join("best"), 1, BackendKind::Cpu, false, 0).unwrap();
+        assert_eq!(ev.result.episodes[0].throughput, b);
+    }
+}

@@ -14,6 +14,8 @@
 //! step finishes, so a run stopped and resumed passes through exactly the states of one that ran
 //! on. Same seed, N and backend (CPU) ⇒ the same `metrics.csv`, resumed or not.
 
+use super::action_head::ActionHead;
+use super::features::Features;
 use super::nets::{AdamState, Dev};
 use super::noise;
 use super::options::{random_option, Mask};
@@ -179,6 +181,8 @@ pub struct Run {
     sample_rng: Pcg32,
     lp: LoopState,
     mask: Mask,
+    head: ActionHead,
+    features: Features,
     metrics: String,
     timing: String,
     evals: String,
@@ -204,8 +208,10 @@ impl Run {
         } else {
             vec![1.0; args.envs]
         };
+        let mut obs = env.observe();
+        Features::of(t).apply_all(&mut obs);
         let lp = LoopState {
-            obs: env.observe(),
+            obs,
             env: env.state(),
             recorders: vec![Recorder::default(); args.envs],
             levels,
@@ -229,6 +235,8 @@ impl Run {
         };
         Ok(Run {
             mask: super::maddpoc::mask_of(&cfg, args.algo != Algo::MaddpocNm),
+            head: ActionHead::of(&cfg.train),
+            features: Features::of(&cfg.train),
             buf_a: Replay::new(da::WIDTH, t.buffer as usize),
             buf_w: Replay::new(dw::WIDTH, t.buffer as usize),
             metrics: format!("{METRICS_HEADER}\n"),
@@ -324,7 +332,11 @@ impl Run {
         let acting_from = *self.st.acting_from.get_or_insert(self.st.episodes_done);
         let (sigma, option_eps) =
             noise::levels(t, self.st.episodes_done - acting_from, &self.lp.levels);
-        let ex = Explore { sigma, option_eps };
+        let ex = Explore {
+            sigma,
+            option_eps,
+            wraps: self.head.wraps(),
+        };
         self.agent.act(&self.lp.obs, prev, Some(&ex), &mut self.rng)
     }
 
@@ -560,10 +572,11 @@ pub fn train(
         let (opts, units) = run.decide(&prev);
         for i in 0..n {
             input.options[i] = if returning[i] { TERM } else { opts[i] };
-            input.actions[i] = crate::env::actions_from_unit(&run.spec.scenario, units[i]);
+            input.actions[i] = run.head.to_physical(&run.spec.scenario, units[i]);
         }
         // 2. Step and record.
         run.env.step(&input, &mut out_buf)?;
+        run.features.apply_step(&mut out_buf);
         run.st.env_steps += n as u64;
         let ns = run.n_step();
         let mut eval_due = false;
@@ -703,7 +716,14 @@ pub fn load_state(dir: &Path) -> Result<(PathBuf, CheckpointState)> {
 /// Parses a checkpoint's config text. Checkpoints written before `train.utd` replaced
 /// `train.updates_per_step` (updates per *batched* step) are read with the equivalent UTD.
 pub fn config_from_state(st: &CheckpointState) -> Result<Config> {
-    let mut text = st.config_toml.clone();
+    config_of_run(&st.config_toml, st.args.envs)
+}
+
+/// The config a training run saved (its `config.toml` or `state.json`'s copy), keys of older
+/// versions migrated: `train.updates_per_step` (per batched step of `envs` environments) becomes
+/// `train.utd` (per environment step).
+pub fn config_of_run(saved: &str, envs: usize) -> Result<Config> {
+    let mut text = saved.to_string();
     let mut table: toml::Table = text.parse().context("parsing the checkpoint's config")?;
     if let Some(train) = table.get_mut("train").and_then(|t| t.as_table_mut()) {
         if let Some(v) = train.remove("updates_per_step") {
@@ -713,7 +733,7 @@ pub fn config_from_state(st: &CheckpointState) -> Result<Config> {
                 .unwrap_or(1.0);
             train.insert(
                 "utd".into(),
-                toml::Value::Float(per_step / st.args.envs.max(1) as f64),
+                toml::Value::Float(per_step / envs.max(1) as f64),
             );
             text = toml::to_string(&table)?;
         }

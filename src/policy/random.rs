@@ -1,5 +1,5 @@
 //! The random baseline: a uniformly random available option (TERM only once E_M ≤ E_th, the
-//! masking rule of SPEC §6) and uniformly random actions u ∈ [−1, 1]⁵. Always draws exactly six
+//! masking rule of MODEL.md §6) and uniformly random actions u ∈ [−1, 1]⁵. Always draws exactly six
 //! numbers per decision, so CPU and GPU streams stay in lockstep.
 
 use crate::env::{actions_from_unit, EnvParams, EnvState, ACT_DIM, CHARGE, COMM, TERM};

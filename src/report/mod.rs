@@ -69,6 +69,45 @@ pub const PAPER_TABLE4: &[PaperRow] = paper! {
 pub struct Located {
     pub dir: PathBuf,
     pub row: ResultRow,
+    pub recipe: Recipe,
+}
+
+/// How a row's policy came about: a built-in policy, or a training run with or without the
+/// teacher's aids (read from the run's own config.toml, so older sweeps are labelled too).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Recipe {
+    Builtin,
+    PureRl,
+    TeacherAided,
+}
+
+impl Recipe {
+    /// The recipe of a row of the sweep in `dir`.
+    pub fn of(dir: &Path, row: &ResultRow) -> Result<Recipe> {
+        if row.run_dir.is_empty() {
+            return Ok(Recipe::Builtin);
+        }
+        let p = dir.join(&row.run_dir).join("config.toml");
+        let text =
+            std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+        // The number of environments only rescales a legacy key the aids do not depend on.
+        let cfg = crate::learn::train::config_of_run(&text, 1)
+            .with_context(|| format!("reading the training config {}", p.display()))?;
+        Ok(if cfg.train.aids_on() {
+            Recipe::TeacherAided
+        } else {
+            Recipe::PureRl
+        })
+    }
+
+    /// The words a label carries after the scenario ("" for built-in policies).
+    pub fn words(self) -> &'static str {
+        match self {
+            Recipe::Builtin => "",
+            Recipe::PureRl => "pure RL",
+            Recipe::TeacherAided => "teacher-aided",
+        }
+    }
 }
 
 /// Finds the complete sweep result directories under `dir` (depth ≤ 3), in sorted order.
@@ -128,7 +167,9 @@ pub fn load_rows(sweeps: &[PathBuf]) -> Result<Vec<Located>> {
         let res: Results =
             serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
         for row in res.rows {
+            let recipe = Recipe::of(d, &row)?;
             let key = (
+                recipe,
                 row.algorithm.clone(),
                 row.scenario.clone(),
                 row.e_mmax.to_bits(),
@@ -140,6 +181,7 @@ pub fn load_rows(sweeps: &[PathBuf]) -> Result<Vec<Located>> {
                 out.push(Located {
                     dir: d.clone(),
                     row,
+                    recipe,
                 });
             }
         }
@@ -191,15 +233,18 @@ pub fn moving_average(pts: &[(f64, f64)], w: usize) -> Vec<(f64, f64)> {
     out
 }
 
-fn label(r: &ResultRow) -> String {
-    format!("{} ({})", r.algorithm, r.scenario)
+fn label(r: &Located) -> String {
+    match r.recipe {
+        Recipe::Builtin => format!("{} ({})", r.row.algorithm, r.row.scenario),
+        rc => format!("{} ({}, {})", r.row.algorithm, r.row.scenario, rc.words()),
+    }
 }
 
 /// Groups rows by "algorithm (scenario)", keeping first-seen order.
 fn group<'a>(rows: impl Iterator<Item = &'a Located>) -> Vec<(String, Vec<&'a Located>)> {
     let mut out: Vec<(String, Vec<&Located>)> = Vec::new();
     for r in rows {
-        let l = label(&r.row);
+        let l = label(r);
         match out.iter_mut().find(|(k, _)| *k == l) {
             Some((_, v)) => v.push(r),
             None => out.push((l, vec![r])),
@@ -230,7 +275,7 @@ fn return_label(w: usize) -> String {
 /// the longest run, 1 to 50 episodes). Returns the series and the window.
 fn reward_curves(
     rows: &[&Located],
-    series_name: &dyn Fn(&ResultRow) -> String,
+    series_name: &dyn Fn(&Located) -> String,
 ) -> Result<(Vec<Series>, usize)> {
     let mut runs = Vec::new();
     for r in rows {
@@ -244,7 +289,7 @@ fn reward_curves(
         if pts.is_empty() {
             continue;
         }
-        let name = series_name(&r.row);
+        let name = series_name(r);
         let mut s = Series::new(&name, color_of(&name, i), moving_average(pts, w));
         s.markers = false;
         out.push(s);
@@ -287,12 +332,8 @@ pub fn render_all(dir: &Path, out: &Path) -> Result<ReportOutput> {
                 && (r.row.e_mmax, r.row.e_amax) == DEFAULT_E
         }) {
             if let Some(ret) = r.row.episode_return {
-                let name = format!("{} (reference)", label(&r.row));
-                let mut s = Series::new(
-                    &name,
-                    color_of(&label(&r.row), 0),
-                    vec![(x0, ret), (x1, ret)],
-                );
+                let name = format!("{} (reference)", label(r));
+                let mut s = Series::new(&name, color_of(&label(r), 0), vec![(x0, ret), (x1, ret)]);
                 s.dashed = true;
                 s.markers = false;
                 curves.push(s);
@@ -472,22 +513,28 @@ pub fn render_all(dir: &Path, out: &Path) -> Result<ReportOutput> {
     }
 
     // Fig. 9: MADDPOC reward curves for several E_Amax at E_Mmax 45000 J.
+    // One recipe per figure: pure RL where it was run, else the teacher-aided variant.
+    let at45 = |r: &&Located| {
+        r.row.algorithm == "maddpoc"
+            && !r.row.run_dir.is_empty()
+            && r.row.layout == "base"
+            && r.row.e_mmax == 45000.0
+    };
+    let recipe9 = rows.iter().filter(at45).map(|r| r.recipe).min();
     let runs9: Vec<&Located> = rows
         .iter()
-        .filter(|r| {
-            r.row.algorithm == "maddpoc"
-                && !r.row.run_dir.is_empty()
-                && r.row.layout == "base"
-                && r.row.e_mmax == 45000.0
-        })
+        .filter(at45)
+        .filter(|r| Some(r.recipe) == recipe9)
         .collect();
-    let (curves9, w9) = reward_curves(&runs9, &|r| format!("E_Amax = {} J", r.e_amax))?;
+    let (curves9, w9) = reward_curves(&runs9, &|r| format!("E_Amax = {} J", r.row.e_amax))?;
     if curves9.len() >= 2 {
+        let words = recipe9.map_or("", Recipe::words);
         line_chart(
             &fig("fig9_reward_vs_eamax"),
             &LineChart {
-                title: "MADDPOC reward curves for different AUAV max energy (E_Mmax 45000 J)"
-                    .into(),
+                title: format!(
+                    "MADDPOC ({words}) reward curves for different AUAV max energy (E_Mmax 45000 J)"
+                ),
                 x_label: "episode".into(),
                 y_label: return_label(w9),
                 series: curves9,
@@ -611,15 +658,32 @@ pub fn table4_markdown(rows: &[Located]) -> String {
             continue;
         }
         done.push(e);
-        for r in rows
+        // No policy can do better on the canonical layout (src/bound.rs).
+        let mut cfg = crate::config::Config::default_paper();
+        (cfg.scenario.e_mmax, cfg.scenario.e_amax) = (p.e_mmax, p.e_amax);
+        let b = crate::bound::throughput_bound(&cfg);
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | upper bound (`airis bound`) | {} | {} | | | **{:.0}** | {:.4} | |",
+            p.index,
+            p.e_mmax,
+            p.e_amax,
+            b.slots,
+            b.charges,
+            b.throughput,
+            b.throughput / (p.e_mmax + p.e_amax)
+        );
+        for (r, recipe) in rows
             .iter()
-            .map(|r| &r.row)
-            .filter(|r| r.scenario == "P2" && r.layout == "base" && (r.e_mmax, r.e_amax) == e)
+            .map(|r| (&r.row, r.recipe))
+            .filter(|(r, _)| r.scenario == "P2" && r.layout == "base" && (r.e_mmax, r.e_amax) == e)
         {
             let src = if r.episodes > 1 {
                 format!("ours: {} (mean of {})", r.algorithm, r.episodes)
-            } else {
+            } else if recipe == Recipe::Builtin {
                 format!("ours: {}", r.algorithm)
+            } else {
+                format!("ours: {}, {}", r.algorithm, recipe.words())
             };
             let ints = r.episodes == 1;
             let _ = writeln!(
@@ -658,7 +722,9 @@ pub fn table4_markdown(rows: &[Located]) -> String {
     s.push_str(
         "\n\"paper\" rows are the published Table 4 of the paper (MADDPOC on its unpublished GN \
          layout), reference data; \"ours\" rows are measured by `airis sweep` on the canonical \
-         layout of SPEC §1 (charging scenario P2). Energy efficiency = throughput / (E_Mmax + E_Amax).\n",
+         layout of docs/MODEL.md §1.3 (charging scenario P2); \"upper bound\" rows are `airis bound` on that \
+         layout (the slot and charge counts of its relaxed schedule). Energy efficiency = \
+         throughput / (E_Mmax + E_Amax).\n",
     );
     s
 }
@@ -686,7 +752,7 @@ mod tests {
 
     #[test]
     fn paper_table_is_consistent() {
-        // EE = throughput / (E_Mmax + E_Amax), as SPEC §5 says the paper's column is.
+        // EE = throughput / (E_Mmax + E_Amax), as MODEL.md §5 says the paper's column is.
         for p in PAPER_TABLE4 {
             let ee = p.throughput / (p.e_mmax + p.e_amax);
             assert!(

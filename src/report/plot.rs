@@ -23,12 +23,22 @@ pub const W: u32 = 900;
 pub const H: u32 = 640;
 
 /// A fixed colour per algorithm (and a cycle for anything else).
-/// Series of the non-charging scenario ("… (P1)") get a lighter shade of the algorithm's colour.
+/// Series of the non-charging scenario ("… (P1…") and teacher-aided runs get lighter shades.
 pub fn color_of(name: &str, i: usize) -> RGBColor {
     let c = base_color(name, i);
-    if name.contains("(P1)") {
-        let l = |v: u8| (v as u16 + (255 - v as u16) * 45 / 100) as u8;
+    // Lighter for P1 rules and for the teacher-aided variant, so each sits beside its
+    // counterpart (P2, pure RL) in the same hue.
+    let lighten = |c: RGBColor, pct: u16| {
+        let l = |v: u8| (v as u16 + (255 - v as u16) * pct / 100) as u8;
         RGBColor(l(c.0), l(c.1), l(c.2))
+    };
+    let c = if name.contains("(P1") {
+        lighten(c, 45)
+    } else {
+        c
+    };
+    if name.contains("teacher-aided") {
+        lighten(c, 55)
     } else {
         c
     }

@@ -202,7 +202,7 @@ pub struct ResultRow {
     pub energy_efficiency: f64,
     /// Fraction of the episodes in which a UAV ran out of energy.
     pub crashed: f64,
-    /// Episode return Σ r (the agents' shared reward, SPEC §4), mean over the episodes; the
+    /// Episode return Σ r (the agents' shared reward, MODEL.md §4), mean over the episodes; the
     /// level a learned curve's `return` column is compared with. None for learned rows (their
     /// curves are in `metrics.csv`).
     pub episode_return: Option<f64>,
@@ -560,18 +560,22 @@ fn run_learned(spec: &SweepSpec, job: &Job, out: &Path, exe: &Path) -> Result<Re
         .arg("--out")
         .arg(&dir);
     let eval_dir = dir.join("eval");
-    let mut eval = Command::new(exe);
+    let eval_of = |policy: &Path| {
+        let mut c = Command::new(exe);
+        c.arg("eval")
+            .arg("--checkpoint")
+            .arg(policy)
+            .args(["--episodes", &t.eval_episodes.to_string()])
+            .arg("--out")
+            .arg(&eval_dir);
+        c
+    };
     let policy = if t.checkpoint == "best" {
         dir.join("best")
     } else {
         dir.clone()
     };
-    eval.arg("eval")
-        .arg("--checkpoint")
-        .arg(&policy)
-        .args(["--episodes", &t.eval_episodes.to_string()])
-        .arg("--out")
-        .arg(&eval_dir);
+    let mut eval = eval_of(&policy);
     // A job finished by an earlier run of the same sweep (same config, same arguments) is not
     // trained again: a killed array task picks up where it stopped.
     let args = |c: &Command| {
@@ -597,6 +601,14 @@ fn run_learned(spec: &SweepSpec, job: &Job, out: &Path, exe: &Path) -> Result<Re
     } else {
         std::fs::remove_file(&stamp_path).ok();
         run_checked(&mut train, &format!("train {key}"))?;
+        if !policy.join("state.json").is_file() {
+            // No periodic evaluation was crash-free, so there is no best/: score the final
+            // policy (its row then shows the crash) instead of failing the whole shard.
+            eprintln!(
+                "sweep: {key}: no crash-free evaluation (no best/), scoring the final policy"
+            );
+            eval = eval_of(&dir);
+        }
         run_checked(&mut eval, &format!("eval {key}"))?;
         write_atomic(&stamp_path, stamp.as_bytes())?;
     }

@@ -93,7 +93,8 @@ pub struct TrainSpec {
     pub seed: u64,
     pub eval_episodes: u64,
     /// Which policy `airis eval` scores: "final" (the end of training) or "best" (the best
-    /// periodic greedy evaluation without a crash, `DIR/best/`, which needs `train.eval_every`).
+    /// periodic greedy evaluation without a crash, `DIR/best/`, which needs `train.eval_every`;
+    /// the final policy where no evaluation was crash-free).
     pub checkpoint: String,
     pub sets: Vec<String>,
 }

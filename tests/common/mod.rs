@@ -1,4 +1,4 @@
-//! Shared test helpers: an independent f64 implementation of SPEC.md written from the text (it
+//! Shared test helpers: an independent f64 implementation of docs/MODEL.md written from the text (it
 //! shares no code with the crate), used to replay trajectories slot by slot; and running the
 //! `airis` binary.
 #![allow(dead_code)]

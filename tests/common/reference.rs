@@ -1,4 +1,4 @@
-//! SPEC.md §2–4 in f64, straight from the formulas (literal dB path loss, asin in degrees,
+//! docs/MODEL.md §2–4 in f64, straight from the formulas (literal dB path loss, asin in degrees,
 //! literal explicit IRS sum with `rem_euclid` and floor, literal P(v)).
 
 use airis::config::Config;
@@ -163,7 +163,7 @@ pub struct RSlot {
 }
 
 impl Ref {
-    /// One slot from `s` (SPEC §3), with the linked GN `g`, requested option and the COMM
+    /// One slot from `s` (MODEL.md §3), with the linked GN `g`, requested option and the COMM
     /// actions (v_M, az_M, p_t, v_A, az_A), already finite.
     pub fn slot(&self, s: RState, g: [f64; 2], option_in: u32, act: [f64; 5]) -> RSlot {
         let sc = &self.cfg.scenario;

@@ -1,0 +1,92 @@
+//! What the learners see of the observation (`train.features`).
+//!
+//! * `paper` (MODEL.md §4): the 12 entries as the environment gives them.
+//! * `offset` (not in the paper): the two height entries, constant in every scenario (H_M/100 and
+//!   H_A/100), are replaced by the AUAV's horizontal offset from the MUAV in units of 10 m,
+//!   `clamp((x_A − x_M)/10 m, ±4)` and the same for y. Nothing new is revealed (both positions are
+//!   in the observation), but the rate falls by ~12 bit/s/Hz between 0 and 12 m of offset
+//!   (line of sight to the IRS is lost), which at the paper's /100 m scale is a difference of 0.12
+//!   in two inputs that a ReLU critic resolves slowly. At 10 m per unit, and with the `xy` action
+//!   head, the offset after a slot is `offset + (u_A − u_M)`: linear in the inputs.
+//!
+//! Applied to every observation before it reaches an agent or a replay row, in training and in
+//! evaluation alike; the environment and its observation are unchanged.
+
+use crate::config::TrainCfg;
+use crate::env::OBS_DIM;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Features {
+    Paper,
+    Offset,
+}
+
+/// Metres per unit of the `offset` entries, and their clamp.
+const OFFSET_UNIT_M: f32 = 10.0;
+const OFFSET_CLAMP: f32 = 4.0;
+
+impl Features {
+    /// The names `train.features` accepts.
+    pub const NAMES: [&'static str; 2] = ["paper", "offset"];
+
+    /// The features a validated training config names.
+    pub fn of(t: &TrainCfg) -> Features {
+        match t.features.as_str() {
+            "offset" => Features::Offset,
+            _ => Features::Paper,
+        }
+    }
+
+    /// The learners' view of one observation.
+    #[inline]
+    pub fn apply(self, o: &mut [f32; OBS_DIM]) {
+        if self == Features::Offset {
+            // Observation positions are in units of 100 m.
+            let k = 100.0 / OFFSET_UNIT_M;
+            o[2] = ((o[3] - o[0]) * k).clamp(-OFFSET_CLAMP, OFFSET_CLAMP);
+            o[5] = ((o[4] - o[1]) * k).clamp(-OFFSET_CLAMP, OFFSET_CLAMP);
+        }
+    }
+
+    /// The learners' view of a batch of observations, in place.
+    pub fn apply_all(self, obs: &mut [[f32; OBS_DIM]]) {
+        if self != Features::Paper {
+            obs.iter_mut().for_each(|o| self.apply(o));
+        }
+    }
+
+    /// The learners' view of a step's observations (next and terminal), in place.
+    pub fn apply_step(self, out: &mut crate::env::StepOutput) {
+        self.apply_all(&mut out.obs);
+        self.apply_all(&mut out.terminal_obs);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn offset_features_replace_the_constant_heights_with_the_auav_offset() {
+        let raw = [
+            0.1, -0.2, 1.0, 0.13, -0.25, 0.98, 0.5, 0.5, 0.9, 0.8, 0.7, 0.6,
+        ];
+        let mut o = raw;
+        Features::Paper.apply(&mut o);
+        assert_eq!(o, raw);
+        Features::Offset.apply(&mut o);
+        // AUAV 3 m east and 5 m south of the MUAV.
+        assert!(
+            (o[2] - 0.3).abs() < 1e-5 && (o[5] + 0.5).abs() < 1e-5,
+            "{o:?}"
+        );
+        for k in [0, 1, 3, 4, 6, 7, 8, 9, 10, 11] {
+            assert_eq!(o[k], raw[k]);
+        }
+        // 100 m apart: clamped at 40 m.
+        let mut far = raw;
+        far[3] = 1.1;
+        Features::Offset.apply(&mut far);
+        assert_eq!(far[2], 4.0);
+    }
+}
