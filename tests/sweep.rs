@@ -47,11 +47,16 @@ case $cmd in
     echo "episode,return,option_return,throughput" > "$out/metrics.csv"
     i=1
     while [ $i -le "$episodes" ]; do echo "$i,$((i * 10)),$i,$((i * 100))" >> "$out/metrics.csv"; i=$((i + 1)); done
-    echo "$algo ${em%.*}" > "$out/fake.txt";;
+    echo "$algo ${em%.*}" > "$out/fake.txt"
+    # best/: every periodic evaluation crashed at E_Mmax 45000 J, so there is none there.
+    if [ "${em%.*}" != "45000" ]; then
+      mkdir -p "$out/best"; cp "$out/fake.txt" "$out/best/"; echo '{}' > "$out/best/state.json"
+    fi;;
   eval)
     read algo em < "$ckpt/fake.txt"
+    crashed=true; case $ckpt in */best) crashed=false;; esac
     [ "$algo" = "ct-maddpg" ] && printf '[scenario]\ncharging = false\n' > "$out/config.toml"
-    printf '{"n_tau": 300, "charges": 3, "e_m_pct": 1.5, "e_a_pct": 2.5, "throughput": %s, "energy_efficiency": 0.1, "crashed": false, "envs": 1}\n' "$((em / 10))" > "$out/summary.json"
+    printf '{"n_tau": 300, "charges": 3, "e_m_pct": 1.5, "e_a_pct": 2.5, "throughput": %s, "energy_efficiency": 0.1, "crashed": %s, "envs": 1}\n' "$((em / 10))" "$crashed" > "$out/summary.json"
     printf 'slot,option,v_m,az_m,p_t,v_a,az_a,x_m,y_m,x_a,y_a,e_m,e_a,gn_x,gn_y,rate,valid,reward,reward_option\n0,1,20,0,10,20,0,-65,0,-65,0,34900,14900,0,0,20,1,30,30\n1,0,0,0,0,0,0,-65,0,-65,0,32300,14990,0,0,0,0,0,-5\n2,2,18,3.1,0,18,3.1,-75,0,-75,0,32200,14900,0,0,0,0,0,0\n' > "$out/trajectory.csv";;
   *) exit 9;;
 esac
@@ -390,6 +395,48 @@ seed = 11
         err.contains("train oc_P2_em35000_ea15000_k10_base failed"),
         "{err}"
     );
+}
+
+/// Regression (the pure-RL Table 4 sweep): a run whose periodic evaluations all crashed has no
+/// `best/`, and `airis eval` of it failed the whole shard after training. The sweep now scores
+/// the final policy there, and its row shows the crash.
+#[test]
+fn best_checkpoint_falls_back_to_the_final_policy_without_a_crash_free_evaluation() {
+    let d = tempfile::tempdir().unwrap();
+    let exe = fake_learner(d.path());
+    let cfg = write(
+        &d.path().join("best.toml"),
+        r#"
+[sweep]
+name = "best"
+scenarios = ["P2"]
+algorithms = ["maddpoc"]
+[grid]
+energy = [[35000, 15000], [45000, 15000]]
+[train]
+episodes = 2
+checkpoint = "best"
+set = ["train.eval_every=1"]
+"#,
+    );
+    let out = d.path().join("out");
+    let o = airis_env(
+        &["sweep", "--config", s(&cfg), "--out", s(&out)],
+        &[("AIRIS_EXE", s(&exe))],
+    );
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let err = text(&o.stderr);
+    assert_eq!(err.matches("no crash-free evaluation").count(), 1, "{err}");
+    let rs = rows(&out);
+    assert_eq!(rs.len(), 2);
+    for r in &rs {
+        let fell_back = r["e_mmax"] == 45000.0;
+        assert_eq!(r["crashed"].as_f64().unwrap() != 0.0, fell_back, "{r}");
+        assert_eq!(
+            r["throughput"].as_f64().unwrap(),
+            r["e_mmax"].as_f64().unwrap() / 10.0
+        );
+    }
 }
 
 #[test]
