@@ -72,6 +72,14 @@ fn fake_learner(dir: &Path) -> PathBuf {
     p
 }
 
+/// `airis sweep --config CFG --out OUT` with `exe` standing in for the learner.
+fn sweep_with(exe: &Path, cfg: &Path, out: &Path) -> std::process::Output {
+    airis_env(
+        &["sweep", "--config", s(cfg), "--out", s(out)],
+        &[("AIRIS_EXE", s(exe))],
+    )
+}
+
 fn rows(dir: &Path) -> Vec<serde_json::Value> {
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("results.json")).unwrap()).unwrap();
@@ -185,7 +193,7 @@ envs = 2
     );
     let env = [("AIRIS_EXE", s(&exe))];
     let whole = d.path().join("whole");
-    let o = airis_env(&["sweep", "--config", s(&cfg), "--out", s(&whole)], &env);
+    let o = sweep_with(&exe, &cfg, &whole);
     assert!(o.status.success(), "{}", text(&o.stderr));
     assert_eq!(rows(&whole).len(), 4 * 2 * 4);
     let mut shards = Vec::new();
@@ -303,10 +311,7 @@ seed = 11
 "#,
     );
     let out = d.path().join("out");
-    let o = airis_env(
-        &["sweep", "--config", s(&cfg), "--out", s(&out)],
-        &[("AIRIS_EXE", s(&exe))],
-    );
+    let o = sweep_with(&exe, &cfg, &out);
     assert!(o.status.success(), "{}", text(&o.stderr));
     let err = text(&o.stderr);
     assert!(
@@ -379,16 +384,7 @@ seed = 11
         &d.path().join("bad.toml"),
         "[sweep]\nname = \"bad\"\nalgorithms = [\"oc\"]\n",
     );
-    let o = airis_env(
-        &[
-            "sweep",
-            "--config",
-            s(&bad),
-            "--out",
-            s(&d.path().join("bad")),
-        ],
-        &[("AIRIS_EXE", s(&exe))],
-    );
+    let o = sweep_with(&exe, &bad, &d.path().join("bad"));
     assert_eq!(o.status.code(), Some(1));
     let err = text(&o.stderr);
     assert!(
@@ -420,10 +416,7 @@ set = ["train.eval_every=1"]
 "#,
     );
     let out = d.path().join("out");
-    let o = airis_env(
-        &["sweep", "--config", s(&cfg), "--out", s(&out)],
-        &[("AIRIS_EXE", s(&exe))],
-    );
+    let o = sweep_with(&exe, &cfg, &out);
     assert!(o.status.success(), "{}", text(&o.stderr));
     let err = text(&o.stderr);
     assert_eq!(err.matches("no crash-free evaluation").count(), 1, "{err}");

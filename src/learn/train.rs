@@ -208,8 +208,9 @@ impl Run {
         } else {
             vec![1.0; args.envs]
         };
+        let features = Features::of(t);
         let mut obs = env.observe();
-        Features::of(t).apply_all(&mut obs);
+        features.apply_all(&mut obs);
         let lp = LoopState {
             obs,
             env: env.state(),
@@ -236,7 +237,7 @@ impl Run {
         Ok(Run {
             mask: super::maddpoc::mask_of(&cfg, args.algo != Algo::MaddpocNm),
             head: ActionHead::of(&cfg.train),
-            features: Features::of(&cfg.train),
+            features,
             buf_a: Replay::new(da::WIDTH, t.buffer as usize),
             buf_w: Replay::new(dw::WIDTH, t.buffer as usize),
             metrics: format!("{METRICS_HEADER}\n"),
