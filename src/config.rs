@@ -147,6 +147,11 @@ pub struct TrainCfg {
     /// subtracted from r and r_ω (0: the paper's rewards). A Lagrangian price on the budget that
     /// ends the episode, so a CHARGE (p_c·δ = 2500 J) is no longer free to a discounted learner.
     pub energy_price: f64,
+    /// Further prices [λ_M, λ_A] per joule of the MUAV's and the AUAV's energy, in the agents'
+    /// reward r only (COMM slots). They price flight: hovering (168 W) against cruising at
+    /// v_eco (126 W) is worth the slots it saves at the episode's end, which a discounted
+    /// critic does not see. r_ω, and with it the choice of CHARGE and TERM, keeps `energy_price`.
+    pub comm_energy_price: [f64; 2],
     pub reward_scale: f64,
     pub demo_episodes: u32,
     pub bc_weight: f64,
@@ -561,7 +566,7 @@ impl Config {
                 return Err(err(&origin(key), key, v, "must be at least 1"));
             }
         }
-        let nonneg: [(&str, f64); 12] = [
+        let nonneg: [(&str, f64); 13] = [
             ("train.lr_actor", t.lr_actor),
             ("train.lr_critic", t.lr_critic),
             ("train.lr_option", t.lr_option),
@@ -569,6 +574,10 @@ impl Config {
             ("train.q_m", t.q_m),
             ("train.utd", t.utd),
             ("train.energy_price", t.energy_price),
+            (
+                "train.comm_energy_price",
+                t.comm_energy_price[0].min(t.comm_energy_price[1]),
+            ),
             ("train.bc_weight", t.bc_weight),
             ("train.demo_margin", t.demo_margin),
             ("train.checkpoint_secs", t.checkpoint_secs),

@@ -86,6 +86,10 @@ enum Cmd {
         /// Continue the run in DIR from its last checkpoint (its config and arguments).
         #[arg(long, value_name = "DIR")]
         resume: Option<PathBuf>,
+        /// Fork: continue the run in DIR from its last checkpoint into --out, with training keys
+        /// changed by --set (prices, rates, γ, τ, batch, UTD, ε; see learn::train::FORKABLE_KEYS).
+        #[arg(long, value_name = "DIR", conflicts_with_all = ["resume", "config"])]
+        from: Option<PathBuf>,
     },
     /// Evaluate a checkpoint greedily (σ = 0); writes trajectory.csv and summary.json.
     Eval {
@@ -214,13 +218,22 @@ fn run(cli: Cli) -> Result<()> {
             seed,
             out,
             resume,
+            from,
         } => {
             use airis::learn::train::{train, Start, TrainArgs};
             let (cfg, kind) = common.load()?;
             let backend = format!("{kind:?}").to_lowercase();
-            let (start, out) = match resume {
-                Some(dir) => (Start::Resume { episodes }, dir),
-                None => {
+            let (start, out) = match (resume, &from) {
+                (Some(dir), _) => (Start::Resume { episodes }, dir),
+                (None, Some(from)) => (
+                    Start::Fork {
+                        from,
+                        episodes,
+                        sets: &common.sets,
+                    },
+                    out,
+                ),
+                (None, None) => {
                     let args = TrainArgs {
                         algo,
                         envs,

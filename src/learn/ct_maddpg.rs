@@ -2,7 +2,7 @@
 //! option. Used for P1 (the environment forces COMM and terminates by its safety rule); "CT-MADDPG
 //! in P2" is the same learner on the P2 scenario with charging switched off (P1 rules).
 
-use super::ddpg::{DaBatch, Intra, PairActors};
+use super::ddpg::{Intra, PairActors};
 use super::nets::{AdamState, Dev};
 use super::noise::perturb;
 use super::replay::Replay;
@@ -18,7 +18,7 @@ pub struct CtMaddpg<const H: usize> {
 impl<const H: usize> CtMaddpg<H> {
     pub fn new(cfg: &Config, dev: &Dev) -> Self {
         CtMaddpg {
-            intra: Intra::new(dev, &cfg.train),
+            intra: Intra::new(dev, cfg),
         }
     }
 }
@@ -46,7 +46,7 @@ impl<const H: usize> Agent for CtMaddpg<H> {
             return Losses::default();
         }
         // Critic: TD target y = r + γ(1 − done) Q'(o', μ'(o')); actors: minimise −Q(o, μ(o)).
-        let b = DaBatch::new(&self.intra.dev, &da.sample(batch, rng));
+        let b = self.intra.sample(da, batch, rng);
         let l = self.intra.update(&b);
         Losses {
             critic: l.critic,

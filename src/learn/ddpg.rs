@@ -6,9 +6,10 @@ use super::nets::{
     adam, batch, rows, soft_update, split_matrices, step, ActorNet, Adam, AdamState, Batch,
     CriticNet, Dev,
 };
-use super::replay::da;
+use super::replay::{da, Replay};
+use super::transitions::CommPrice;
 use super::Persist;
-use crate::config::TrainCfg;
+use crate::config::Config;
 use crate::env::{ACT_DIM, OBS_DIM};
 use anyhow::Result;
 use dfdx::prelude::*;
@@ -186,6 +187,8 @@ pub struct Intra<const H: usize, A: ActorSet> {
     pub tau: f64,
     pub reward_scale: f32,
     pub bc_weight: f32,
+    /// `train.comm_energy_price`, applied to every sampled D_A row.
+    pub price: CommPrice,
 }
 
 /// TD target `y = s·r + γ^k (1 − done) q'` (host side; `q_next` from the target networks, `disc`
@@ -200,7 +203,8 @@ pub fn td_target(r: &[f32], done: &[f32], q_next: &[f32], disc: &[f32], scale: f
 }
 
 impl<const H: usize, A: ActorSet> Intra<H, A> {
-    pub fn new(dev: &Dev, t: &TrainCfg) -> Self {
+    pub fn new(dev: &Dev, cfg: &Config) -> Self {
+        let t = &cfg.train;
         let critic = CriticNet::<H>::new(dev);
         Intra {
             dev: dev.clone(),
@@ -212,7 +216,15 @@ impl<const H: usize, A: ActorSet> Intra<H, A> {
             tau: t.tau,
             reward_scale: t.reward_scale as f32,
             bc_weight: t.bc_weight as f32,
+            price: CommPrice::of(cfg),
         }
+    }
+
+    /// A D_A minibatch of `n` rows, priced.
+    pub fn sample(&self, da: &Replay, n: usize, rng: &mut crate::rng::Pcg32) -> DaBatch {
+        let mut rows = da.sample(n, rng);
+        self.price.apply(&mut rows);
+        DaBatch::new(&self.dev, &rows)
     }
 
     pub fn act(&self, obs: &[[f32; OBS_DIM]]) -> Vec<[f32; ACT_DIM]> {

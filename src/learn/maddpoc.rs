@@ -3,7 +3,7 @@
 //! and otherwise takes argmax(Q_Ω(o) − q_mask), q_mask = [0, 0, q_m] while E_M > E_th.
 //! MADDPOC-NM is the same learner with the mask off. DDPOC reuses it with a joint actor.
 
-use super::ddpg::{ActorSet, DaBatch, Intra, PairActors};
+use super::ddpg::{ActorSet, Intra, PairActors};
 use super::nets::{AdamState, Dev};
 use super::noise::perturb;
 use super::options::{Mask, OptionLearner};
@@ -29,7 +29,7 @@ pub fn mask_of(cfg: &Config, masked: bool) -> Mask {
 impl<const H: usize, A: ActorSet> Maddpoc<H, A> {
     pub fn new(cfg: &Config, dev: &Dev, masked: bool) -> Self {
         Maddpoc {
-            intra: Intra::new(dev, &cfg.train),
+            intra: Intra::new(dev, cfg),
             options: OptionLearner::new(dev, &cfg.train, mask_of(cfg, masked)),
         }
     }
@@ -58,7 +58,7 @@ impl<const H: usize, A: ActorSet> Agent for Maddpoc<H, A> {
     fn update(&mut self, da: &Replay, dw: &Replay, batch: usize, rng: &mut Pcg32) -> Losses {
         let mut out = Losses::default();
         if !da.is_empty() {
-            let b = DaBatch::new(&self.intra.dev, &da.sample(batch, rng));
+            let b = self.intra.sample(da, batch, rng);
             let l = self.intra.update(&b);
             out.critic = l.critic;
             out.actor = l.actor;

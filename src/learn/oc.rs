@@ -8,6 +8,7 @@ use super::maddpoc::mask_of;
 use super::nets::{adam, batch, rows, step, Adam, AdamState, Batch, Dev, Mlp};
 use super::options::OptionLearner;
 use super::replay::{column, da, Replay};
+use super::transitions::CommPrice;
 use super::{Agent, Explore, Losses, Persist};
 use crate::config::Config;
 use crate::env::{ACT_DIM, COMM, OBS_DIM};
@@ -66,6 +67,7 @@ pub struct Oc<const H: usize> {
     opt: Adam<Gaussian<H>>,
     pub options: OptionLearner<H>,
     reward_scale: f32,
+    price: CommPrice,
 }
 
 impl<const H: usize> Oc<H> {
@@ -83,6 +85,7 @@ impl<const H: usize> Oc<H> {
             pi,
             options: OptionLearner::new(dev, &cfg.train, mask_of(cfg, true)),
             reward_scale: cfg.train.reward_scale as f32,
+            price: CommPrice::of(cfg),
         }
     }
 
@@ -163,7 +166,9 @@ impl<const H: usize> Agent for Oc<H> {
             out.nonfinite |= !l.finite;
         }
         if !da_.is_empty() {
-            let (l, ok) = self.policy_step(&da_.sample(batch, rng));
+            let mut rows = da_.sample(batch, rng);
+            self.price.apply(&mut rows);
+            let (l, ok) = self.policy_step(&rows);
             out.actor = l;
             out.nonfinite |= !ok;
         }

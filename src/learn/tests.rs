@@ -193,7 +193,7 @@ fn fixed_da(n: usize, seed: u64) -> Vec<f32> {
 fn critic_loss_falls_on_a_fixed_batch() {
     let cfg = small_cfg();
     let dev = Dev::seed_from_u64(1);
-    let mut intra: Intra<64, PairActors<64>> = Intra::new(&dev, &cfg.train);
+    let mut intra: Intra<64, PairActors<64>> = Intra::new(&dev, &cfg);
     let b = DaBatch::new(&dev, &fixed_da(64, 2));
     let (first, ok) = intra.critic_step(&b);
     assert!(ok);
@@ -208,7 +208,7 @@ fn critic_loss_falls_on_a_fixed_batch() {
 fn nonfinite_loss_skips_the_step() {
     let cfg = small_cfg();
     let dev = Dev::seed_from_u64(1);
-    let mut intra: Intra<64, PairActors<64>> = Intra::new(&dev, &cfg.train);
+    let mut intra: Intra<64, PairActors<64>> = Intra::new(&dev, &cfg);
     let mut rows = fixed_da(8, 3);
     rows[da::R] = f32::NAN;
     let b = DaBatch::new(&dev, &rows);
@@ -474,6 +474,74 @@ fn training_is_deterministic_and_resumable() {
     let ev = super::eval::eval(a.path(), 2, BackendKind::Cpu, false, 0).unwrap();
     assert_eq!(ev.result.episodes.len(), 2);
     assert!(!ev.result.trajectory.is_empty());
+}
+
+/// `train --from` continues another run's checkpoint into a new folder: with no key changed it
+/// is the uninterrupted run bit for bit; with a price changed it keeps the parent's rows and
+/// counters and diverges after them; a key that changes a network is refused, writing nothing.
+#[test]
+fn fork_continues_the_parent_and_changes_only_forkable_keys() {
+    let mut cfg = small_cfg();
+    cfg.train.checkpoint_secs = 1e9;
+    let args = |episodes| TrainArgs {
+        algo: Algo::Maddpoc,
+        envs: 3,
+        episodes,
+        seed: 5,
+        backend: "cpu".into(),
+    };
+    let new = |dir: &std::path::Path, episodes| {
+        let start = Start::New {
+            args: args(episodes),
+            cfg: &cfg,
+        };
+        train(start, BackendKind::Cpu, dir, false).unwrap()
+    };
+    let fork = |from: &std::path::Path, dir: &std::path::Path, sets: &[String]| {
+        let start = Start::Fork {
+            from,
+            episodes: Some(30),
+            sets,
+        };
+        train(start, BackendKind::Cpu, dir, false)
+    };
+    let (parent, whole) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let sp = new(parent.path(), 20);
+    new(whole.path(), 30);
+    let metrics = |d: &std::path::Path| std::fs::read_to_string(d.join("metrics.csv")).unwrap();
+    let root = tempfile::tempdir().unwrap();
+    let (same, priced, refused) = (
+        root.path().join("same"),
+        root.path().join("priced"),
+        root.path().join("refused"),
+    );
+    let st = fork(parent.path(), &same, &["train.checkpoint_secs=1e9".into()]).unwrap();
+    assert_eq!(
+        metrics(&same),
+        metrics(whole.path()),
+        "an unchanged fork is the whole run"
+    );
+    assert_eq!(
+        st.forked_from,
+        Some((parent.path().display().to_string(), sp.episodes_done))
+    );
+    fork(
+        parent.path(),
+        &priced,
+        &["train.comm_energy_price=[5.0, 5.0]".into()],
+    )
+    .unwrap();
+    let (mp, mw) = (metrics(&priced), metrics(whole.path()));
+    assert!(
+        mp.starts_with(&metrics(parent.path())),
+        "the parent's rows are kept"
+    );
+    assert_ne!(mp, mw, "the new price changes the run after the fork");
+    let saved = std::fs::read_to_string(priced.join("config.toml")).unwrap();
+    assert!(saved.contains("comm_energy_price = [5.0, 5.0]"), "{saved}");
+    let e = fork(parent.path(), &refused, &["train.hidden=128".into()]).unwrap_err();
+    assert!(e.to_string().contains("train.hidden"), "{e}");
+    assert!(!refused.exists(), "a refused fork writes nothing");
 }
 
 #[test]

@@ -45,12 +45,44 @@ pub struct TrainArgs {
     pub backend: String,
 }
 
-/// How a run starts: new, or from the checkpoint in its output folder (optionally to another
-/// episode count than it was started with).
+/// How a run starts: new, from the checkpoint in its output folder (optionally to another
+/// episode count than it was started with), or forked from another run's checkpoint into a new
+/// folder with some training keys changed (a staged recipe, e.g. a price raised after 1000
+/// episodes).
 pub enum Start<'a> {
-    New { args: TrainArgs, cfg: &'a Config },
-    Resume { episodes: Option<u64> },
+    New {
+        args: TrainArgs,
+        cfg: &'a Config,
+    },
+    Resume {
+        episodes: Option<u64>,
+    },
+    Fork {
+        from: &'a Path,
+        episodes: Option<u64>,
+        sets: &'a [String],
+    },
 }
+
+/// Training keys a fork may change: none of them changes a network's or a buffer's shape, or
+/// what a stored row means.
+pub const FORKABLE_KEYS: &[&str] = &[
+    "train.gamma",
+    "train.tau",
+    "train.lr_actor",
+    "train.lr_critic",
+    "train.lr_option",
+    "train.batch",
+    "train.option_eps",
+    "train.utd",
+    "train.noise_range",
+    "train.energy_price",
+    "train.comm_energy_price",
+    "train.xi_reg",
+    "train.eval_every",
+    "train.checkpoint_secs",
+    "run.backend",
+];
 
 /// `checkpoint/state.json`: the run's counters and arguments (also read by `airis eval`).
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -73,6 +105,9 @@ pub struct CheckpointState {
     /// `episodes_done` when the policy started acting (warm-up over); schedules count from here.
     #[serde(default)]
     pub acting_from: Option<u64>,
+    /// The run this one was forked from (`train --from`), and at which episode.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub forked_from: Option<(String, u64)>,
 }
 
 /// `checkpoint/loop.json`: the rest of the loop's state at a step boundary.
@@ -233,6 +268,7 @@ impl Run {
             nonfinite_updates: 0,
             best_throughput: None,
             acting_from: None,
+            forked_from: None,
         };
         Ok(Run {
             mask: super::maddpoc::mask_of(&cfg, args.algo != Algo::MaddpocNm),
@@ -256,16 +292,30 @@ impl Run {
         })
     }
 
-    /// The run in `out` as of its last checkpoint, continued to `episodes` (default: the count
-    /// it was started with).
-    pub fn resume(out: &Path, kind: BackendKind, episodes: Option<u64>) -> Result<Run> {
-        let (dir, st) = load_state(out)?;
+    /// The run in `src` as of its last checkpoint, continued into `out` (`src` itself, or a
+    /// fork's new folder with the training keys `sets` changed) to `episodes` (default: the
+    /// count it was started with).
+    pub fn resume(
+        src: &Path,
+        out: &Path,
+        kind: BackendKind,
+        episodes: Option<u64>,
+        sets: &[String],
+    ) -> Result<Run> {
+        let (dir, st) = load_state(src)?;
         ensure!(
-            dir == checkpoint_dir(out),
+            dir == checkpoint_dir(src),
             "{} is not a training output folder with a checkpoint/",
-            out.display()
+            src.display()
         );
-        let cfg = config_from_state(&st)?;
+        let parent = config_from_state(&st)?;
+        let cfg = if sets.is_empty() {
+            parent
+        } else {
+            let cfg = config_of_run_with(&st.config_toml, st.args.envs, sets)?;
+            check_forkable(&parent, &cfg)?;
+            cfg
+        };
         let mut args = st.args.clone();
         if let Some(e) = episodes {
             args.episodes = e;
@@ -292,13 +342,13 @@ impl Run {
         };
         let rows = st.metrics_rows as usize + 1;
         let keep = |name: &str, rows: usize| -> String {
-            let old = std::fs::read_to_string(out.join(name)).unwrap_or_default();
+            let old = std::fs::read_to_string(src.join(name)).unwrap_or_default();
             old.lines().take(rows).map(|l| format!("{l}\n")).collect()
         };
         run.metrics = keep("metrics.csv", rows);
         run.timing = keep("timing.csv", rows);
         // Evaluations up to the checkpoint (the header, then rows by episode).
-        let old = std::fs::read_to_string(out.join("eval.csv")).unwrap_or_default();
+        let old = std::fs::read_to_string(src.join("eval.csv")).unwrap_or_default();
         run.evals = old
             .lines()
             .filter(|l| {
@@ -307,7 +357,18 @@ impl Run {
             })
             .map(|l| format!("{l}\n"))
             .collect();
-        run.st = CheckpointState { args, ..st };
+        run.st = if src == out {
+            CheckpointState { args, ..st }
+        } else {
+            // A fork keeps the parent's counters, clock and curves; its best/ is its own.
+            CheckpointState {
+                args,
+                config_toml: run.cfg.to_toml(),
+                best_throughput: None,
+                forked_from: Some((src.display().to_string(), st.episodes_done)),
+                ..st
+            }
+        };
         Ok(run)
     }
 
@@ -531,13 +592,35 @@ pub fn train(
     let mut run = match start {
         Start::New { args, cfg } => Run::new(args, cfg, kind, out)?,
         Start::Resume { episodes } => {
-            let r = Run::resume(out, kind, episodes)?;
+            let r = Run::resume(out, out, kind, episodes, &[])?;
             eprintln!(
                 "resuming {} at episode {} ({} updates)",
                 out.display(),
                 r.st.episodes_done,
                 r.st.updates
             );
+            r
+        }
+        Start::Fork {
+            from,
+            episodes,
+            sets,
+        } => {
+            ensure!(
+                from != out,
+                "train --from needs a new --out folder (to continue {} itself, use --resume)",
+                from.display()
+            );
+            let r = Run::resume(from, out, kind, episodes, sets)?;
+            eprintln!(
+                "forking {} at episode {} ({} updates) into {}",
+                from.display(),
+                r.st.episodes_done,
+                r.st.updates,
+                out.display()
+            );
+            std::fs::create_dir_all(out)?;
+            write_atomic(&out.join("config.toml"), r.cfg.to_toml().as_bytes())?;
             r
         }
     };
@@ -724,6 +807,11 @@ pub fn config_from_state(st: &CheckpointState) -> Result<Config> {
 /// versions migrated: `train.updates_per_step` (per batched step of `envs` environments) becomes
 /// `train.utd` (per environment step).
 pub fn config_of_run(saved: &str, envs: usize) -> Result<Config> {
+    config_of_run_with(saved, envs, &[])
+}
+
+/// [`config_of_run`] with `--set KEY=VALUE` overrides on top.
+pub fn config_of_run_with(saved: &str, envs: usize, sets: &[String]) -> Result<Config> {
     let mut text = saved.to_string();
     let mut table: toml::Table = text.parse().context("parsing the checkpoint's config")?;
     if let Some(train) = table.get_mut("train").and_then(|t| t.as_table_mut()) {
@@ -743,7 +831,33 @@ pub fn config_of_run(saved: &str, envs: usize) -> Result<Config> {
     let k = SEQ.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     let tmp = std::env::temp_dir().join(format!("airis-ckpt-{}-{k}.toml", std::process::id()));
     std::fs::write(&tmp, &text)?;
-    let c = Config::load(Some(&tmp), &[]);
+    let c = Config::load(Some(&tmp), sets);
     let _ = std::fs::remove_file(&tmp);
     Ok(c?)
+}
+
+/// Refuses a fork whose config differs from its parent's in a key outside [`FORKABLE_KEYS`].
+fn check_forkable(parent: &Config, fork: &Config) -> Result<()> {
+    let (a, b): (toml::Table, toml::Table) = (
+        toml::from_str(&parent.to_toml())?,
+        toml::from_str(&fork.to_toml())?,
+    );
+    for (section, ta) in &a {
+        let (Some(ta), Some(tb)) = (ta.as_table(), b.get(section).and_then(|t| t.as_table()))
+        else {
+            continue;
+        };
+        for (key, va) in ta {
+            let dotted = format!("{section}.{key}");
+            if tb.get(key) != Some(va) && !FORKABLE_KEYS.contains(&dotted.as_str()) {
+                bail!(
+                    "train --from cannot change {dotted} (from {va} to {}): it changes the \
+                     networks, the buffers or the scenario; a fork may change {}",
+                    tb.get(key).map(|v| v.to_string()).unwrap_or_default(),
+                    FORKABLE_KEYS.join(", ")
+                );
+            }
+        }
+    }
+    Ok(())
 }

@@ -13,6 +13,9 @@
 //! A row's return is `Σ_{j<k} γ^j r_j` over its k ≤ n steps, its bootstrap discount γ^k, and in
 //! D_Ω also the option in force at the bootstrap observation. With `train.energy_price` λ, each
 //! slot's r and r_ω are stored less λ × the MUAV energy it spent (read off the observations).
+//! `train.comm_energy_price` [λ_M, λ_A] further prices each UAV's energy in r alone; it is
+//! applied when D_A rows are sampled ([`CommPrice`]), so that changing it (a fork) reprices the
+//! whole buffer at once.
 
 use super::replay::{da, dw, Replay};
 use crate::env::{StepOutput, ACT_DIM, CHARGE, COMM, OBS_DIM, TERM};
@@ -114,7 +117,7 @@ pub struct Recorder {
 }
 
 /// How rows are formed: window length and discount of the n-step returns, and the energy price.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, Default)]
 pub struct NStep {
     pub n: usize,
     pub gamma: f32,
@@ -128,6 +131,34 @@ impl NStep {
             n: t.n_step as usize,
             gamma: t.gamma as f32,
             price: (t.energy_price * e_mmax) as f32,
+        }
+    }
+}
+
+/// `train.comm_energy_price` [λ_M, λ_A] as λ_M E_Mmax and λ_A E_Amax: reward per unit of the
+/// observation's energy fractions o[8] = E_M/E_Mmax and o[9] = E_A/E_Amax.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct CommPrice(pub [f32; 2]);
+
+impl CommPrice {
+    pub fn of(cfg: &crate::config::Config) -> CommPrice {
+        let [lm, la] = cfg.train.comm_energy_price;
+        CommPrice([
+            (lm * cfg.scenario.e_mmax) as f32,
+            (la * cfg.scenario.e_amax) as f32,
+        ])
+    }
+
+    /// Sampled D_A rows: each r less the price of the energy spent from o to o' (the row's
+    /// whole window, undiscounted).
+    pub fn apply(&self, rows: &mut [f32]) {
+        if self.0 == [0.0; 2] {
+            return; // the paper's rewards exactly
+        }
+        for row in rows.chunks_exact_mut(da::WIDTH) {
+            for (k, p) in [(8, self.0[0]), (9, self.0[1])] {
+                row[da::R] -= p * (row[da::O + k] - row[da::O2 + k]);
+            }
         }
     }
 }
@@ -302,7 +333,7 @@ mod tests {
         let ns = NStep {
             n: 1,
             gamma: 0.9,
-            price: 0.0,
+            ..NStep::default()
         };
         let mut a = Replay::new(da::WIDTH, 100);
         let mut w = Replay::new(dw::WIDTH, 100);
@@ -352,7 +383,7 @@ mod tests {
         let ns = NStep {
             n: 3,
             gamma: 0.5,
-            price: 0.0,
+            ..NStep::default()
         };
         let mut a = Replay::new(da::WIDTH, 100);
         let mut w = Replay::new(dw::WIDTH, 100);
@@ -417,5 +448,24 @@ mod tests {
         assert!((w.row(0)[dw::R] - 4.0).abs() < 1e-3);
         assert_eq!(rec.ret, 5.0, "episode returns stay the paper's");
         rec.end_episode();
+    }
+
+    #[test]
+    fn comm_energy_price_charges_both_uavs_when_rows_are_sampled() {
+        let mut cfg = crate::config::Config::default_paper();
+        cfg.train.comm_energy_price = [0.5, 0.25];
+        (cfg.scenario.e_mmax, cfg.scenario.e_amax) = (1000.0, 2000.0);
+        let price = CommPrice::of(&cfg);
+        let mut row = vec![0.0; 2 * da::WIDTH];
+        row[da::R] = 5.0;
+        (row[da::O + 8], row[da::O2 + 8]) = (0.5, 0.498); // 2 J of the MUAV: 1.0
+        (row[da::O + 9], row[da::O2 + 9]) = (0.5, 0.499); // 2 J of the AUAV: 0.5
+        row[da::WIDTH + da::R] = 7.0; // nothing spent: unchanged
+        price.apply(&mut row);
+        assert!((row[da::R] - 3.5).abs() < 1e-3, "{}", row[da::R]);
+        assert_eq!(row[da::WIDTH + da::R], 7.0);
+        let mut paper = row.clone();
+        CommPrice::default().apply(&mut paper);
+        assert_eq!(paper, row, "price 0 leaves the rows as stored");
     }
 }
