@@ -152,6 +152,9 @@ pub struct TrainCfg {
     /// v_eco (126 W) is worth the slots it saves at the episode's end, which a discounted
     /// critic does not see. r_ω, and with it the choice of CHARGE and TERM, keeps `energy_price`.
     pub comm_energy_price: [f64; 2],
+    /// Correlation ρ ∈ [0, 1] of the MUAV's and the AUAV's motion noise, pairwise per component
+    /// (0: independent, the paper). Flying together is then explored as often as apart.
+    pub joint_noise: f64,
     pub reward_scale: f64,
     pub demo_episodes: u32,
     pub bc_weight: f64,
@@ -537,13 +540,13 @@ impl Config {
                 "must be [lo, hi] with 0 ≤ lo ≤ hi",
             ));
         }
-        if !(0.0..=1.0).contains(&t.option_eps) {
-            return Err(err(
-                &origin("train.option_eps"),
-                "train.option_eps",
-                t.option_eps,
-                "must be in [0, 1]",
-            ));
+        for (key, v) in [
+            ("train.option_eps", t.option_eps),
+            ("train.joint_noise", t.joint_noise),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(err(&origin(key), key, v, "must be in [0, 1]"));
+            }
         }
         if t.reward_scale <= 0.0 {
             return Err(err(

@@ -88,7 +88,7 @@ pub fn collect_demos(
             input.actions[i] = physical;
             if i > 0 {
                 let sig = s0.map(|s| s * DEMO_NOISE * i as f32 / n as f32);
-                *unit = super::noise::perturb(clean, &sig, &head.wraps(), &mut rng);
+                *unit = super::noise::perturb(clean, &sig, &head.wraps(), 0.0, &mut rng);
                 input.actions[i] = head.to_physical(&sc, *unit);
             } else {
                 *unit = clean;

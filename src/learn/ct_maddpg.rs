@@ -35,7 +35,7 @@ impl<const H: usize> Agent for CtMaddpg<H> {
         let mut u = self.intra.act(obs);
         if let Some(e) = explore {
             for (ui, sg) in u.iter_mut().zip(&e.sigma) {
-                *ui = perturb(*ui, sg, &e.wraps, rng);
+                *ui = perturb(*ui, sg, &e.wraps, e.joint, rng);
             }
         }
         (vec![COMM; obs.len()], u)

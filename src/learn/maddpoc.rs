@@ -49,7 +49,7 @@ impl<const H: usize, A: ActorSet> Agent for Maddpoc<H, A> {
         let mut u = self.intra.act(obs);
         if let Some(e) = explore {
             for (ui, sg) in u.iter_mut().zip(&e.sigma) {
-                *ui = perturb(*ui, sg, &e.wraps, rng);
+                *ui = perturb(*ui, sg, &e.wraps, e.joint, rng);
             }
         }
         (opts, u)

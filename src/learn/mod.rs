@@ -89,6 +89,8 @@ pub struct Explore {
     pub option_eps: Vec<f32>,
     /// The action components that wrap under noise (the head's headings).
     pub wraps: [bool; ACT_DIM],
+    /// Correlation of the two UAVs' motion noise (`train.joint_noise`).
+    pub joint: f32,
 }
 
 impl Explore {
@@ -98,6 +100,7 @@ impl Explore {
             sigma: vec![[0.0; ACT_DIM]; n],
             option_eps: vec![0.0; n],
             wraps: [false; ACT_DIM],
+            joint: 0.0,
         }
     }
 }

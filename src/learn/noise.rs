@@ -86,17 +86,35 @@ pub fn wrap_unit(u: f32) -> f32 {
 
 /// Adds N(0, σ²) per dimension; the components marked in `wraps` (headings, see
 /// [`super::action_head::ActionHead::wraps`]) wrap around, the others are clipped to [−1, 1].
+/// With `joint` = ρ > 0 (`train.joint_noise`), the two motion components of the MUAV (u0, u1)
+/// and of the AUAV (u3, u4) are correlated pairwise with coefficient ρ: a shared draw moves both
+/// UAVs alike, so flying *together* is explored as often as flying apart (independent noise
+/// almost never tries it, and co-located flight is what the rate needs).
 pub fn perturb(
     u: [f32; ACT_DIM],
     sigma: &[f32; ACT_DIM],
     wraps: &[bool; ACT_DIM],
+    joint: f32,
     rng: &mut Pcg32,
 ) -> [f32; ACT_DIM] {
-    let mut out = u;
-    for ((o, s), heading) in out.iter_mut().zip(sigma).zip(wraps) {
+    let mut z = [0.0f32; ACT_DIM];
+    for (zj, s) in z.iter_mut().zip(sigma) {
         if *s > 0.0 {
-            let z: f32 = StandardNormal.sample(rng);
-            *o += s * z;
+            *zj = StandardNormal.sample(rng);
+        }
+    }
+    if joint > 0.0 {
+        let (a, b) = (joint.sqrt(), (1.0 - joint).max(0.0).sqrt());
+        for j in 0..2 {
+            let shared: f32 = StandardNormal.sample(rng);
+            z[j] = a * shared + b * z[j];
+            z[3 + j] = a * shared + b * z[3 + j];
+        }
+    }
+    let mut out = u;
+    for (((o, s), heading), zj) in out.iter_mut().zip(sigma).zip(wraps).zip(z) {
+        if *s > 0.0 {
+            *o += s * zj;
             if *heading {
                 *o = wrap_unit(*o);
             }
@@ -130,6 +148,7 @@ mod tests {
                 [0.0; ACT_DIM],
                 &[0.0, 0.3, 0.0, 0.0, 0.0],
                 &polar(),
+                0.0,
                 &mut rng,
             );
             assert_eq!(u[0], 0.0);
@@ -139,7 +158,7 @@ mod tests {
         let sd = (sq / 20000.0 - (sum / 20000.0).powi(2)).sqrt();
         assert!((sd - 0.3).abs() < 0.01, "{sd}");
         assert_eq!(
-            perturb([0.99; ACT_DIM], &[1.0; ACT_DIM], &polar(), &mut rng)
+            perturb([0.99; ACT_DIM], &[1.0; ACT_DIM], &polar(), 0.0, &mut rng)
                 .iter()
                 .filter(|v| **v > 1.0)
                 .count(),
@@ -162,6 +181,7 @@ mod tests {
                 [0.98, 0.98, 0.0, 0.0, 0.0],
                 &[0.0, 0.2, 0.0, 0.0, 0.0],
                 &polar(),
+                0.0,
                 &mut rng,
             );
             assert!((-1.0..=1.0).contains(&u[1]));
@@ -199,5 +219,38 @@ mod tests {
         let (s, e) = levels(&t, 5000, &lv[..2]);
         assert_eq!(s[0], sigma0(&t).map(|v| v * lv[0]));
         assert!((e[1] - 0.2 * lv[1]).abs() < 1e-7);
+    }
+
+    /// Joint noise correlates the UAVs' motion components pairwise with ρ and keeps each
+    /// component's σ; ρ = 0 draws exactly the independent noise (old runs stay bit for bit).
+    #[test]
+    fn joint_noise_moves_both_uavs_alike() {
+        let xy = ActionHead::Xy.wraps();
+        let sg = [0.2; ACT_DIM];
+        let (mut r1, mut r2) = (Pcg32::for_env(4, 0), Pcg32::for_env(4, 0));
+        let mut r3 = Pcg32::for_env(4, 0);
+        let n = 20000;
+        let (mut sxy, mut sxx, mut syy) = (0.0f64, 0.0f64, 0.0f64);
+        for _ in 0..n {
+            let zero = perturb([0.0; ACT_DIM], &sg, &xy, 0.0, &mut r1);
+            let same = perturb([0.0; ACT_DIM], &sg, &xy, 0.0, &mut r2);
+            assert_eq!(zero, same);
+            let u = perturb([0.0; ACT_DIM], &sg, &xy, 0.8, &mut r3);
+            let (m, a) = (u[0] as f64, u[3] as f64);
+            (sxy, sxx, syy) = (sxy + m * a, sxx + m * m, syy + a * a);
+        }
+        let rho = sxy / (sxx * syy).sqrt();
+        assert!((rho - 0.8).abs() < 0.02, "{rho}");
+        assert!(((sxx / n as f64).sqrt() - 0.2).abs() < 0.005);
+        // ρ = 0 is the independent draw itself.
+        let (mut a, mut b) = (Pcg32::for_env(1, 0), Pcg32::for_env(1, 0));
+        let old: Vec<f32> = (0..ACT_DIM)
+            .map(|_| {
+                let z: f32 = StandardNormal.sample(&mut a);
+                0.2 * z
+            })
+            .collect();
+        let new = perturb([0.0; ACT_DIM], &sg, &xy, 0.0, &mut b);
+        assert_eq!(old, new.to_vec());
     }
 }

@@ -74,6 +74,7 @@ pub const FORKABLE_KEYS: &[&str] = &[
     "train.lr_option",
     "train.batch",
     "train.option_eps",
+    "train.joint_noise",
     "train.utd",
     "train.noise_range",
     "train.energy_price",
@@ -398,6 +399,7 @@ impl Run {
             sigma,
             option_eps,
             wraps: self.head.wraps(),
+            joint: t.joint_noise as f32,
         };
         self.agent.act(&self.lp.obs, prev, Some(&ex), &mut self.rng)
     }
