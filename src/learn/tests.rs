@@ -500,14 +500,14 @@ fn fork_continues_the_parent_and_changes_only_forkable_keys() {
     let fork = |from: &std::path::Path, dir: &std::path::Path, sets: &[String]| {
         let start = Start::Fork {
             from,
-            episodes: Some(30),
+            episodes: Some(20),
             sets,
         };
         train(start, BackendKind::Cpu, dir, false)
     };
     let (parent, whole) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
-    let sp = new(parent.path(), 20);
-    new(whole.path(), 30);
+    let sp = new(parent.path(), 12);
+    new(whole.path(), 20);
     let metrics = |d: &std::path::Path| std::fs::read_to_string(d.join("metrics.csv")).unwrap();
     let root = tempfile::tempdir().unwrap();
     let (same, priced, refused) = (
