@@ -236,19 +236,30 @@ impl Config {
 
     /// Loads `file` (or the embedded default when `None`) and applies `sets` ("a.b=v") in order.
     pub fn load(file: Option<&Path>, sets: &[String]) -> Result<Config, ConfigError> {
+        match file {
+            Some(path) => {
+                let name = path.display().to_string();
+                let text = std::fs::read_to_string(path)
+                    .map_err(|e| err(&name, "", "", format!("cannot read file: {e}")))?;
+                Config::load_text(Some((&name, &text)), sets)
+            }
+            None => Config::load_text(None, sets),
+        }
+    }
+
+    /// [`Config::load`] of a TOML text named `name` in messages (e.g. a checkpoint's saved
+    /// config) instead of a file.
+    pub fn load_text(user: Option<(&str, &str)>, sets: &[String]) -> Result<Config, ConfigError> {
         let schema: toml::Table = DEFAULT_TOML.parse().expect("embedded default parses");
         let mut layered = Layered {
             tree: schema.clone(),
             origin: BTreeMap::new(),
         };
-        if let Some(path) = file {
-            let name = path.display().to_string();
-            let text = std::fs::read_to_string(path)
-                .map_err(|e| err(&name, "", "", format!("cannot read file: {e}")))?;
-            let user: toml::Table = text.parse().map_err(|e: toml::de::Error| {
-                err(&name, "", "", format!("not valid TOML: {}", e.message()))
+        if let Some((name, text)) = user {
+            let table: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+                err(name, "", "", format!("not valid TOML: {}", e.message()))
             })?;
-            merge_table(&schema, &mut layered, &user, "", &name)?;
+            merge_table(&schema, &mut layered, &table, "", name)?;
         }
         for set in sets {
             let source = format!("--set {set}");
@@ -279,7 +290,7 @@ impl Config {
                 .origin
                 .get(key)
                 .cloned()
-                .or_else(|| file.map(|p| p.display().to_string()))
+                .or_else(|| user.map(|(name, _)| name.to_string()))
                 .unwrap_or_else(|| DEFAULT_NAME.to_string())
         };
         let cfg: Config = toml::Value::Table(layered.tree.clone())

@@ -829,13 +829,10 @@ pub fn config_of_run_with(saved: &str, envs: usize, sets: &[String]) -> Result<C
             text = toml::to_string(&table)?;
         }
     }
-    static SEQ: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
-    let k = SEQ.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let tmp = std::env::temp_dir().join(format!("airis-ckpt-{}-{k}.toml", std::process::id()));
-    std::fs::write(&tmp, &text)?;
-    let c = Config::load(Some(&tmp), sets);
-    let _ = std::fs::remove_file(&tmp);
-    Ok(c?)
+    Ok(Config::load_text(
+        Some(("the checkpoint's config", &text)),
+        sets,
+    )?)
 }
 
 /// Refuses a fork whose config differs from its parent's in a key outside [`FORKABLE_KEYS`].
