@@ -172,6 +172,32 @@ fn main() {
     }
 }
 
+/// Refuses (exit 2, before anything is allocated) a batch that cannot fit in this machine's
+/// available memory (`MemAvailable` of /proc/meminfo, where there is one).
+fn ensure_batch_fits(envs: usize, trace: bool) -> Result<()> {
+    let need = airis::env::batch_bytes(envs, trace);
+    let avail = std::fs::read_to_string("/proc/meminfo").ok().and_then(|t| {
+        let line = t.lines().find(|l| l.starts_with("MemAvailable:"))?;
+        let kib: u128 = line.split_whitespace().nth(1)?.parse().ok()?;
+        Some(kib * 1024)
+    });
+    match avail {
+        Some(avail) if need > avail => Err(ConfigError {
+            source: "command line".into(),
+            key: "--envs".into(),
+            value: envs.to_string(),
+            reason: format!(
+                "a batch this large needs at least {need} bytes ({:.1} GiB) of host memory; \
+                 {avail} bytes ({:.1} GiB) are available",
+                need as f64 / (1u64 << 30) as f64,
+                avail as f64 / (1u64 << 30) as f64
+            ),
+        }
+        .into()),
+        _ => Ok(()),
+    }
+}
+
 fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
         Cmd::Rollout {
@@ -183,6 +209,7 @@ fn run(cli: Cli) -> Result<()> {
         } => {
             let (cfg, kind) = common.load()?;
             anyhow::ensure!(envs >= 1, "--envs must be at least 1");
+            ensure_batch_fits(envs, false)?;
             let spec = BatchSpec::uniform(&cfg, envs, seed);
             let (res, name) = rollout::run_first_episodes_on(kind, spec, policy, true)?;
             let m = res.episodes[0];
@@ -234,6 +261,7 @@ fn run(cli: Cli) -> Result<()> {
                     out,
                 ),
                 (None, None) => {
+                    ensure_batch_fits(envs, false)?;
                     let args = TrainArgs {
                         algo,
                         envs,
@@ -312,6 +340,7 @@ fn run(cli: Cli) -> Result<()> {
                 cfg.irs.phase_bits = irs_bits;
                 cfg.validate().context("--irs-bits")?;
             }
+            ensure_batch_fits(envs, false)?;
             let r = bench::run(&cfg, kind, envs, steps, threads)?;
             if json {
                 println!("{}", serde_json::to_string(&r)?);

@@ -163,6 +163,34 @@ fn bad_config_is_refused_with_exit_2_and_writes_nothing() {
     assert!(text(&o.stderr).contains("/nonexistent.toml"));
 }
 
+/// Regression: `--envs 4000000000` aborted with a 64 GB allocation failure and a backtrace. A
+/// batch that cannot fit is refused up front (exit 2), saying how many bytes it would need.
+#[test]
+fn batch_too_large_for_memory_is_refused_up_front() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("r");
+    for cmd in ["rollout", "train"] {
+        let o = airis(&[
+            cmd,
+            "--backend",
+            "cpu",
+            "--envs",
+            "1000000000000000",
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        let err = text(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{cmd}: {err}");
+        assert!(err.contains("--envs = 1000000000000000"), "{cmd}: {err}");
+        assert!(err.contains("bytes"), "{cmd}: {err}");
+        assert!(!err.contains("backtrace"), "{cmd}: {err}");
+        assert!(!out.exists(), "{cmd} wrote nothing");
+    }
+    let o = airis(&["bench", "--backend", "cpu", "--envs", "1000000000000000"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o.stderr).contains("bytes"));
+}
+
 #[test]
 fn bench_prints_json() {
     let o = airis(&[

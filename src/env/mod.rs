@@ -161,6 +161,8 @@ macro_rules! soa_state {
         pub struct BatchView<'a> { $(pub $f: &'a mut [$t],)* }
 
         impl BatchState {
+            /// Bytes of state per environment.
+            pub const BYTES_PER_ENV: usize = 0 $(+ std::mem::size_of::<$t>())*;
             pub fn view(&mut self) -> BatchView<'_> {
                 BatchView { $($f: &mut self.$f[..],)* }
             }
@@ -316,6 +318,23 @@ impl BatchState {
     pub fn is_empty(&self) -> bool {
         self.xm.is_empty()
     }
+}
+
+/// A lower bound on the host memory that a batch of `n` environments takes: its parameters,
+/// state, one step's input and output (with the trace, if asked for) and one observation.
+pub fn batch_bytes(n: usize, trace: bool) -> u128 {
+    use std::mem::size_of;
+    let input = size_of::<u32>() + size_of::<[f32; ACT_DIM]>();
+    let output = 2 * size_of::<[f32; OBS_DIM]>()
+        + 6 * size_of::<u32>()
+        + size_of::<EpisodeMetrics>()
+        + if trace { size_of::<SlotTrace>() } else { 0 };
+    let per_env = size_of::<EnvParams>()
+        + BatchState::BYTES_PER_ENV
+        + input
+        + output
+        + size_of::<[f32; OBS_DIM]>();
+    n as u128 * per_env as u128
 }
 
 /// Host inputs of one step.
