@@ -48,7 +48,8 @@ struct EnvParams {
 // SoA state: field f of env i at word f·n + i (fields: see the F_* constants).
 @group(0) @binding(2) var<storage, read_write> st: array<u32>;
 @group(0) @binding(3) var<storage, read> params: array<EnvParams>;
-// Layout table: row r is LAY_ROW words, K then the tour's (x, y) as f32 bits. Everything that is
+// Layout table: row r is LAY_ROW words, K, the tour's (x, y) as f32 bits, then the heuristic's
+// disc exit points (x, y) per tour position, computed on the host. Everything that is
 // not a typed float is kept in u32 arrays so no driver can canonicalise a bit pattern.
 @group(0) @binding(4) var<storage, read> lay: array<u32>;
 // Step inputs: 6 words per env, (option, then v_M, az_M, p_t, v_A, az_A as f32 bits).
@@ -64,7 +65,7 @@ struct EnvParams {
 @group(0) @binding(9) var<storage, read_write> acc: array<u32>;
 
 const MAX_GNS: u32 = 32u;
-const LAY_ROW: u32 = 65u;
+const LAY_ROW: u32 = 129u;
 const OUT_WORDS: u32 = 18u;
 const TERM_WORDS: u32 = 24u;
 const TRACE_WORDS: u32 = 11u;
@@ -149,6 +150,14 @@ fn linked(lay_id: u32, n: u32) -> vec2<f32> {
     let base = lay_id * LAY_ROW;
     let k = lay[base];
     let j = base + 1u + 2u * ((n / sc.n_u) % k);
+    return vec2<f32>(bitcast<f32>(lay[j]), bitcast<f32>(lay[j + 1u]));
+}
+
+// The heuristic's exit point from the disc of the GN linked at slot n (host-computed).
+fn linked_exit(lay_id: u32, n: u32) -> vec2<f32> {
+    let base = lay_id * LAY_ROW;
+    let k = lay[base];
+    let j = base + 1u + 2u * MAX_GNS + 2u * ((n / sc.n_u) % k);
     return vec2<f32>(bitcast<f32>(lay[j]), bitcast<f32>(lay[j + 1u]));
 }
 

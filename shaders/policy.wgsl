@@ -31,21 +31,15 @@ fn advance(p0: vec2<f32>, v: f32, az: f32) -> vec2<f32> {
 
 fn muav_target(p: EnvParams, s: Env) -> vec2<f32> {
     let g = linked(p.lay_id, s.slot);
-    let g_next = linked(p.lay_id, s.slot + sc.n_u - s.slot % sc.n_u);
+    // heuristic::exit_point, as the host computed it.
+    let exit_pt = linked_exit(p.lay_id, s.slot);
     let r_in = max(sc.l_min - DISC_MARGIN, 0.0);
-    let ux = g_next.x - g.x;
-    let uy = g_next.y - g.y;
-    let un = sqrt(ux * ux + uy * uy);
-    var exit_pt = g;
-    if (un > 0.0) {
-        exit_pt = vec2<f32>(g.x + r_in * ux / un, g.y + r_in * uy / un);
-    }
     let m = vec2<f32>(s.xm, s.ym);
     let gx = m.x - g.x;
     let gy = m.y - g.y;
     let dg = sqrt(gx * gx + gy * gy);
     let step_max = sc.v_max * sc.dt;
-    if (dg > r_in) {
+    if (dg > r_in + 1e-3f) {
         let go = min(dg - r_in + 1e-3f, step_max);
         return vec2<f32>(m.x - gx / dg * go, m.y - gy / dg * go);
     }
@@ -53,12 +47,17 @@ fn muav_target(p: EnvParams, s: Env) -> vec2<f32> {
     let ey = exit_pt.y - m.y;
     let de = sqrt(ex * ex + ey * ey);
     let step_eco = sc.v_eco * sc.dt;
+    // A target within reach is the point itself (see heuristic.rs).
     if (de > 1e-3f) {
-        let go = min(de, step_eco);
-        return vec2<f32>(m.x + ex / de * go, m.y + ey / de * go);
+        if (de <= step_eco) {
+            return exit_pt;
+        }
+        return vec2<f32>(m.x + ex / de * step_eco, m.y + ey / de * step_eco);
     } else if (dg > 1e-3f) {
-        let go = min(step_eco, dg);
-        return vec2<f32>(m.x - gx / dg * go, m.y - gy / dg * go);
+        if (dg <= step_eco) {
+            return g;
+        }
+        return vec2<f32>(m.x - gx / dg * step_eco, m.y - gy / dg * step_eco);
     }
     return m;
 }

@@ -1,5 +1,7 @@
 //! `airis bench`: env-steps/s of the batched step with random actions.
 
+pub mod gpu;
+
 use crate::backend::BackendKind;
 use crate::config::Config;
 use crate::env::cpu::CpuBackend;
@@ -27,7 +29,7 @@ pub struct BenchResult {
     pub total_bytes_per_env: usize,
     /// GPU backend only: fused-rollout and timestamp numbers, device memory.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub gpu: Option<crate::gpu::bench::GpuBenchInfo>,
+    pub gpu: Option<gpu::GpuBenchInfo>,
 }
 
 impl BenchResult {
@@ -87,13 +89,11 @@ pub fn run(
         bail!("--envs and --steps must be positive");
     }
     match kind {
-        BackendKind::Gpu => {
-            return crate::gpu::bench::run(cfg, crate::gpu::AdapterChoice::Any, envs, steps)
-        }
+        BackendKind::Gpu => return gpu::run(cfg, crate::gpu::AdapterChoice::Any, envs, steps),
         BackendKind::Auto
             if crate::gpu::pick_adapter(crate::gpu::AdapterChoice::RealGpu).is_some() =>
         {
-            return crate::gpu::bench::run(cfg, crate::gpu::AdapterChoice::RealGpu, envs, steps)
+            return gpu::run(cfg, crate::gpu::AdapterChoice::RealGpu, envs, steps)
         }
         _ => {}
     }

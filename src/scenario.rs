@@ -6,8 +6,8 @@
 use crate::config::Config;
 use bytemuck::{Pod, Zeroable};
 
-/// Upper bound on K per layout (the GPU layout table has fixed-size rows).
-pub const MAX_GNS: usize = 32;
+/// Upper bound on K per layout; defined with the config that checks it.
+pub use crate::config::MAX_GNS;
 
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]

@@ -16,8 +16,8 @@
 //! |Δ| ≤ TOL · (1 + |x|) with TOL = 1e-4 on positions [m], energies [J], rates, rewards,
 //! observations and episode metrics. Discrete outputs (option, done, valid, counts) must be
 //! identical: they are what a drift would flip at a threshold, and on these seeds none flips.
-//! Headings of the fixed CHARGE/TERM policies (trace only) come from std `atan2` on the CPU and a
-//! cephes-style `fm_atan2` on the GPU (~1 ulp), checked with the same bound.
+//! Headings of the fixed CHARGE/TERM policies (trace only) come from the same cephes-style
+//! `atan2` (`fastmath::atan2` / `fm_atan2`) on both, checked with the same bound.
 
 use airis::config::Config;
 use airis::env::cpu::CpuBackend;
@@ -94,11 +94,18 @@ struct Diff {
 
 impl Diff {
     fn f(&mut self, what: &str, slot: usize, env: usize, c: f32, g: f32) {
+        self.f_at(what, slot, env, c, g, c.abs());
+    }
+
+    /// `f` relative to a given scale: a battery's energy at the end of an episode is compared
+    /// relative to the battery, since one ulp of a full one (1e-3 J at 15000 J) is far more than
+    /// TOL of what is left near empty.
+    fn f_at(&mut self, what: &str, slot: usize, env: usize, c: f32, g: f32, scale: f32) {
         let d = if c == g {
             0.0
         } else {
             // NaN anywhere counts as an infinite difference.
-            let d = (c - g).abs() / (1.0 + c.abs());
+            let d = (c - g).abs() / (1.0 + scale);
             if d.is_nan() {
                 f32::INFINITY
             } else {
@@ -129,8 +136,8 @@ impl Diff {
         ] {
             self.u(w, slot, env, a, b);
         }
-        self.f("ep.e_m", slot, env, c.e_m, g.e_m);
-        self.f("ep.e_a", slot, env, c.e_a, g.e_a);
+        self.f_at("ep.e_m", slot, env, c.e_m, g.e_m, c.e_mmax);
+        self.f_at("ep.e_a", slot, env, c.e_a, g.e_a, c.e_amax);
         self.f("ep.throughput", slot, env, c.throughput, g.throughput);
     }
 }
@@ -199,7 +206,7 @@ fn parity(cfg: &Config, n: usize, policy: PolicyKind, seed: u64) -> Option<usize
                 );
             }
             for k in 0..ACT_DIM {
-                // Headings of the fixed CHARGE/TERM policies use std atan2 vs WGSL atan2.
+                // Headings of the fixed CHARGE/TERM policies: fastmath atan2 on both sides.
                 diff.f("applied", slot, i, tc.applied[k], tg.applied[k]);
             }
             if oc.done[i] != 0 && og.done[i] != 0 {
@@ -439,14 +446,14 @@ fn compare_rollouts(what: &str, c: &RolloutResult, g: &RolloutResult, min_identi
 /// backend's host-loop rollout with the same policy: every env's first-episode metrics and env
 /// 0's trajectory.
 ///
-/// The random policy uses only integer PCG32 draws and exact f32 arithmetic, so every env must
-/// agree. The heuristic calls atan2/sin/cos: std on the CPU, `fm_atan2`/`fm_sin_cos` on the GPU,
-/// ~1 ulp apart. That is invisible except where the heuristic's own millimetre thresholds
-/// (`de > 1e-3` at a disc's exit point) turn a 1-ulp position difference into a different move;
-/// measured on lavapipe: every env of the canonical and two random layouts identical in P2 and
-/// P1; the envs of the K = 32 layout diverge (P2: after slot ~306, 1.6 % more throughput; P1:
-/// same N_τ and throughput, E_A 0.01 J apart). Hence ≥ 70 % identical (measured 75 % / 81 %)
-/// and the batch-mean throughput within 2 % (measured 0.4 %).
+/// The random policy uses only integer PCG32 draws and exact f32 arithmetic, and the heuristic
+/// the same fastmath atan2/sin/cos on both sides, so every env must agree for both policies.
+///
+/// Regression (`heuristic_std_sin_cos_split_the_cpu_and_gpu_episodes`): the CPU heuristic's
+/// `advance` used std `cos`/`sin` where the shader uses `fm_sin_cos`, ~1 ulp apart. The
+/// heuristic's millimetre thresholds (`de > 1e-3` at a disc's exit point) turned that into a
+/// different move: the K = 32 layout's envs diverged after slot ~306 (1.6 % more throughput in
+/// P2), and only 75 % / 81 % of envs were identical. With fastmath on both sides, 100 %.
 ///
 /// Regression: with the driver's `atan2`/`cos`/`sin` builtins in the GPU heuristic (lavapipe's
 /// atan2 is ~50 ulp off) env 0 — canonical layout — ran 389 slots instead of 384 with 1.4 % more
@@ -459,14 +466,14 @@ fn fused_rollout_matches_cpu_rollout() {
         ("configs/paper.toml", vec!["irs.phase_bits=1"], 1024),
     ] {
         let cfg = cfg(base, &sets);
-        for (policy, min_identical) in [(PolicyKind::Heuristic, 0.7), (PolicyKind::Random, 1.0)] {
+        for policy in [PolicyKind::Heuristic, PolicyKind::Random] {
             let spec = varied_spec(&cfg, n, 42);
             let Some(mut g) = gpu(&spec) else { return };
             let rg = g.run_first_episodes(policy, true).unwrap();
             let mut c = CpuBackend::new(spec);
             let rc = run_first_episodes(&mut c, policy, true).unwrap();
             let what = format!("{base} {sets:?} {policy:?} {n} envs");
-            compare_rollouts(&what, &rc, &rg, min_identical);
+            compare_rollouts(&what, &rc, &rg, 1.0);
         }
     }
 }
@@ -618,4 +625,20 @@ fn regression_driver_atan2_moved_the_heuristic_episode() {
     let rc = run_first_episodes(&mut CpuBackend::new(spec), PolicyKind::Heuristic, true).unwrap();
     assert_eq!(rc.episodes[0].n_tau, rg.episodes[0].n_tau);
     compare_rollouts("paper heuristic env 0", &rc, &rg, 1.0);
+}
+
+/// Regression: the CPU heuristic's `advance` used std `cos`/`sin`, the shader `fm_sin_cos`. On
+/// the K = 32 layout that 1-ulp difference flipped a millimetre threshold and the episodes split
+/// after slot ~306 (1.6 % more throughput on the GPU); now every env of that layout is identical.
+#[test]
+fn regression_heuristic_std_sin_cos_split_the_cpu_and_gpu_episodes() {
+    let cfg = cfg("configs/paper.toml", &[]);
+    let mut spec = varied_spec(&cfg, 64, 42);
+    for p in spec.params.iter_mut() {
+        p.layout = 3; // Layout::random(32, 3, …)
+    }
+    let Some(mut g) = gpu(&spec) else { return };
+    let rg = g.run_first_episodes(PolicyKind::Heuristic, true).unwrap();
+    let rc = run_first_episodes(&mut CpuBackend::new(spec), PolicyKind::Heuristic, true).unwrap();
+    compare_rollouts("K = 32 heuristic", &rc, &rg, 1.0);
 }

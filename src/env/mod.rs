@@ -12,6 +12,7 @@
 //! Non-finite action components are replaced by 0 before they touch the state, and counted.
 
 pub mod cpu;
+pub mod episode;
 pub mod lanes;
 pub mod slot;
 

@@ -1,5 +1,5 @@
 //! One slot of one environment (MODEL.md §3–5): the CPU backend's kernel and the reference that
-//! `shaders/step.wgsl` mirrors. Pure: state and inputs in, state and outputs out.
+//! `shaders/slot.wgsl` mirrors. Pure: state and inputs in, state and outputs out.
 
 use super::{
     flags, EnvParams, EnvState, EpisodeMetrics, LayoutTable, SlotTrace, ACT_DIM, CHARGE, COMM,

@@ -7,6 +7,9 @@ use anyhow::{bail, Result};
 use bytemuck::{Pod, Zeroable};
 use wgpu::util::DeviceExt;
 
+/// Words per layout row: K, the tour, the heuristic's exit points (`LAY_ROW` in common.wgsl).
+pub const LAY_ROW: usize = 1 + 4 * MAX_GNS;
+
 /// Words of SoA state per env: the 14 `BatchState` fields, then the policy's PCG32 state and
 /// increment.
 pub const STATE_FIELDS: usize = 16;
@@ -88,7 +91,7 @@ impl Buffers {
         limits: &wgpu::Limits,
     ) -> Result<Buffers> {
         let n = spec.num_envs();
-        super::check_fits(n, limits)?;
+        check_fits(n, limits)?;
         if trace_rows * ROW_WORDS * 4 > limits.max_storage_buffer_binding_size as usize {
             bail!("trajectory buffer of {trace_rows} rows exceeds the adapter's limits");
         }
@@ -114,14 +117,28 @@ impl Buffers {
             contents: bytemuck::cast_slice(&spec.params),
             usage: wgpu::BufferUsages::STORAGE,
         });
-        // Layout rows: K, then MAX_GNS tour points as (x, y) f32 bits (LAY_ROW in common.wgsl).
-        let mut lay: Vec<u32> = Vec::with_capacity(spec.layouts.len() * (2 * MAX_GNS + 1));
+        // Layout rows (LAY_ROW words in common.wgsl): K, then MAX_GNS tour points as (x, y) f32
+        // bits, then the heuristic's MAX_GNS disc exit points, computed here so that both
+        // backends use the same bits.
+        let mut lay: Vec<u32> = Vec::with_capacity(spec.layouts.len() * LAY_ROW);
+        let sc = &spec.scenario;
         for id in 0..spec.layouts.len() {
             lay.push(spec.layouts.k[id]);
-            for p in &spec.layouts.tours[id * MAX_GNS..(id + 1) * MAX_GNS] {
+            let row = &spec.layouts.tours[id * MAX_GNS..(id + 1) * MAX_GNS];
+            for p in row {
                 lay.extend_from_slice(&[p[0].to_bits(), p[1].to_bits()]);
             }
+            let k = spec.layouts.k[id] as usize;
+            for j in 0..MAX_GNS {
+                let e = if j < k {
+                    crate::policy::heuristic::exit_point(sc, row[j], row[(j + 1) % k])
+                } else {
+                    [0.0; 2]
+                };
+                lay.extend_from_slice(&[e[0].to_bits(), e[1].to_bits()]);
+            }
         }
+        debug_assert_eq!(lay.len(), spec.layouts.len() * LAY_ROW);
         let layouts = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("airis.layouts"),
             contents: bytemuck::cast_slice(&lay),
@@ -248,4 +265,26 @@ pub fn bind_group_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
         label: Some("airis"),
         entries: &entries,
     })
+}
+
+/// Fails with a clear message when `n` environments cannot fit the adapter's limits.
+pub fn check_fits(n: usize, limits: &wgpu::Limits) -> Result<()> {
+    let binding = largest_binding_bytes(n);
+    let max_binding = limits
+        .max_storage_buffer_binding_size
+        .min(limits.max_buffer_size);
+    if binding > max_binding {
+        bail!(
+            "{n} environments need a {binding}-byte storage binding; the adapter allows {max_binding} (at most {} envs)",
+            max_binding / (binding / n as u64).max(1)
+        );
+    }
+    let readback = readback_bytes(n);
+    if readback > limits.max_buffer_size {
+        bail!(
+            "{n} environments need a {readback}-byte readback buffer; the adapter allows {}",
+            limits.max_buffer_size
+        );
+    }
+    Ok(())
 }

@@ -5,7 +5,7 @@
 //! one phasor each, then a fixed-order tree reduction in workgroup memory). `benches/gpu.rs` prints the timings;
 //! `tests/gpu_parity.rs` checks both against the CPU's `physics::irs_array_power`.
 
-use super::{pick_adapter, AdapterChoice};
+use super::adapter::{open_device, pick_adapter, timestamp_buffers, AdapterChoice};
 use anyhow::{anyhow, Context, Result};
 use bytemuck::{Pod, Zeroable};
 use std::time::Instant;
@@ -45,19 +45,8 @@ pub fn run(
     reps: u32,
 ) -> Result<Vec<LayoutRun>> {
     let adapter = pick_adapter(choice).ok_or_else(|| anyhow!("no wgpu adapter"))?;
-    let ts = adapter.features().contains(wgpu::Features::TIMESTAMP_QUERY);
     let limits = adapter.limits();
-    let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
-        label: Some("airis.irs"),
-        required_features: if ts {
-            wgpu::Features::TIMESTAMP_QUERY
-        } else {
-            wgpu::Features::empty()
-        },
-        required_limits: limits.clone(),
-        ..Default::default()
-    }))
-    .context("requesting the wgpu device")?;
+    let (device, queue, ts) = open_device(&adapter, "airis.irs")?;
     let n = geo.len();
     let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
         label: Some("irs_layouts.wgsl"),
@@ -86,7 +75,7 @@ pub fn run(
         usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
         mapped_at_creation: false,
     });
-    let tsb = ts.then(|| super::timestamp_buffers(&device, "irs.ts"));
+    let tsb = ts.then(|| timestamp_buffers(&device, "irs.ts"));
     let max_dim = limits.max_compute_workgroups_per_dimension as u64;
     let mut runs = Vec::new();
     // (name, entry point, envs per workgroup)

@@ -24,12 +24,18 @@ use anyhow::{Context, Result};
 use dfdx::prelude::*;
 
 /// Unit actor outputs that reproduce physical actions under the config's action head.
-pub fn unit_from_actions(cfg: &Config, a: [f32; ACT_DIM]) -> [f32; ACT_DIM] {
-    ActionHead::of(&cfg.train).to_unit(cfg, a)
+pub fn unit_from_actions(cfg: &Config, a: [f32; ACT_DIM], o: &[f32; OBS_DIM]) -> [f32; ACT_DIM] {
+    ActionHead::of(&cfg.train).to_unit(cfg, a, o)
 }
 
 /// The teacher's labels for every environment of a batch (DAgger).
-pub fn teacher_labels(cfg: &Config, spec: &BatchSpec, state: &BatchState) -> Vec<Label> {
+/// `obs` is the learners' view of each env's observation.
+pub fn teacher_labels(
+    cfg: &Config,
+    spec: &BatchSpec,
+    state: &BatchState,
+    obs: &[[f32; OBS_DIM]],
+) -> Vec<Label> {
     (0..state.len())
         .map(|i| {
             let (o, a) = teacher::act(
@@ -38,7 +44,7 @@ pub fn teacher_labels(cfg: &Config, spec: &BatchSpec, state: &BatchState) -> Vec
                 &spec.params[i],
                 &state.load(i),
             );
-            (o, unit_from_actions(cfg, a))
+            (o, unit_from_actions(cfg, a, &obs[i]))
         })
         .collect()
 }
@@ -82,14 +88,14 @@ pub fn collect_demos(
         let mut labels = Vec::with_capacity(n);
         for (i, unit) in units.iter_mut().enumerate() {
             let (opt, physical) = teacher::act(&sc, &spec.layouts, &spec.params[i], &st.load(i));
-            let clean = unit_from_actions(cfg, physical);
+            let clean = unit_from_actions(cfg, physical, &obs[i]);
             labels.push((opt, clean));
             input.options[i] = opt;
             input.actions[i] = physical;
             if i > 0 {
                 let sig = s0.map(|s| s * DEMO_NOISE * i as f32 / n as f32);
                 *unit = super::noise::perturb(clean, &sig, &head.wraps(), 0.0, &mut rng);
-                input.actions[i] = head.to_physical(&sc, *unit);
+                input.actions[i] = head.to_physical(&sc, *unit, &obs[i]);
             } else {
                 *unit = clean;
             }

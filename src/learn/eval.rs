@@ -80,7 +80,7 @@ pub fn rollout(
         for i in 0..n {
             let returning = state.flags[i] & flags::RETURNING != 0;
             input.options[i] = if returning { TERM } else { opts[i] };
-            input.actions[i] = head.to_physical(&spec.scenario, units[i]);
+            input.actions[i] = head.to_physical(&spec.scenario, units[i], &obs[i]);
         }
         env.step(&input, &mut out)?;
         features.apply_step(&mut out);

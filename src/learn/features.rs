@@ -9,6 +9,11 @@
 //!   in two inputs that a ReLU critic resolves slowly. At 10 m per unit, and with the `xy` action
 //!   head, the offset after a slot is `offset + (u_A − u_M)`: linear in the inputs.
 //!
+//! * `gn_offset` (not in the paper): the same offset in the linked GN's frame at the MUAV
+//!   (`learn::action_head::gn_frame`): its components along e_r (away from the GN) and e_t. With
+//!   the `gn_frame` head the offset after a slot is again `offset + (u_A − u_M)`, and the
+//!   same-side rule holds all around the GN for a constant offset with a positive e_r component.
+//!
 //! Applied to every observation before it reaches an agent or a replay row, in training and in
 //! evaluation alike; the environment and its observation are unchanged.
 
@@ -19,6 +24,7 @@ use crate::env::OBS_DIM;
 pub enum Features {
     Paper,
     Offset,
+    GnOffset,
 }
 
 /// Metres per unit of the `offset` entries, and their clamp.
@@ -27,12 +33,13 @@ const OFFSET_CLAMP: f32 = 4.0;
 
 impl Features {
     /// The names `train.features` accepts.
-    pub const NAMES: [&'static str; 2] = ["paper", "offset"];
+    pub const NAMES: [&'static str; 3] = ["paper", "offset", "gn_offset"];
 
     /// The features a validated training config names.
     pub fn of(t: &TrainCfg) -> Features {
         match t.features.as_str() {
             "offset" => Features::Offset,
+            "gn_offset" => Features::GnOffset,
             _ => Features::Paper,
         }
     }
@@ -40,12 +47,19 @@ impl Features {
     /// The learners' view of one observation.
     #[inline]
     pub fn apply(self, o: &mut [f32; OBS_DIM]) {
-        if self == Features::Offset {
-            // Observation positions are in units of 100 m.
-            let k = 100.0 / OFFSET_UNIT_M;
-            o[2] = ((o[3] - o[0]) * k).clamp(-OFFSET_CLAMP, OFFSET_CLAMP);
-            o[5] = ((o[4] - o[1]) * k).clamp(-OFFSET_CLAMP, OFFSET_CLAMP);
-        }
+        // Observation positions are in units of 100 m.
+        let k = 100.0 / OFFSET_UNIT_M;
+        let (dx, dy) = ((o[3] - o[0]) * k, (o[4] - o[1]) * k);
+        let (a, b) = match self {
+            Features::Paper => return,
+            Features::Offset => (dx, dy),
+            Features::GnOffset => {
+                let (er, et) = crate::learn::action_head::gn_frame(o);
+                (dx * er[0] + dy * er[1], dx * et[0] + dy * et[1])
+            }
+        };
+        o[2] = a.clamp(-OFFSET_CLAMP, OFFSET_CLAMP);
+        o[5] = b.clamp(-OFFSET_CLAMP, OFFSET_CLAMP);
     }
 
     /// The learners' view of a batch of observations, in place.
@@ -88,5 +102,18 @@ mod tests {
         far[3] = 1.1;
         Features::Offset.apply(&mut far);
         assert_eq!(far[2], 4.0);
+    }
+
+    #[test]
+    fn gn_offset_features_are_the_offset_in_the_gn_frame() {
+        // MUAV 10 m north of the GN, AUAV 2 m further north and 3 m east: 2 m outward (e_r) and
+        // 3 m clockwise (−e_t, since e_t = e_r turned +90° points west).
+        let mut o = [0.0; OBS_DIM];
+        (o[0], o[1], o[3], o[4], o[6], o[7]) = (0.3, 0.6, 0.33, 0.62, 0.3, 0.5);
+        Features::GnOffset.apply(&mut o);
+        assert!(
+            (o[2] - 0.2).abs() < 1e-4 && (o[5] + 0.3).abs() < 1e-4,
+            "{o:?}"
+        );
     }
 }

@@ -4,7 +4,7 @@
 //! return). With n-step returns (`train.n_step`) r is the discounted sum over k ≤ n steps, o' the
 //! observation k steps later and γ^k the bootstrap's discount (γ for the paper's one-step rows);
 //! ω' is the option in force when o' was reached. Each row also carries a `TAUGHT` flag and the teacher's choice in `LABEL`
-//! (`learn::teacher`, an aid outside the model): 1 for demonstrations and, with `train.dagger`, for
+//! (`policy::teacher`, an aid outside the model): 1 for demonstrations and, with `train.dagger`, for
 //! the agent's own transitions relabelled with what the teacher would have done.
 
 use crate::env::{ACT_DIM, OBS_DIM};

@@ -164,7 +164,7 @@ fn unit_actions_round_trip() {
     let cfg = Config::default_paper();
     let sc = Scenario::from_config(&cfg);
     for u in [[0.5, -0.25, 0.0, -1.0, 0.9], [-0.3, 0.99, 1.0, 0.2, -0.7]] {
-        let back = unit_from_actions(&cfg, actions_from_unit(&sc, u));
+        let back = unit_from_actions(&cfg, actions_from_unit(&sc, u), &[0.0; crate::env::OBS_DIM]);
         for (a, b) in u.iter().zip(&back) {
             assert!((a - b).abs() < 1e-5, "{u:?} {back:?}");
         }

@@ -652,13 +652,16 @@ pub fn train(
                 .iter()
                 .map(|f| f & flags::RETURNING != 0)
                 .collect();
-            let labels = dagger.then(|| super::aids::teacher_labels(&run.cfg, &run.spec, &state));
+            let labels = dagger
+                .then(|| super::aids::teacher_labels(&run.cfg, &run.spec, &state, &run.lp.obs));
             (state.prev_opt.clone(), returning, labels)
         };
         let (opts, units) = run.decide(&prev);
         for i in 0..n {
             input.options[i] = if returning[i] { TERM } else { opts[i] };
-            input.actions[i] = run.head.to_physical(&run.spec.scenario, units[i]);
+            input.actions[i] = run
+                .head
+                .to_physical(&run.spec.scenario, units[i], &run.lp.obs[i]);
         }
         // 2. Step and record.
         run.env.step(&input, &mut out_buf)?;

@@ -48,10 +48,25 @@ pub(crate) fn steer(sc: &Scenario, from: [f32; 2], to: [f32; 2], vmax: f32) -> (
 
 #[inline(always)]
 fn advance(sc: &Scenario, from: [f32; 2], v: f32, az: f32) -> [f32; 2] {
-    [
-        from[0] + v * sc.dt * az.cos(),
-        from[1] + v * sc.dt * az.sin(),
-    ]
+    // fastmath, as the shader's `advance`: std's sin/cos are ~1 ulp away, enough to flip the
+    // heuristic's millimetre thresholds and split the CPU and GPU episodes.
+    let (s, c) = fastmath::sin_cos(az);
+    [from[0] + v * sc.dt * c, from[1] + v * sc.dt * s]
+}
+
+/// Where the MUAV leaves GN `g`'s disc for `g_next`: `DISC_MARGIN` inside the coverage radius,
+/// on the line to the next GN. A function of the layout alone, so the GPU reads it from the
+/// layout table as computed here (its division and square root may differ in the last bit).
+#[inline(always)]
+pub fn exit_point(sc: &Scenario, g: [f32; 2], g_next: [f32; 2]) -> [f32; 2] {
+    let r_in = (sc.l_min - DISC_MARGIN).max(0.0);
+    let (ux, uy) = (g_next[0] - g[0], g_next[1] - g[1]);
+    let un = (ux * ux + uy * uy).sqrt();
+    if un > 0.0 {
+        [g[0] + r_in * ux / un, g[1] + r_in * uy / un]
+    } else {
+        g
+    }
 }
 
 /// Where the MUAV wants to be at the end of this slot.
@@ -59,19 +74,16 @@ fn advance(sc: &Scenario, from: [f32; 2], v: f32, az: f32) -> [f32; 2] {
 fn muav_target(sc: &Scenario, layouts: &LayoutTable, p: &EnvParams, s: &EnvState) -> [f32; 2] {
     let g = layouts.linked(sc, p.layout, s.slot);
     let g_next = layouts.linked(sc, p.layout, s.slot + sc.n_u - s.slot % sc.n_u);
+    let exit = exit_point(sc, g, g_next);
     let r_in = (sc.l_min - DISC_MARGIN).max(0.0);
-    let (ux, uy) = (g_next[0] - g[0], g_next[1] - g[1]);
-    let un = (ux * ux + uy * uy).sqrt();
-    let exit = if un > 0.0 {
-        [g[0] + r_in * ux / un, g[1] + r_in * uy / un]
-    } else {
-        g
-    };
     let m = [s.xm, s.ym];
     let (gx, gy) = (m[0] - g[0], m[1] - g[1]);
     let dg = (gx * gx + gy * gy).sqrt();
     let step_max = sc.v_max * sc.dt;
-    if dg > r_in {
+    // The exit point lies on the circle of radius r_in, so a MUAV parked there has dg = r_in to
+    // the last bit, and `dg > r_in` alone would be decided by rounding (1 ulp apart on CPU and
+    // GPU). The millimetre of hysteresis makes "at the exit" count as inside.
+    if dg > r_in + 1e-3 {
         // Outside the disc: shortest way in (toward the GN), at most v_max.
         let go = (dg - r_in + 1e-3).min(step_max);
         return [m[0] - gx / dg * go, m[1] - gy / dg * go];
@@ -79,14 +91,22 @@ fn muav_target(sc: &Scenario, layouts: &LayoutTable, p: &EnvParams, s: &EnvState
     let (ex, ey) = (exit[0] - m[0], exit[1] - m[1]);
     let de = (ex * ex + ey * ey).sqrt();
     let step_eco = sc.v_eco * sc.dt;
+    // A target within reach is the point itself, not `m + e/|e|·|e|`: that round trip cancels to
+    // a few ulp of a millimetre step, enough for the GPU's last-bit division to turn the heading.
     if de > 1e-3 {
         // Toward the exit at (at most) the minimum-power speed.
-        let go = de.min(step_eco);
-        [m[0] + ex / de * go, m[1] + ey / de * go]
+        if de <= step_eco {
+            exit
+        } else {
+            [m[0] + ex / de * step_eco, m[1] + ey / de * step_eco]
+        }
     } else if dg > 1e-3 {
         // At the exit: step inward, to come back next slot (cheaper than hovering).
-        let go = step_eco.min(dg);
-        [m[0] - gx / dg * go, m[1] - gy / dg * go]
+        if dg <= step_eco {
+            g
+        } else {
+            [m[0] - gx / dg * step_eco, m[1] - gy / dg * step_eco]
+        }
     } else {
         m
     }
@@ -135,7 +155,7 @@ pub fn act(
 /// The heuristic's option rule (P2) for a planned COMM action whose slot would end at `nm`, `na`:
 /// TERM just in time (keeping `term_margin` joules of leftover energy in hand), CHARGE in bursts
 /// when that lifts the bottleneck UAV, else COMM. Also the teacher's option rule
-/// (`learn::teacher`), with a wider margin.
+/// (`policy::teacher`), with a wider margin.
 #[inline(always)]
 pub fn plan_option(
     sc: &Scenario,

@@ -1,10 +1,11 @@
 //! `airis bench --backend gpu`: the fused random rollout (policy and step on the device, one
 //! submission of `steps` dispatches) and the host-loop `step` contract path.
 
-use super::{AdapterChoice, GpuBackend};
-use crate::bench::BenchResult;
+use super::{time_host_steps, BenchResult};
 use crate::config::Config;
 use crate::env::{BatchSpec, StepBackend, StepInput, StepOutput};
+use crate::gpu::buffers::STATE_FIELDS;
+use crate::gpu::{AdapterChoice, GpuBackend};
 use crate::policy::{PolicyKind, PolicyRunner};
 use anyhow::Result;
 use serde::Serialize;
@@ -55,7 +56,7 @@ pub fn run(cfg: &Config, choice: AdapterChoice, envs: usize, steps: usize) -> Re
     // One untimed call: the first submission of the step pipeline pays for its compilation.
     runner.act(&spec, &be.state(), &mut input);
     be.step(&input, &mut out)?;
-    let t = crate::bench::time_host_steps(
+    let t = time_host_steps(
         &mut be,
         &spec,
         &mut runner,
@@ -75,7 +76,7 @@ pub fn run(cfg: &Config, choice: AdapterChoice, envs: usize, steps: usize) -> Re
         // Executed options in the contract-path steps (the fused kernel does not report them;
         // it runs the same random policy from the same reset).
         option_mix: t.option_mix,
-        state_bytes_per_env: super::buffers::STATE_FIELDS * 4,
+        state_bytes_per_env: STATE_FIELDS * 4,
         total_bytes_per_env: be.resident_bytes_per_env().round() as usize,
         gpu: Some(GpuBenchInfo {
             adapter: info.name.clone(),

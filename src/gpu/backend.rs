@@ -1,0 +1,304 @@
+//! [`GpuBackend`] itself: the device, pipelines and buffers of one batch, the host ↔ device
+//! transfers, and the one-slot `StepBackend` contract (upload, one dispatch, read back).
+
+use super::adapter::{
+    open_device, pick_adapter, timestamp_buffers, AdapterChoice, TimestampBuffers,
+};
+use super::buffers::{self, Buffers, Control, OUT_WORDS, TERM_WORDS, TRACE_WORDS};
+use super::fused::FUSED_INNER;
+use super::{pack, SHADER_SOURCE, WG_SIZE};
+use crate::env::episode::max_episode_slots;
+use crate::env::slot::observe;
+use crate::env::{BatchSpec, BatchState, StepBackend, StepInput, StepOutput, OBS_DIM};
+use anyhow::{anyhow, ensure, Context, Result};
+
+pub struct GpuBackend {
+    pub(super) spec: BatchSpec,
+    pub(super) device: wgpu::Device,
+    pub(super) queue: wgpu::Queue,
+    pub(super) info: wgpu::AdapterInfo,
+    pub(super) step_pipe: wgpu::ComputePipeline,
+    pub(super) fused_heuristic: wgpu::ComputePipeline,
+    pub(super) fused_random: wgpu::ComputePipeline,
+    pub(super) bind: wgpu::BindGroup,
+    pub(super) bind_tail: wgpu::BindGroup,
+    pub(super) buf: Buffers,
+    pub(super) groups: (u32, u32),
+    pub(super) timestamps: Option<TimestampBuffers>,
+    pub(super) trace_cap: u32,
+    pub(super) fused_inner: u32,
+}
+
+impl GpuBackend {
+    /// A backend on the best adapter `choice` allows.
+    pub fn new(spec: BatchSpec, choice: AdapterChoice) -> Result<GpuBackend> {
+        let adapter = pick_adapter(choice).ok_or_else(|| {
+            anyhow!(
+                "no {}wgpu adapter found (for lavapipe: apt-get install mesa-vulkan-drivers)",
+                match choice {
+                    AdapterChoice::Any => "",
+                    AdapterChoice::RealGpu => "non-CPU ",
+                }
+            )
+        })?;
+        GpuBackend::with_adapter(spec, &adapter)
+    }
+
+    pub fn with_adapter(spec: BatchSpec, adapter: &wgpu::Adapter) -> Result<GpuBackend> {
+        GpuBackend::with_adapter_grid(spec, adapter, u32::MAX)
+    }
+
+    /// Like [`GpuBackend::new`] with at most `max_groups_x` workgroups along x of the dispatch
+    /// grid (tests use a small value to exercise the 2-D grid without millions of envs).
+    pub fn with_grid_limit(
+        spec: BatchSpec,
+        choice: AdapterChoice,
+        max_groups_x: u32,
+    ) -> Result<GpuBackend> {
+        let adapter = pick_adapter(choice).ok_or_else(|| anyhow!("no wgpu adapter found"))?;
+        GpuBackend::with_adapter_grid(spec, &adapter, max_groups_x)
+    }
+
+    fn with_adapter_grid(
+        spec: BatchSpec,
+        adapter: &wgpu::Adapter,
+        max_groups_x: u32,
+    ) -> Result<GpuBackend> {
+        let n = spec.num_envs();
+        ensure!(n > 0, "a GPU batch needs at least one environment");
+        ensure!(!spec.layouts.is_empty(), "the batch has no GN layout");
+        for p in &spec.params {
+            ensure!(
+                (p.layout as usize) < spec.layouts.len(),
+                "env layout {} out of range",
+                p.layout
+            );
+        }
+        let info = adapter.get_info();
+        let limits = adapter.limits();
+        let (device, queue, ts) = open_device(adapter, "airis")?;
+        let trace_cap = (max_episode_slots(&spec) + 1).min(u32::MAX as u64) as u32;
+        let buf = Buffers::new(&device, &spec, trace_cap as usize, &limits)?;
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("airis.wgsl"),
+            source: wgpu::ShaderSource::Wgsl(SHADER_SOURCE.into()),
+        });
+        let bgl = buffers::bind_group_layout(&device);
+        let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("airis"),
+            bind_group_layouts: &[Some(&bgl)],
+            immediate_size: 0,
+        });
+        let pipe = |entry: &str, constants: &[(&str, f64)]| {
+            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(entry),
+                layout: Some(&layout),
+                module: &module,
+                entry_point: Some(entry),
+                compilation_options: wgpu::PipelineCompilationOptions {
+                    constants,
+                    ..Default::default()
+                },
+                cache: None,
+            })
+        };
+        let step_pipe = pipe("step_kernel", &[]);
+        let fused_heuristic = pipe("fused_kernel", &[("POLICY", 0.0)]);
+        let fused_random = pipe("fused_kernel", &[("POLICY", 1.0)]);
+        let bind = buf.bind_group(&device, &bgl, &buf.control);
+        let bind_tail = buf.bind_group(&device, &bgl, &buf.control_tail);
+        let groups_total = (n as u64).div_ceil(WG_SIZE as u64);
+        let max_dim = limits.max_compute_workgroups_per_dimension as u64;
+        let gx = groups_total.min(max_dim).min(max_groups_x.max(1) as u64);
+        let gy = groups_total.div_ceil(gx);
+        ensure!(gy <= max_dim, "{n} environments exceed the dispatch grid");
+        let timestamps = ts.then(|| timestamp_buffers(&device, "airis.ts"));
+        let mut be = GpuBackend {
+            spec,
+            device,
+            queue,
+            info,
+            step_pipe,
+            fused_heuristic,
+            fused_random,
+            bind,
+            bind_tail,
+            buf,
+            groups: (gx as u32, gy as u32),
+            timestamps,
+            trace_cap,
+            fused_inner: FUSED_INNER,
+        };
+        be.reset();
+        Ok(be)
+    }
+
+    pub fn adapter_info(&self) -> &wgpu::AdapterInfo {
+        &self.info
+    }
+
+    /// Slots per invocation of the fused kernel (default [`FUSED_INNER`]; 1 = one dispatch per
+    /// slot, the state going through memory every slot). Results do not depend on it.
+    pub fn set_fused_inner(&mut self, inner: u32) {
+        self.fused_inner = inner.max(1);
+    }
+
+    /// Workgroups (x, y) of one dispatch.
+    pub fn grid(&self) -> (u32, u32) {
+        self.groups
+    }
+
+    /// Whether `step_many` reports GPU time from timestamp queries.
+    pub fn has_timestamps(&self) -> bool {
+        self.timestamps.is_some()
+    }
+
+    /// Bytes of device memory this backend allocated, per environment (every buffer, the
+    /// host-mappable readback buffers included, divided by N).
+    pub fn device_bytes_per_env(&self) -> f64 {
+        self.buf.total_bytes() as f64 / self.num_envs() as f64
+    }
+
+    /// Bytes of GPU-resident (non-staging) buffers per environment.
+    pub fn resident_bytes_per_env(&self) -> f64 {
+        self.buf.resident_bytes() as f64 / self.num_envs() as f64
+    }
+
+    pub(super) fn control(&self, trace: bool, policy: u32, inner: u32) -> Control {
+        Control {
+            n_envs: self.num_envs() as u32,
+            row: self.groups.0 * WG_SIZE,
+            trace: trace as u32,
+            policy,
+            trace_cap: self.trace_cap,
+            inner,
+            _pad: [0; 2],
+        }
+    }
+
+    pub(super) fn write_control(&self, buffer: &wgpu::Buffer, c: Control) {
+        self.queue.write_buffer(buffer, 0, bytemuck::bytes_of(&c));
+    }
+
+    /// Blocks until `buffer[..size]` is mapped and returns a copy of its bytes.
+    pub(super) fn read_mapped(&self, buffer: &wgpu::Buffer, size: u64) -> Result<Vec<u8>> {
+        let slice = buffer.slice(..size);
+        let (tx, rx) = std::sync::mpsc::channel();
+        slice.map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| anyhow!("device poll: {e}"))?;
+        rx.recv()
+            .context("map callback dropped")?
+            .map_err(|e| anyhow!("mapping a readback buffer: {e}"))?;
+        let bytes = slice
+            .get_mapped_range()
+            .map_err(|e| anyhow!("mapped range: {e:?}"))?
+            .to_vec();
+        buffer.unmap();
+        Ok(bytes)
+    }
+
+    /// Copies `src[offset..offset+size]` to the readback buffer and returns the bytes.
+    pub(super) fn download(&self, src: &wgpu::Buffer, offset: u64, size: u64) -> Result<Vec<u8>> {
+        let mut enc = self.device.create_command_encoder(&Default::default());
+        enc.copy_buffer_to_buffer(src, offset, &self.buf.readback, 0, size);
+        self.queue.submit([enc.finish()]);
+        self.read_mapped(&self.buf.readback, size)
+    }
+
+    /// Writes `st` into the device's state buffer (policy streams from `Pcg32::for_env`) and
+    /// clears the fused accumulators.
+    fn upload_state(&self, st: &BatchState) {
+        let w = pack::state_words(&self.spec, st);
+        self.queue
+            .write_buffer(&self.buf.state, 0, bytemuck::cast_slice(&w));
+        let zeros = vec![0u8; self.buf.acc.size() as usize];
+        self.queue.write_buffer(&self.buf.acc, 0, &zeros);
+        self.queue.submit([]);
+    }
+
+    /// Raw bytes of the whole state buffer (policy random streams included), for
+    /// determinism checks.
+    pub fn state_bytes(&self) -> Result<Vec<u8>> {
+        self.download(&self.buf.state, 0, self.buf.state.size())
+    }
+}
+
+impl StepBackend for GpuBackend {
+    fn spec(&self) -> &BatchSpec {
+        &self.spec
+    }
+
+    fn reset(&mut self) {
+        let st = BatchState::new(&self.spec);
+        self.upload_state(&st);
+    }
+
+    fn restore(&mut self, state: &BatchState) -> Result<()> {
+        crate::env::check_state_size(self.num_envs(), state)?;
+        self.upload_state(state);
+        Ok(())
+    }
+
+    fn observe(&mut self) -> Vec<[f32; OBS_DIM]> {
+        let st = self.state();
+        let sp = &self.spec;
+        (0..self.num_envs())
+            .map(|i| observe(&sp.scenario, &sp.layouts, &sp.params[i], &st.load(i)))
+            .collect()
+    }
+
+    fn step(&mut self, input: &StepInput, out: &mut StepOutput) -> Result<()> {
+        let n = self.num_envs();
+        crate::env::check_step_sizes(n, input, out)?;
+        let trace = out.trace.is_some();
+        let w = pack::input_words(input, n);
+        self.queue
+            .write_buffer(&self.buf.input, 0, bytemuck::cast_slice(&w));
+        self.write_control(&self.buf.control, self.control(trace, 0, 1));
+        let (o_sz, t_sz, r_sz) = (
+            (n * OUT_WORDS * 4) as u64,
+            (n * TERM_WORDS * 4) as u64,
+            (n * TRACE_WORDS * 4) as u64,
+        );
+        let mut enc = self.device.create_command_encoder(&Default::default());
+        {
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("airis.step"),
+                timestamp_writes: None,
+            });
+            pass.set_pipeline(&self.step_pipe);
+            pass.set_bind_group(0, &self.bind, &[]);
+            pass.dispatch_workgroups(self.groups.0, self.groups.1, 1);
+        }
+        let rb = &self.buf.readback;
+        enc.copy_buffer_to_buffer(&self.buf.out, 0, rb, 0, o_sz);
+        enc.copy_buffer_to_buffer(&self.buf.term, 0, rb, o_sz, t_sz);
+        let total = if trace {
+            enc.copy_buffer_to_buffer(&self.buf.trace, 0, rb, o_sz + t_sz, r_sz);
+            o_sz + t_sz + r_sz
+        } else {
+            o_sz + t_sz
+        };
+        self.queue.submit([enc.finish()]);
+        let bytes = self.read_mapped(rb, total)?;
+        pack::unpack_step(bytemuck::cast_slice(&bytes), n, out);
+        Ok(())
+    }
+
+    fn state(&mut self) -> BatchState {
+        let n = self.num_envs();
+        let b = match self.download(&self.buf.state, 0, (14 * n * 4) as u64) {
+            Ok(b) => b,
+            Err(e) => panic!("downloading the GPU state: {e:#}"),
+        };
+        pack::state_from_words(bytemuck::cast_slice(&b), n)
+    }
+
+    fn name(&self) -> String {
+        format!("gpu: {} ({:?})", self.info.name, self.info.device_type)
+    }
+}

@@ -1,0 +1,189 @@
+//! The data a report reads: the complete sweeps under a directory, their result rows (with the
+//! recipe behind each learned row) and training runs' reward curves.
+
+use crate::sweep::{Manifest, ResultRow, Results};
+use anyhow::{Context, Result};
+use std::path::{Path, PathBuf};
+
+/// A result row with the sweep directory it came from.
+#[derive(Clone, Debug)]
+pub struct Located {
+    pub dir: PathBuf,
+    pub row: ResultRow,
+    pub recipe: Recipe,
+}
+
+/// How a row's policy came about: a built-in policy, or a training run with or without the
+/// teacher's aids (read from the run's own config.toml, so older sweeps are labelled too).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Recipe {
+    Builtin,
+    PureRl,
+    TeacherAided,
+}
+
+impl Recipe {
+    /// The recipe of a row of the sweep in `dir`.
+    pub fn of(dir: &Path, row: &ResultRow) -> Result<Recipe> {
+        if row.run_dir.is_empty() {
+            return Ok(Recipe::Builtin);
+        }
+        let p = dir.join(&row.run_dir).join("config.toml");
+        let text =
+            std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+        // The number of environments only rescales a legacy key the aids do not depend on.
+        let cfg = crate::learn::train::config_of_run(&text, 1)
+            .with_context(|| format!("reading the training config {}", p.display()))?;
+        Ok(if cfg.train.aids_on() {
+            Recipe::TeacherAided
+        } else {
+            Recipe::PureRl
+        })
+    }
+
+    /// The words a label carries after the scenario ("" for built-in policies).
+    pub fn words(self) -> &'static str {
+        match self {
+            Recipe::Builtin => "",
+            Recipe::PureRl => "pure RL",
+            Recipe::TeacherAided => "teacher-aided",
+        }
+    }
+}
+
+/// Finds the complete sweep result directories under `dir` (depth ≤ 3), in sorted order.
+pub fn find_sweeps(dir: &Path) -> Result<(Vec<PathBuf>, Vec<String>)> {
+    let mut found = Vec::new();
+    let mut notes = Vec::new();
+    fn walk(d: &Path, depth: u32, found: &mut Vec<PathBuf>, notes: &mut Vec<String>) -> Result<()> {
+        if d.join("results.json").is_file() {
+            let m: Option<Manifest> = std::fs::read_to_string(d.join("manifest.json"))
+                .ok()
+                .and_then(|t| serde_json::from_str(&t).ok());
+            match m {
+                Some(m) if m.shard.is_some() => notes.push(format!(
+                    "skipped {} (shard {}/{} of sweep {}: merge the shards with `airis sweep merge`)",
+                    d.display(),
+                    m.shard.map_or(0, |s| s.index),
+                    m.shard.map_or(0, |s| s.count),
+                    m.sweep
+                )),
+                _ => found.push(d.to_path_buf()),
+            }
+            // A sweep directory's subfolders (train/, trajectories/, …) hold no sweeps.
+            return Ok(());
+        }
+        if depth == 0 {
+            return Ok(());
+        }
+        let mut subs: Vec<PathBuf> = match std::fs::read_dir(d) {
+            Ok(rd) => rd
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.is_dir())
+                .filter(|p| {
+                    let n = p.file_name().map(|n| n.to_string_lossy().into_owned());
+                    !n.is_some_and(|n| n.starts_with('.'))
+                })
+                .collect(),
+            Err(_) => vec![],
+        };
+        subs.sort();
+        for s in subs {
+            walk(&s, depth - 1, found, notes)?;
+        }
+        Ok(())
+    }
+    walk(dir, 3, &mut found, &mut notes)?;
+    Ok((found, notes))
+}
+
+/// All rows of the sweeps, the first occurrence of each grid point and algorithm kept.
+pub fn load_rows(sweeps: &[PathBuf]) -> Result<Vec<Located>> {
+    let mut out: Vec<Located> = Vec::new();
+    let mut seen = std::collections::BTreeSet::new();
+    for d in sweeps {
+        let p = d.join("results.json");
+        let text =
+            std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+        let res: Results =
+            serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
+        for row in res.rows {
+            let recipe = Recipe::of(d, &row)?;
+            let key = (
+                recipe,
+                row.algorithm.clone(),
+                row.scenario.clone(),
+                row.e_mmax.to_bits(),
+                row.e_amax.to_bits(),
+                row.k,
+                row.layout.clone(),
+            );
+            if seen.insert(key) {
+                out.push(Located {
+                    dir: d.clone(),
+                    row,
+                    recipe,
+                });
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// (episode, return) of a training run's `metrics.csv` (column "return", else "option_return").
+pub fn read_returns(path: &Path) -> Result<Vec<(f64, f64)>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut lines = text.lines();
+    let header: Vec<String> = lines
+        .next()
+        .unwrap_or("")
+        .split(',')
+        .map(|h| h.trim().to_string())
+        .collect();
+    let find = |n: &str| header.iter().position(|h| h == n);
+    let ep = find("episode").with_context(|| format!("{}: no episode column", path.display()))?;
+    let ret = find("return")
+        .or_else(|| find("option_return"))
+        .with_context(|| format!("{}: no return column", path.display()))?;
+    let mut out = Vec::new();
+    for line in lines.filter(|l| !l.trim().is_empty()) {
+        let c: Vec<&str> = line.split(',').collect();
+        if let (Some(Ok(x)), Some(Ok(y))) = (
+            c.get(ep).map(|s| s.trim().parse::<f64>()),
+            c.get(ret).map(|s| s.trim().parse::<f64>()),
+        ) {
+            out.push((x, y));
+        }
+    }
+    Ok(out)
+}
+
+/// Trailing moving average over `w` points.
+pub fn moving_average(pts: &[(f64, f64)], w: usize) -> Vec<(f64, f64)> {
+    let w = w.max(1);
+    let mut sum = 0.0;
+    let mut out = Vec::with_capacity(pts.len());
+    for (i, p) in pts.iter().enumerate() {
+        sum += p.1;
+        if i >= w {
+            sum -= pts[i - w].1;
+        }
+        out.push((p.0, sum / (i + 1).min(w) as f64));
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn moving_average_is_trailing() {
+        let pts: Vec<(f64, f64)> = (0..5).map(|i| (i as f64, i as f64)).collect();
+        let m = moving_average(&pts, 2);
+        assert_eq!(m[0].1, 0.0);
+        assert_eq!(m[1].1, 0.5);
+        assert_eq!(m[4].1, 3.5);
+    }
+}

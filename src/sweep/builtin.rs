@@ -1,0 +1,187 @@
+//! The built-in policies' jobs (heuristic, teacher, random): all jobs of one scenario run as one
+//! batched CPU simulation over per-environment parameters and a shared layout table.
+
+use super::jobs::{job_layout, point_config, Job, LayoutId};
+use super::results::{traj_meta, ResultRow};
+use super::spec::SweepSpec;
+use crate::env::cpu::CpuBackend;
+use crate::env::{
+    BatchSpec, EnvParams, EpisodeMetrics, LayoutTable, StepBackend, StepInput, StepOutput,
+};
+use crate::io::write_atomic;
+use crate::policy::{heuristic, random, teacher, PolicyKind};
+use crate::rng::Pcg32;
+use crate::rollout::{max_episode_slots, trajectory_csv, TrajectoryRow};
+use crate::scenario::{Layout, Scenario};
+use anyhow::{bail, Result};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+fn aggregate(job: &Job, k: u32, eps: &[EpisodeMetrics], returns: &[f64]) -> ResultRow {
+    let n = eps.len() as f64;
+    let mean = |f: &dyn Fn(&EpisodeMetrics) -> f64| eps.iter().map(f).sum::<f64>() / n;
+    let tp = mean(&|e| e.throughput as f64);
+    let var = eps
+        .iter()
+        .map(|e| (e.throughput as f64 - tp).powi(2))
+        .sum::<f64>()
+        / n;
+    ResultRow {
+        episodes: eps.len() as u32,
+        n_tau: mean(&|e| e.n_tau as f64),
+        charges: mean(&|e| e.charges as f64),
+        e_m_pct: mean(&|e| e.e_m_pct()),
+        e_a_pct: mean(&|e| e.e_a_pct()),
+        throughput: tp,
+        throughput_std: var.sqrt(),
+        energy_efficiency: mean(&|e| e.energy_efficiency()),
+        crashed: mean(&|e| (e.crashed != 0) as u32 as f64),
+        episode_return: Some(returns.iter().sum::<f64>() / returns.len() as f64),
+        ..ResultRow::of_job(job, k)
+    }
+}
+
+/// Runs the built-in jobs of one scenario as one batched simulation. Returns rows in job order.
+pub(super) fn run_builtin(spec: &SweepSpec, jobs: &[&Job], out: &Path) -> Result<Vec<ResultRow>> {
+    let Some(first) = jobs.first() else {
+        return Ok(vec![]);
+    };
+    let scenario = Scenario::from_config(&point_config(spec, first)?);
+    // Layout table: one entry per distinct layout of these jobs.
+    let mut layout_ids: Vec<LayoutId> = Vec::new();
+    let mut table: Vec<Layout> = Vec::new();
+    let mut params = Vec::new();
+    // Per env: (position in `jobs`, replicate).
+    let mut owner: Vec<(usize, u32)> = Vec::new();
+    let mut rngs = Vec::new();
+    for (ji, job) in jobs.iter().enumerate() {
+        debug_assert_eq!(Scenario::from_config(&point_config(spec, job)?), scenario);
+        let li = match layout_ids.iter().position(|l| *l == job.layout) {
+            Some(i) => i,
+            None => {
+                layout_ids.push(job.layout);
+                table.push(job_layout(spec, job)?);
+                table.len() - 1
+            }
+        };
+        let reps = if job.algorithm == "random" {
+            spec.random_episodes
+        } else {
+            1
+        };
+        for r in 0..reps {
+            params.push(EnvParams {
+                e_mmax: job.e_mmax as f32,
+                e_amax: job.e_amax as f32,
+                layout: li as u32,
+                _pad: 0,
+            });
+            owner.push((ji, r));
+            rngs.push(Pcg32::for_env(
+                spec.seed,
+                ((job.index as u64) << 20) | r as u64,
+            ));
+        }
+    }
+    let kinds: Vec<PolicyKind> = owner
+        .iter()
+        .map(|&(ji, _)| jobs[ji].algorithm.parse().expect("a built-in policy"))
+        .collect();
+    let batch = BatchSpec {
+        scenario,
+        layouts: LayoutTable::new(&table),
+        params,
+        seed: spec.seed,
+    };
+    let n = batch.num_envs();
+    let traced: Vec<bool> = owner
+        .iter()
+        .map(|&(ji, r)| jobs[ji].trajectory && r == 0)
+        .collect();
+    let any_trace = traced.iter().any(|&t| t);
+    let limit = max_episode_slots(&batch);
+    let mut backend = CpuBackend::new(batch.clone());
+    let mut input = StepInput::new(n);
+    let mut output = StepOutput::new(n, any_trace);
+    let mut first: Vec<Option<EpisodeMetrics>> = vec![None; n];
+    // Σ r over each environment's first episode (f64, in slot order).
+    let mut returns = vec![0.0f64; n];
+    let mut rows_of: BTreeMap<usize, Vec<TrajectoryRow>> = BTreeMap::new();
+    let mut left = n;
+    let mut slot = 0u64;
+    let sc = &batch.scenario;
+    while left > 0 {
+        if slot > limit {
+            bail!("{left} environments did not finish within {limit} slots");
+        }
+        let state = backend.state_ref();
+        let slots: Vec<u32> = state.slot.clone();
+        for i in 0..n {
+            let s = state.load(i);
+            let p = &batch.params[i];
+            let (o, a) = match kinds[i] {
+                PolicyKind::Random => random::act(sc, p, &s, &mut rngs[i]),
+                PolicyKind::Heuristic => heuristic::act(sc, &batch.layouts, p, &s),
+                PolicyKind::Teacher => teacher::act(sc, &batch.layouts, p, &s),
+            };
+            input.options[i] = o;
+            input.actions[i] = a;
+        }
+        backend.step(&input, &mut output)?;
+        for i in 0..n {
+            if first[i].is_none() {
+                returns[i] += output.reward[i] as f64;
+            }
+        }
+        if any_trace {
+            let trace = output.trace.as_ref().expect("trace enabled");
+            for i in (0..n).filter(|&i| traced[i] && first[i].is_none()) {
+                rows_of.entry(i).or_default().push(TrajectoryRow {
+                    slot: slots[i],
+                    option: output.option[i],
+                    trace: trace[i],
+                    gn: batch.layouts.linked(sc, batch.params[i].layout, slots[i]),
+                    rate: output.rate[i],
+                    valid: output.valid[i] != 0,
+                    reward: output.reward[i],
+                    reward_option: output.reward_option[i],
+                });
+            }
+        }
+        for i in output.finished() {
+            if first[i].is_none() {
+                first[i] = Some(output.episode[i]);
+                left -= 1;
+            }
+        }
+        slot += 1;
+    }
+    let mut rows = Vec::with_capacity(jobs.len());
+    for (ji, job) in jobs.iter().enumerate() {
+        let eps: Vec<EpisodeMetrics> = (0..n)
+            .filter(|&i| owner[i].0 == ji)
+            .map(|i| first[i].expect("finished"))
+            .collect();
+        let li = batch.params[owner.iter().position(|o| o.0 == ji).expect("env")].layout;
+        let k = batch.layouts.k[li as usize];
+        let rets: Vec<f64> = (0..n)
+            .filter(|&i| owner[i].0 == ji)
+            .map(|i| returns[i])
+            .collect();
+        let mut row = aggregate(job, k, &eps, &rets);
+        if job.trajectory {
+            let env = owner.iter().position(|&o| o == (ji, 0)).expect("env");
+            let key = job.key();
+            let rel = format!("trajectories/{key}.csv");
+            write_atomic(&out.join(&rel), trajectory_csv(&rows_of[&env]).as_bytes())?;
+            let meta = traj_meta(spec, job, sc, &table[li as usize]);
+            write_atomic(
+                &out.join(format!("trajectories/{key}.json")),
+                serde_json::to_string_pretty(&meta)?.as_bytes(),
+            )?;
+            row.trajectory = rel;
+        }
+        rows.push(row);
+    }
+    Ok(rows)
+}
