@@ -4,28 +4,8 @@ use crate::env::cpu::CpuBackend;
 use crate::env::{BatchSpec, StepBackend};
 use crate::gpu::{AdapterChoice, GpuBackend};
 use anyhow::Result;
-use std::str::FromStr;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum BackendKind {
-    Cpu,
-    Gpu,
-    Auto,
-}
-
-impl FromStr for BackendKind {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "cpu" => Ok(BackendKind::Cpu),
-            "gpu" => Ok(BackendKind::Gpu),
-            "auto" => Ok(BackendKind::Auto),
-            other => Err(format!(
-                "unknown backend {other:?} (expected cpu, gpu or auto)"
-            )),
-        }
-    }
-}
+pub use crate::config::BackendKind;
 
 /// The GPU backend `kind` asks for, if any: `gpu` takes any adapter (lavapipe included) and
 /// fails without one; `auto` takes a real (non-CPU) GPU when one exists and works (e.g. the

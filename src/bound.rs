@@ -170,10 +170,11 @@ mod tests {
     fn bound_exceeds_every_built_in_policy_and_grows_with_the_battery() {
         let cfg = Config::default_paper();
         let b = throughput_bound(&cfg);
-        // The heuristic flies 5254 bit/Hz here (README); the bound must not be below it.
-        assert!(b.throughput > 5254.0, "{b:?}");
+        // The heuristic flies 5388 bit/Hz here (README, results/sweep-energy); the bound must not be
+        // below it.
+        assert!(b.throughput > 5388.0, "{b:?}");
         assert!(
-            b.throughput < 2.0 * 5254.0,
+            b.throughput < 2.0 * 5388.0,
             "a bound this loose says little: {b:?}"
         );
         let mut big = cfg.clone();
@@ -183,8 +184,9 @@ mod tests {
         p1.scenario.charging = false;
         let b1 = throughput_bound(&p1);
         assert_eq!(b1.charges, 0);
+        // The heuristic flies 3064 bit/Hz on P1.
         assert!(
-            b1.throughput > 2887.0 && b1.throughput < b.throughput,
+            b1.throughput > 3064.0 && b1.throughput < b.throughput,
             "{b1:?}"
         );
     }

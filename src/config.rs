@@ -189,6 +189,42 @@ pub struct RunCfg {
     pub backend: String,
 }
 
+crate::named_enum! {
+    /// Where environments are stepped (`--backend`, `run.backend`).
+    pub enum BackendKind: "backend" {
+        /// The CPU backend (SIMD, rayon).
+        Cpu = "cpu",
+        /// The wgpu backend on any adapter, lavapipe included; fails without one.
+        Gpu = "gpu",
+        /// A real (non-CPU) GPU when one exists and works, else the CPU.
+        Auto = "auto",
+    }
+}
+
+crate::named_enum! {
+    /// `train.action_head`: how actor outputs become actions (see learn::action_head).
+    pub enum ActionHead: "action head" {
+        /// The paper's speed and heading.
+        Polar = "polar",
+        /// Each UAV's velocity as a Cartesian vector, its norm clipped to v_max.
+        Xy = "xy",
+        /// That vector in the linked GN's frame at the MUAV.
+        GnFrame = "gn_frame",
+    }
+}
+
+crate::named_enum! {
+    /// `train.features`: what the learners see of the observation (see learn::features).
+    pub enum Features: "features" {
+        /// The observation as it is.
+        Paper = "paper",
+        /// The constant height entries carry the AUAV's offset from the MUAV.
+        Offset = "offset",
+        /// That offset in the linked GN's frame.
+        GnOffset = "gn_offset",
+    }
+}
+
 /// A refused configuration: where it came from, which key, which value, and why.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ConfigError {
@@ -444,18 +480,11 @@ impl Config {
             ));
         }
         // The string-valued choices: (key, value, the names it accepts).
-        let choices: [(&str, &str, &[&str]); 3] = [
+        let choices: [(&str, &str, &[&str]); 4] = [
             ("train.noise", &t.noise, &["schedule", "per_env"]),
-            (
-                "train.action_head",
-                &t.action_head,
-                &crate::learn::action_head::ActionHead::NAMES,
-            ),
-            (
-                "train.features",
-                &t.features,
-                &crate::learn::features::Features::NAMES,
-            ),
+            ("train.action_head", &t.action_head, ActionHead::NAMES),
+            ("train.features", &t.features, Features::NAMES),
+            ("run.backend", &self.run.backend, BackendKind::NAMES),
         ];
         for (key, value, names) in choices {
             if !names.contains(&value) {
@@ -534,14 +563,6 @@ impl Config {
             if v < 0.0 {
                 return Err(err(&origin(key), key, v, "must not be negative"));
             }
-        }
-        if !["cpu", "gpu", "auto"].contains(&self.run.backend.as_str()) {
-            return Err(err(
-                &origin("run.backend"),
-                "run.backend",
-                format!("{:?}", self.run.backend),
-                "must be one of \"cpu\", \"gpu\", \"auto\"",
-            ));
         }
         Ok(())
     }

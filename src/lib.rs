@@ -10,6 +10,7 @@ pub mod fastmath;
 pub mod gpu;
 pub mod io;
 pub mod learn;
+pub mod named;
 pub mod physics;
 pub mod policy;
 pub mod report;

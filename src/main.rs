@@ -29,7 +29,7 @@ struct Common {
     /// Override a config key, e.g. --set scenario.e_mmax=40000 (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     sets: Vec<String>,
-    /// cpu | gpu | auto (default: the config's run.backend).
+    /// Where environments are stepped (default: the config's run.backend).
     #[arg(long)]
     backend: Option<BackendKind>,
 }
@@ -51,7 +51,7 @@ enum Cmd {
     Rollout {
         #[command(flatten)]
         common: Common,
-        /// heuristic | teacher (what the learning aids imitate; host only) | random
+        /// The built-in policy (teacher: what the learning aids imitate; host only).
         #[arg(long, default_value = "heuristic")]
         policy: PolicyKind,
         #[arg(long, default_value_t = 0)]
@@ -71,7 +71,7 @@ enum Cmd {
     Train {
         #[command(flatten)]
         common: Common,
-        /// ct-maddpg | maddpoc | maddpoc-nm | ddpoc | oc
+        /// The algorithm to train.
         #[arg(long, default_value = "maddpoc")]
         algo: airis::learn::Algo,
         #[arg(long, default_value_t = 8)]
@@ -103,7 +103,7 @@ enum Cmd {
         /// Sample option termination with probability β (as in training) instead of β > ½.
         #[arg(long)]
         stochastic_beta: bool,
-        /// cpu | gpu | auto
+        /// Where the policy is evaluated.
         #[arg(long, default_value = "cpu")]
         backend: BackendKind,
         /// Output folder (default: CHECKPOINT/eval).

@@ -112,7 +112,8 @@ fn rollout_teacher_and_unknown_policy() {
     let o = airis(&["rollout", "--policy", "dqn", "--out", out.to_str().unwrap()]);
     assert!(!o.status.success());
     assert!(
-        text(&o.stderr).contains("heuristic, random or teacher"),
+        text(&o.stderr).contains("invalid value 'dqn' for '--policy <POLICY>'")
+            && text(&o.stderr).contains("[possible values: heuristic, random, teacher]"),
         "{}",
         text(&o.stderr)
     );

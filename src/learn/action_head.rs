@@ -22,24 +22,12 @@ use crate::env::{ACT_DIM, OBS_DIM};
 use crate::scenario::Scenario;
 use std::f32::consts::PI;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum ActionHead {
-    Polar,
-    Xy,
-    GnFrame,
-}
+pub use crate::config::ActionHead;
 
 impl ActionHead {
-    /// The names `train.action_head` accepts.
-    pub const NAMES: [&'static str; 3] = ["polar", "xy", "gn_frame"];
-
     /// The head a validated training config names.
     pub fn of(t: &TrainCfg) -> ActionHead {
-        match t.action_head.as_str() {
-            "xy" => ActionHead::Xy,
-            "gn_frame" => ActionHead::GnFrame,
-            _ => ActionHead::Polar,
-        }
+        ActionHead::parse(&t.action_head).unwrap_or(ActionHead::Polar)
     }
 
     /// Components that are headings and wrap around under noise (u and u ± 2 are one heading).

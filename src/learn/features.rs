@@ -20,28 +20,16 @@
 use crate::config::TrainCfg;
 use crate::env::OBS_DIM;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Features {
-    Paper,
-    Offset,
-    GnOffset,
-}
+pub use crate::config::Features;
 
 /// Metres per unit of the `offset` entries, and their clamp.
 const OFFSET_UNIT_M: f32 = 10.0;
 const OFFSET_CLAMP: f32 = 4.0;
 
 impl Features {
-    /// The names `train.features` accepts.
-    pub const NAMES: [&'static str; 3] = ["paper", "offset", "gn_offset"];
-
     /// The features a validated training config names.
     pub fn of(t: &TrainCfg) -> Features {
-        match t.features.as_str() {
-            "offset" => Features::Offset,
-            "gn_offset" => Features::GnOffset,
-            _ => Features::Paper,
-        }
+        Features::parse(&t.features).unwrap_or(Features::Paper)
     }
 
     /// The learners' view of one observation.

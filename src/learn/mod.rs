@@ -33,47 +33,25 @@ use dfdx::prelude::*;
 use nets::Dev;
 use replay::Replay;
 use std::path::Path;
-use std::str::FromStr;
 
-/// The algorithms of the paper's comparison.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-pub enum Algo {
-    CtMaddpg,
-    Maddpoc,
-    MaddpocNm,
-    Ddpoc,
-    Oc,
-}
-
-impl FromStr for Algo {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        Ok(match s {
-            "ct-maddpg" => Algo::CtMaddpg,
-            "maddpoc" => Algo::Maddpoc,
-            "maddpoc-nm" => Algo::MaddpocNm,
-            "ddpoc" => Algo::Ddpoc,
-            "oc" => Algo::Oc,
-            other => {
-                return Err(format!(
-                    "unknown algorithm {other:?} (expected ct-maddpg, maddpoc, maddpoc-nm, ddpoc or oc)"
-                ))
-            }
-        })
+crate::named_enum! {
+    /// The algorithms of the paper's comparison. (Serialized in state.json by variant name.)
+    #[derive(serde::Serialize, serde::Deserialize)]
+    pub enum Algo: "algorithm" {
+        /// Flat multi-agent DDPG with a centralised critic, P1 rules.
+        CtMaddpg = "ct-maddpg",
+        /// The paper's option-based hierarchy.
+        Maddpoc = "maddpoc",
+        /// MADDPOC without the MUAV–AUAV coupling in the option critic.
+        MaddpocNm = "maddpoc-nm",
+        /// Single-agent deep deterministic policy over options.
+        Ddpoc = "ddpoc",
+        /// The option-critic baseline with Gaussian intra-option policies.
+        Oc = "oc",
     }
 }
 
 impl Algo {
-    pub fn name(self) -> &'static str {
-        match self {
-            Algo::CtMaddpg => "ct-maddpg",
-            Algo::Maddpoc => "maddpoc",
-            Algo::MaddpocNm => "maddpoc-nm",
-            Algo::Ddpoc => "ddpoc",
-            Algo::Oc => "oc",
-        }
-    }
-
     /// Whether the algorithm chooses options (all but CT-MADDPG, which runs P1 rules).
     pub fn hierarchical(self) -> bool {
         self != Algo::CtMaddpg

@@ -9,39 +9,20 @@ pub mod teacher;
 
 use crate::env::{BatchSpec, BatchState, StepInput};
 use crate::rng::Pcg32;
-use std::str::FromStr;
 
-/// The built-in policies.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum PolicyKind {
-    Random,
-    Heuristic,
-    Teacher,
-}
-
-impl FromStr for PolicyKind {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "random" => Ok(PolicyKind::Random),
-            "heuristic" => Ok(PolicyKind::Heuristic),
-            "teacher" => Ok(PolicyKind::Teacher),
-            other => Err(format!(
-                "unknown policy {other:?} (expected heuristic, random or teacher)"
-            )),
-        }
+crate::named_enum! {
+    /// The built-in policies.
+    pub enum PolicyKind: "policy" {
+        /// The hand-written planner.
+        Heuristic = "heuristic",
+        /// Uniform options and actions from each environment's own stream.
+        Random = "random",
+        /// The planner with the wider margins that the teacher-aided recipe imitates.
+        Teacher = "teacher",
     }
 }
 
 impl PolicyKind {
-    pub fn name(self) -> &'static str {
-        match self {
-            PolicyKind::Random => "random",
-            PolicyKind::Heuristic => "heuristic",
-            PolicyKind::Teacher => "teacher",
-        }
-    }
-
     /// The policy's index in `shaders/policy.wgsl` (`None`: host only).
     pub fn device_code(self) -> Option<u32> {
         match self {

@@ -37,9 +37,9 @@ set = [""]
 "#;
 
 /// Algorithms the sweep runs in-process on one batched CPU simulation.
-pub const BUILTIN: [&str; 3] = ["heuristic", "random", "teacher"];
+pub const BUILTIN: &[&str] = crate::policy::PolicyKind::NAMES;
 /// Algorithms the sweep trains and evaluates with `airis train` / `airis eval` subprocesses.
-pub const LEARNED: [&str; 5] = ["ct-maddpg", "maddpoc", "maddpoc-nm", "ddpoc", "oc"];
+pub const LEARNED: &[&str] = crate::learn::Algo::NAMES;
 
 /// P1 (non-charging) or P2 (charging).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
