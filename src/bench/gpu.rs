@@ -15,6 +15,11 @@ use serde::Serialize;
 pub struct GpuBenchInfo {
     pub adapter: String,
     pub device_type: String,
+    /// The driver's name and version string as wgpu reports them (`scripts/gpu-check` records them).
+    pub driver: String,
+    pub driver_info: String,
+    /// The graphics API wgpu chose (Vulkan, Metal, Dx12, Gl).
+    pub api: String,
     /// Whether the adapter has TIMESTAMP_QUERY (then `fused_gpu_env_steps_per_s` is set).
     pub timestamp_query: bool,
     /// Fused random policy + step, wall clock from submit to completion.
@@ -81,6 +86,9 @@ pub fn run(cfg: &Config, choice: AdapterChoice, envs: usize, steps: usize) -> Re
         gpu: Some(GpuBenchInfo {
             adapter: info.name.clone(),
             device_type: format!("{:?}", info.device_type),
+            driver: info.driver.clone(),
+            driver_info: info.driver_info.clone(),
+            api: format!("{:?}", info.backend),
             timestamp_query: be.has_timestamps(),
             fused_wall_env_steps_per_s: fused_wall,
             fused_gpu_env_steps_per_s: fused_gpu,

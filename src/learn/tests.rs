@@ -710,15 +710,23 @@ fn behaviour_cloning_gradient_survives_saturation() {
     assert!(loss.backward().get(&z).as_vec().iter().all(|v| *v == 0.0));
 }
 
-/// The `xy` action head and the `offset` features (configs/pure.toml) reach every replay row and
-/// the evaluation: the two height entries of o and o' hold the AUAV's offset from the MUAV, and
-/// `airis eval` of `best/` flies exactly what the periodic evaluation measured.
+/// The learners' views (the `xy` head with the `offset` features, and the `gn_frame` head with the
+/// `gn_offset` features of configs/pure.toml) reach every replay row and the evaluation: the two
+/// height entries of o and o' hold the AUAV's offset from the MUAV (in the world's or the GN's
+/// frame), and `airis eval` of `best/` flies exactly what the periodic evaluation measured.
 #[test]
-fn offset_features_and_xy_head_reach_replay_and_evaluation() {
+fn learner_views_reach_replay_and_evaluation() {
+    for (head, features) in [("xy", "offset"), ("gn_frame", "gn_offset")] {
+        learner_view_reaches_replay_and_evaluation(head, features);
+    }
+}
+
+fn learner_view_reaches_replay_and_evaluation(head: &str, features: &str) {
     let mut cfg = small_cfg();
-    cfg.train.action_head = "xy".into();
-    cfg.train.features = "offset".into();
+    cfg.train.action_head = head.into();
+    cfg.train.features = features.into();
     cfg.train.eval_every = 2;
+    let view = super::features::Features::of(&cfg.train);
     let dir = tempfile::tempdir().unwrap();
     let st = train_new(&cfg, Algo::Maddpoc, 3, 8, 4, dir.path());
     let ck = dir.path().join("checkpoint");
@@ -728,13 +736,15 @@ fn offset_features_and_xy_head_reach_replay_and_evaluation() {
     for i in 0..a.len() {
         let r = a.row(i);
         for o in [&r[da::O..da::O + OBS_DIM], &r[da::O2..da::O2 + OBS_DIM]] {
-            let dx = ((o[3] - o[0]) * 10.0).clamp(-4.0, 4.0);
-            let dy = ((o[4] - o[1]) * 10.0).clamp(-4.0, 4.0);
+            // The environment's observation (constant heights), seen through the features.
+            let mut want: [f32; OBS_DIM] = o.try_into().unwrap();
+            (want[2], want[5]) = (1.0, 0.98);
+            view.apply(&mut want);
             assert!(
-                (o[2] - dx).abs() < 1e-5 && (o[5] - dy).abs() < 1e-5,
-                "{o:?}"
+                (o[2] - want[2]).abs() < 1e-5 && (o[5] - want[5]).abs() < 1e-5,
+                "{head}/{features}: {o:?} vs {want:?}"
             );
-            apart += (dx != 0.0) as usize;
+            apart += (o[2] != 0.0 || o[5] != 0.0) as usize;
         }
     }
     assert!(apart > 0, "the UAVs never separated");
