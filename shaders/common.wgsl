@@ -54,7 +54,8 @@ struct EnvParams {
 @group(0) @binding(4) var<storage, read> lay: array<u32>;
 // Step inputs: 6 words per env, (option, then v_M, az_M, p_t, v_A, az_A as f32 bits).
 @group(0) @binding(5) var<storage, read> inp: array<u32>;
-// Step outputs: OUT_WORDS per env: obs[12], reward, reward_option, rate, done, valid, option.
+// Step outputs: OUT_WORDS per env: obs[12], reward, reward_option, rate, done, valid, option,
+// then the next decision's previous option and returning flag (after any auto-reset).
 @group(0) @binding(6) var<storage, read_write> outb: array<u32>;
 // Terminal record: TERM_WORDS per env: terminal_obs[12], EpisodeMetrics (12 words).
 @group(0) @binding(7) var<storage, read_write> term: array<u32>;
@@ -66,7 +67,7 @@ struct EnvParams {
 
 const MAX_GNS: u32 = 32u;
 const LAY_ROW: u32 = 129u;
-const OUT_WORDS: u32 = 18u;
+const OUT_WORDS: u32 = 20u;
 const TERM_WORDS: u32 = 24u;
 const TRACE_WORDS: u32 = 11u;
 const ROW_WORDS: u32 = 20u;

@@ -52,6 +52,8 @@ fn step_kernel(@builtin(global_invocation_id) gid: vec3<u32>) {
     outb[o + 15u] = u32(r.done);
     outb[o + 16u] = u32(r.valid);
     outb[o + 17u] = r.option;
+    outb[o + 18u] = s.prev_opt;
+    outb[o + 19u] = u32((s.flags & FL_RETURNING) != 0u);
     store_env(i, s);
 }
 

@@ -150,7 +150,7 @@ pub(crate) fn time_host_steps(
     let mut mix = [0u64; 3];
     let t0 = Instant::now();
     for _ in 0..steps {
-        runner.act(spec, &be.state_view(), input);
+        runner.act(spec, &be.state_view()?.1, input);
         let t1 = Instant::now();
         be.step(input, out)?;
         step_s += t1.elapsed().as_secs_f64();

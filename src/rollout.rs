@@ -3,9 +3,10 @@
 
 // Defined in env::episode (the GPU backend needs them too), still reachable from here.
 pub use crate::env::episode::{max_episode_slots, RolloutResult, TrajectoryRow};
-use crate::env::{BatchSpec, EpisodeMetrics, StepBackend, StepInput, StepOutput};
+use crate::env::runner::FirstEpisodes;
+use crate::env::{BatchSpec, EpisodeMetrics, StepBackend};
 use crate::policy::{PolicyKind, PolicyRunner};
-use anyhow::{bail, Result};
+use anyhow::Result;
 use serde::Serialize;
 use std::fmt::Write as _;
 
@@ -161,42 +162,9 @@ pub fn run_first_episodes(
     policy: PolicyKind,
     trace_env0: bool,
 ) -> Result<RolloutResult> {
-    let spec = backend.spec().clone();
-    let n = spec.num_envs();
-    backend.reset();
-    let mut input = StepInput::new(n);
-    let mut out = StepOutput::new(n, trace_env0);
-    let mut finished: Vec<Option<EpisodeMetrics>> = vec![None; n];
-    let mut left = n;
-    let mut trajectory = Vec::new();
-    let limit = max_episode_slots(&spec);
-    let mut slot = 0u64;
-    let mut runner = PolicyRunner::new(policy, &spec);
-    while left > 0 {
-        if slot > limit {
-            bail!("{left} environments did not finish within {limit} slots");
-        }
-        let state = backend.state_view();
-        let env0_slot = state.slot[0];
-        runner.act(&spec, &state, &mut input);
-        drop(state);
-        backend.step(&input, &mut out)?;
-        if trace_env0 && finished[0].is_none() {
-            trajectory.push(TrajectoryRow::env0(&spec, env0_slot, &out));
-        }
-        for i in out.finished() {
-            if finished[i].is_none() {
-                finished[i] = Some(out.episode[i]);
-                left -= 1;
-            }
-        }
-        slot += 1;
-    }
-    Ok(RolloutResult {
-        trajectory,
-        episodes: finished
-            .into_iter()
-            .map(|e| e.expect("all finished"))
-            .collect(),
-    })
+    let mut policy = PolicyRunner::new(policy, backend.spec());
+    let traced: &[usize] = if trace_env0 { &[0] } else { &[] };
+    Ok(FirstEpisodes::start(backend, traced, None)?
+        .run(backend, &mut policy)?
+        .into_rollout())
 }

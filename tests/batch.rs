@@ -5,7 +5,7 @@
 use airis::config::Config;
 use airis::env::cpu::CpuBackend;
 use airis::env::{
-    BatchSpec, EnvParams, StepBackend, StepInput, StepOutput, CHARGE, COMM, OBS_DIM, TERM,
+    flags, BatchSpec, EnvParams, StepBackend, StepInput, StepOutput, CHARGE, COMM, OBS_DIM, TERM,
 };
 use airis::policy::{PolicyKind, PolicyRunner};
 use airis::rollout::run_first_episodes;
@@ -53,7 +53,7 @@ fn same_seed_same_results_and_threads_do_not_matter() {
         let oc = run(&mut c2, PolicyKind::Random, 300, false);
         assert_eq!(oa, ob, "{sets:?}");
         assert_eq!(oa, oc, "{sets:?}");
-        assert_eq!(a.state(), b.state());
+        assert_eq!(a.state().unwrap(), b.state().unwrap());
     }
 }
 
@@ -79,7 +79,41 @@ fn fast_path_matches_scalar_kernel_bit_for_bit() {
             for (t, (x, y)) in of.iter().zip(os.iter()).enumerate() {
                 assert_eq!(x, y, "{sets:?} {kind:?} slot {t}");
             }
-            assert_eq!(fast.state(), slow.state());
+            assert_eq!(fast.state().unwrap(), slow.state().unwrap());
+        }
+    }
+}
+
+/// A step's output carries what the next decision needs besides the observation (the previous
+/// option, the returning flag), equal to the state's after every step on the vectorised fast
+/// path (untraced) and the scalar kernel (traced) alike, so that no policy has to read the state.
+#[test]
+fn step_output_carries_the_next_decisions_option_and_returning_flag() {
+    let c = cfg(&[]);
+    let n = 256;
+    for (kind, trace) in [
+        (PolicyKind::Heuristic, false),
+        (PolicyKind::Random, false),
+        (PolicyKind::Random, true),
+    ] {
+        let spec = BatchSpec::uniform(&c, n, 9);
+        let mut be = CpuBackend::new(spec.clone()).with_threads(1);
+        let mut pol = PolicyRunner::new(kind, &spec);
+        let mut input = StepInput::new(n);
+        let mut out = StepOutput::new(n, trace);
+        let (mut returning, mut done) = (0, 0);
+        for _ in 0..400 {
+            pol.act(&spec, be.state_ref(), &mut input);
+            be.step(&input, &mut out).unwrap();
+            let s = be.state_ref();
+            assert_eq!(out.prev_option, s.prev_opt, "{kind:?}");
+            let r: Vec<bool> = s.flags.iter().map(|f| f & flags::RETURNING != 0).collect();
+            assert_eq!(out.returning, r, "{kind:?}");
+            returning += r.iter().filter(|x| **x).count();
+            done += out.finished().count();
+        }
+        if kind == PolicyKind::Random {
+            assert!(returning > 0 && done > 0, "{returning} returning, {done} done");
         }
     }
 }
@@ -93,7 +127,7 @@ fn energy_and_bounds_invariants() {
     let mut pol = PolicyRunner::new(PolicyKind::Random, &spec);
     let mut input = StepInput::new(2000);
     let mut out = StepOutput::new(2000, true);
-    let mut prev = be.state();
+    let mut prev = be.state().unwrap();
     for _ in 0..600 {
         pol.act(&spec, be.state_ref(), &mut input);
         be.step(&input, &mut out).unwrap();
@@ -121,7 +155,7 @@ fn energy_and_bounds_invariants() {
             }
             assert!(out.obs[i].iter().all(|x| x.is_finite()));
         }
-        prev = be.state();
+        prev = be.state().unwrap();
     }
 }
 
@@ -130,7 +164,7 @@ fn auto_reset_exposes_terminal_observation_and_metrics() {
     let c = cfg(&[]);
     let spec = BatchSpec::uniform(&c, 64, 1);
     let mut be = CpuBackend::new(spec.clone());
-    let first = be.observe()[0];
+    let first = be.observe().unwrap()[0];
     let mut input = StepInput::new(64);
     let mut out = StepOutput::new(64, false);
     input.options.fill(TERM); // immediate return from the station: done in one slot
@@ -141,7 +175,7 @@ fn auto_reset_exposes_terminal_observation_and_metrics() {
     // Terminal obs: at the station, full batteries; next obs = first obs of the new episode.
     assert_eq!(out.obs[0], first);
     assert_eq!(out.terminal_obs[0][..OBS_DIM - 4], first[..OBS_DIM - 4]);
-    assert_eq!(be.state().slot[0], 0);
+    assert_eq!(be.state().unwrap().slot[0], 0);
     // TERM right away costs the COMM→TERM switch penalty.
     assert_eq!(out.reward_option[0], c.reward.kappa_dc as f32);
 }
@@ -160,15 +194,15 @@ fn non_finite_actions_never_reach_the_state() {
             input.actions[i] = [bad, bad, 5.0, 10.0, bad];
         }
         be.step(&input, &mut out).unwrap();
-        let s = be.state();
+        let s = be.state().unwrap();
         for i in 0..16 {
             assert!(s.xm[i].is_finite() && s.xa[i].is_finite() && s.em[i].is_finite());
             assert!(out.obs[i].iter().all(|x| x.is_finite()) && out.reward[i].is_finite());
         }
     }
-    assert_eq!(be.state().nonfinite[0], 50);
+    assert_eq!(be.state().unwrap().nonfinite[0], 50);
     // NaN speed → 0 (hover); the AUAV flew at 10 m/s along az = 0 (the NaN heading).
-    let s = be.state();
+    let s = be.state().unwrap();
     assert_eq!(s.xm[0], c.scenario.station[0] as f32);
     assert!((s.xa[0] - (c.scenario.station[0] as f32 + 250.0)).abs() < 1e-3 || s.xa[0] == 100.0);
 }

@@ -158,8 +158,8 @@ fn parity(cfg: &Config, n: usize, policy: PolicyKind, seed: u64) -> Option<usize
     let mut left = n;
     let mut episodes = 0;
     let limit = max_episode_slots(&spec) as usize;
-    let obs_c = c.observe();
-    let obs_g = g.observe();
+    let obs_c = c.observe().unwrap();
+    let obs_g = g.observe().unwrap();
     assert_eq!(obs_c, obs_g, "initial observations");
     let mut slot = 0;
     while left > 0 {
@@ -195,6 +195,14 @@ fn parity(cfg: &Config, n: usize, policy: PolicyKind, seed: u64) -> Option<usize
             diff.u("done", slot, i, oc.done[i], og.done[i]);
             diff.u("valid", slot, i, oc.valid[i], og.valid[i]);
             diff.u("option", slot, i, oc.option[i], og.option[i]);
+            diff.u("prev_option", slot, i, oc.prev_option[i], og.prev_option[i]);
+            diff.u(
+                "returning",
+                slot,
+                i,
+                oc.returning[i] as u32,
+                og.returning[i] as u32,
+            );
             let (tc, tg) = (oc.trace.as_ref().unwrap()[i], og.trace.as_ref().unwrap()[i]);
             for k in 0..6 {
                 diff.f(
@@ -228,7 +236,7 @@ fn parity(cfg: &Config, n: usize, policy: PolicyKind, seed: u64) -> Option<usize
             }
         }
         if slot % 97 == 0 {
-            let (sc, sg) = (c.state(), g.state());
+            let (sc, sg) = (c.state().unwrap(), g.state().unwrap());
             for i in 0..n {
                 diff.u("state.slot", slot, i, sc.slot[i], sg.slot[i]);
                 diff.u("state.flags", slot, i, sc.flags[i], sg.flags[i]);
@@ -370,7 +378,7 @@ fn gpu_runs_are_deterministic() {
     a.reset();
     b.reset();
     for _ in 0..60 {
-        runner.act(&spec, &a.state(), &mut input);
+        runner.act(&spec, &a.state().unwrap(), &mut input);
         a.step(&input, &mut oa).unwrap();
         b.step(&input, &mut ob).unwrap();
         assert_eq!(oa, ob);
@@ -535,7 +543,7 @@ fn two_d_grid_covers_every_env() {
     }
     let mut g = GpuBackend::with_grid_limit(spec.clone(), AdapterChoice::Any, 7).unwrap();
     g.step_many(40, PolicyKind::Random, false).unwrap();
-    let st = g.state();
+    let st = g.state().unwrap();
     let mut c = CpuBackend::new(spec.clone());
     let mut runner = PolicyRunner::new(PolicyKind::Random, &spec);
     let mut input = StepInput::new(n);

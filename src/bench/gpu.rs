@@ -54,7 +54,7 @@ pub fn run(cfg: &Config, choice: AdapterChoice, envs: usize, steps: usize) -> Re
     let mut out = StepOutput::new(envs, false);
     be.reset();
     // One untimed call: the first submission of the step pipeline pays for its compilation.
-    runner.act(&spec, &be.state(), &mut input);
+    runner.act(&spec, &be.state()?, &mut input);
     be.step(&input, &mut out)?;
     let t = time_host_steps(
         &mut be,

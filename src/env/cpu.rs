@@ -5,8 +5,10 @@
 use super::lanes::{step_lanes, LANES};
 use super::slot::{observe, step_env};
 use super::{
-    BatchSpec, BatchState, BatchView, OutputView, StepBackend, StepInput, StepOutput, OBS_DIM,
+    flags, BatchSpec, BatchState, BatchView, OutputView, StepBackend, StepInput, StepOutput,
+    OBS_DIM,
 };
+use std::borrow::Cow;
 
 pub struct CpuBackend {
     spec: BatchSpec,
@@ -127,6 +129,8 @@ fn step_one(
     };
     st.store(j, &s);
     out.obs[j] = o.obs;
+    out.prev_option[j] = s.prev_opt;
+    out.returning[j] = s.flags & flags::RETURNING != 0;
     out.reward[j] = o.reward;
     out.reward_option[j] = o.reward_option;
     out.rate[j] = o.rate;
@@ -157,9 +161,9 @@ impl StepBackend for CpuBackend {
         Ok(())
     }
 
-    fn observe(&mut self) -> Vec<[f32; OBS_DIM]> {
+    fn observe(&mut self) -> anyhow::Result<Vec<[f32; OBS_DIM]>> {
         let sp = &self.spec;
-        (0..self.num_envs())
+        Ok((0..self.num_envs())
             .map(|i| {
                 observe(
                     &sp.scenario,
@@ -168,7 +172,7 @@ impl StepBackend for CpuBackend {
                     &self.state.load(i),
                 )
             })
-            .collect()
+            .collect())
     }
 
     fn step(&mut self, input: &StepInput, out: &mut StepOutput) -> anyhow::Result<()> {
@@ -200,12 +204,12 @@ impl StepBackend for CpuBackend {
         Ok(())
     }
 
-    fn state(&mut self) -> BatchState {
-        self.state.clone()
+    fn state(&mut self) -> anyhow::Result<BatchState> {
+        Ok(self.state.clone())
     }
 
-    fn state_view(&mut self) -> std::borrow::Cow<'_, BatchState> {
-        std::borrow::Cow::Borrowed(&self.state)
+    fn state_view(&mut self) -> anyhow::Result<(&BatchSpec, Cow<'_, BatchState>)> {
+        Ok((&self.spec, Cow::Borrowed(&self.state)))
     }
 
     fn name(&self) -> String {

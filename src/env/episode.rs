@@ -1,7 +1,9 @@
 //! What a first-episode rollout yields: env 0's slot rows, the episodes, and the bound on an
-//! episode's slots. Here, below both, so the host rollout and the GPU's fused one share them.
+//! episode's slots. Here, below both, so the host runner ([`super::runner`]) and the GPU's fused
+//! rollout share them.
 
 use super::{BatchSpec, EpisodeMetrics, SlotTrace, StepOutput};
+use anyhow::{bail, Result};
 
 /// One slot of env 0, as written to `trajectory.csv`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -17,25 +19,25 @@ pub struct TrajectoryRow {
 }
 
 impl TrajectoryRow {
-    /// Env 0's row for the slot `slot` that `out` (a traced step) just executed.
-    pub fn env0(spec: &BatchSpec, slot: u32, out: &StepOutput) -> TrajectoryRow {
+    /// Env `i`'s row for the slot `slot` that `out` (a traced step) just executed.
+    pub fn of(spec: &BatchSpec, i: usize, slot: u32, out: &StepOutput) -> TrajectoryRow {
         TrajectoryRow {
             slot,
-            option: out.option[0],
-            trace: out.trace.as_ref().expect("step traced")[0],
+            option: out.option[i],
+            trace: out.trace.as_ref().expect("step traced")[i],
             gn: spec
                 .layouts
-                .linked(&spec.scenario, spec.params[0].layout, slot),
-            rate: out.rate[0],
-            valid: out.valid[0] != 0,
-            reward: out.reward[0],
-            reward_option: out.reward_option[0],
+                .linked(&spec.scenario, spec.params[i].layout, slot),
+            rate: out.rate[i],
+            valid: out.valid[i] != 0,
+            reward: out.reward[i],
+            reward_option: out.reward_option[i],
         }
     }
 }
 
 /// What running every environment to the end of its first episode yields
-/// (`rollout::run_first_episodes`, `GpuBackend::run_first_episodes`).
+/// (`runner::FirstEpisodes`, `GpuBackend::run_first_episodes`).
 pub struct RolloutResult {
     /// Env 0's slots, in order (if requested).
     pub trajectory: Vec<TrajectoryRow>,
@@ -54,4 +56,13 @@ pub fn max_episode_slots(spec: &BatchSpec) -> u64 {
     let p_min = crate::physics::propulsion_power(sc, sc.v_eco);
     let area = ((sc.x_max - sc.x_min).powi(2) + (sc.y_max - sc.y_min).powi(2)).sqrt();
     (e_max / (sc.dt * p_min)) as u64 + (area / sc.step_mee) as u64 + 16
+}
+
+/// Refuses a rollout that has run `slots` slots with `left` environments still in their first
+/// episode, once that is more than [`max_episode_slots`] allows.
+pub fn ensure_finished_within(slots: u64, left: usize, limit: u64) -> Result<()> {
+    if left > 0 && slots > limit {
+        bail!("{left} environments did not finish within {limit} slots");
+    }
+    Ok(())
 }

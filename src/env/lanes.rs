@@ -308,5 +308,8 @@ pub fn step_lanes(
     out.done[r.clone()].fill(0);
     out.valid[r.clone()].copy_from_slice(&valid_u);
     out.option[r.clone()].copy_from_slice(&new_prev);
+    // The fast path never executes TERM, so no lane it keeps starts returning.
+    out.prev_option[r.clone()].copy_from_slice(&new_prev);
+    out.returning[r.clone()].fill(false);
     slow
 }

@@ -7,13 +7,15 @@
 //! * out: the observation of the next decision, the shared reward r, the option reward r_ω,
 //!   done, valid, the rate, the executed option, and on `done` the terminal observation and the
 //!   finished episode's metrics — the environment has already been reset (auto-reset), so
-//!   `obs[i]` is the first observation of the next episode.
+//!   `obs[i]` is the first observation of the next episode; with it the rest of what the next
+//!   decision needs (`prev_option`, `returning`), so that no policy has to read the state.
 //!
 //! Non-finite action components are replaced by 0 before they touch the state, and counted.
 
 pub mod cpu;
 pub mod episode;
 pub mod lanes;
+pub mod runner;
 pub mod slot;
 
 use crate::config::Config;
@@ -327,7 +329,8 @@ pub fn batch_bytes(n: usize, trace: bool) -> u128 {
     use std::mem::size_of;
     let input = size_of::<u32>() + size_of::<[f32; ACT_DIM]>();
     let output = 2 * size_of::<[f32; OBS_DIM]>()
-        + 6 * size_of::<u32>()
+        + 7 * size_of::<u32>()
+        + size_of::<bool>()
         + size_of::<EpisodeMetrics>()
         + if trace { size_of::<SlotTrace>() } else { 0 };
     let per_env = size_of::<EnvParams>()
@@ -356,10 +359,15 @@ impl StepInput {
 
 /// Outputs of one step (see the module docs). `terminal_obs` and `episode` are meaningful only
 /// where `done[i] == 1`; `trace` (actions as applied, end-of-slot positions and energies) is
-/// filled only when enabled, for trajectory files.
+/// filled only when enabled, for trajectory files. `obs`, `prev_option` and `returning` describe
+/// the next decision (after any auto-reset).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct StepOutput {
     pub obs: Vec<[f32; OBS_DIM]>,
+    /// The option the next decision follows (COMM at the start of an episode).
+    pub prev_option: Vec<u32>,
+    /// The environment is returning: its next slots execute TERM whatever is asked.
+    pub returning: Vec<bool>,
     pub reward: Vec<f32>,
     pub reward_option: Vec<f32>,
     pub done: Vec<u32>,
@@ -386,6 +394,8 @@ impl StepOutput {
     pub fn new(n: usize, trace: bool) -> StepOutput {
         StepOutput {
             obs: vec![[0.0; OBS_DIM]; n],
+            prev_option: vec![COMM; n],
+            returning: vec![false; n],
             reward: vec![0.0; n],
             reward_option: vec![0.0; n],
             done: vec![0; n],
@@ -409,6 +419,8 @@ impl StepOutput {
     pub fn view(&mut self) -> OutputView<'_> {
         OutputView {
             obs: &mut self.obs,
+            prev_option: &mut self.prev_option,
+            returning: &mut self.returning,
             reward: &mut self.reward,
             reward_option: &mut self.reward_option,
             done: &mut self.done,
@@ -434,6 +446,8 @@ impl StepOutput {
 /// Mutable borrowed chunk of a [`StepOutput`].
 pub struct OutputView<'a> {
     pub obs: &'a mut [[f32; OBS_DIM]],
+    pub prev_option: &'a mut [u32],
+    pub returning: &'a mut [bool],
     pub reward: &'a mut [f32],
     pub reward_option: &'a mut [f32],
     pub done: &'a mut [u32],
@@ -448,6 +462,8 @@ pub struct OutputView<'a> {
 impl<'a> OutputView<'a> {
     pub fn split_at(self, mid: usize) -> (OutputView<'a>, OutputView<'a>) {
         let (obs0, obs1) = self.obs.split_at_mut(mid);
+        let (p0, p1) = self.prev_option.split_at_mut(mid);
+        let (ret0, ret1) = self.returning.split_at_mut(mid);
         let (r0, r1) = self.reward.split_at_mut(mid);
         let (ro0, ro1) = self.reward_option.split_at_mut(mid);
         let (d0, d1) = self.done.split_at_mut(mid);
@@ -466,6 +482,8 @@ impl<'a> OutputView<'a> {
         (
             OutputView {
                 obs: obs0,
+                prev_option: p0,
+                returning: ret0,
                 reward: r0,
                 reward_option: ro0,
                 done: d0,
@@ -478,6 +496,8 @@ impl<'a> OutputView<'a> {
             },
             OutputView {
                 obs: obs1,
+                prev_option: p1,
+                returning: ret1,
                 reward: r1,
                 reward_option: ro1,
                 done: d1,
@@ -539,19 +559,21 @@ pub trait StepBackend {
     }
     /// Puts every environment at the start of an episode.
     fn reset(&mut self);
-    /// Current observations (for the first decision after `reset`).
-    fn observe(&mut self) -> Vec<[f32; OBS_DIM]>;
+    /// Current observations (for the first decision after `reset`; a download on the GPU).
+    fn observe(&mut self) -> anyhow::Result<Vec<[f32; OBS_DIM]>>;
     /// One slot for every environment.
     fn step(&mut self, input: &StepInput, out: &mut StepOutput) -> anyhow::Result<()>;
     /// A copy of the full state (a download for the GPU backend).
-    fn state(&mut self) -> BatchState;
+    fn state(&mut self) -> anyhow::Result<BatchState>;
     /// Replaces the state of every environment (a resumed training run continues from the
     /// saved state). Refused when the sizes differ from the batch's.
     fn restore(&mut self, state: &BatchState) -> anyhow::Result<()>;
-    /// The state for reading between steps: borrowed where it already is host memory (CPU),
-    /// otherwise a downloaded copy.
-    fn state_view(&mut self) -> std::borrow::Cow<'_, BatchState> {
-        std::borrow::Cow::Owned(self.state())
+    /// The state for reading between steps, with the spec (a policy that plans on the state
+    /// needs both while the view borrows the backend): borrowed where the state already is host
+    /// memory (CPU), otherwise a downloaded copy.
+    fn state_view(&mut self) -> anyhow::Result<(&BatchSpec, std::borrow::Cow<'_, BatchState>)> {
+        let state = self.state()?;
+        Ok((self.spec(), std::borrow::Cow::Owned(state)))
     }
     /// Human-readable name ("cpu", "gpu: <adapter>").
     fn name(&self) -> String;

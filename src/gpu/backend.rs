@@ -243,12 +243,12 @@ impl StepBackend for GpuBackend {
         Ok(())
     }
 
-    fn observe(&mut self) -> Vec<[f32; OBS_DIM]> {
-        let st = self.state();
+    fn observe(&mut self) -> Result<Vec<[f32; OBS_DIM]>> {
+        let st = self.state()?;
         let sp = &self.spec;
-        (0..self.num_envs())
+        Ok((0..self.num_envs())
             .map(|i| observe(&sp.scenario, &sp.layouts, &sp.params[i], &st.load(i)))
-            .collect()
+            .collect())
     }
 
     fn step(&mut self, input: &StepInput, out: &mut StepOutput) -> Result<()> {
@@ -289,13 +289,12 @@ impl StepBackend for GpuBackend {
         Ok(())
     }
 
-    fn state(&mut self) -> BatchState {
+    fn state(&mut self) -> Result<BatchState> {
         let n = self.num_envs();
-        let b = match self.download(&self.buf.state, 0, (14 * n * 4) as u64) {
-            Ok(b) => b,
-            Err(e) => panic!("downloading the GPU state: {e:#}"),
-        };
-        pack::state_from_words(bytemuck::cast_slice(&b), n)
+        let b = self
+            .download(&self.buf.state, 0, (14 * n * 4) as u64)
+            .context("downloading the GPU state")?;
+        Ok(pack::state_from_words(bytemuck::cast_slice(&b), n))
     }
 
     fn name(&self) -> String {

@@ -4,10 +4,10 @@
 
 use super::buffers::{Control, ROW_WORDS};
 use super::{pack, GpuBackend};
-use crate::env::episode::{max_episode_slots, RolloutResult, TrajectoryRow};
+use crate::env::episode::{ensure_finished_within, max_episode_slots, RolloutResult, TrajectoryRow};
 use crate::env::{EpisodeMetrics, StepBackend};
 use crate::policy::PolicyKind;
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{anyhow, Context, Result};
 use std::time::Instant;
 
 /// Slots one invocation of the fused kernel runs with the env's state in registers; a
@@ -165,9 +165,7 @@ impl GpuBackend {
             if left == 0 {
                 break;
             }
-            if slots > limit {
-                bail!("{left} environments did not finish within {limit} slots");
-            }
+            ensure_finished_within(slots, left, limit)?;
         }
         let trajectory = if trace_env0 {
             self.read_trajectory()?

@@ -94,6 +94,8 @@ pub(super) fn unpack_step(f: &[f32], n: usize, out: &mut StepOutput) {
         out.done[i] = done;
         out.valid[i] = o[16].to_bits();
         out.option[i] = o[17].to_bits();
+        out.prev_option[i] = o[18].to_bits();
+        out.returning[i] = o[19].to_bits() != 0;
         if done != 0 {
             let t = &ft[i * TERM_WORDS..(i + 1) * TERM_WORDS];
             out.terminal_obs[i].copy_from_slice(&t[..OBS_DIM]);

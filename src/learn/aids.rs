@@ -14,10 +14,8 @@ use super::options::Mask;
 use super::replay::Replay;
 use super::transitions::{Label, NStep, Recorder, Transition};
 use crate::config::Config;
-use crate::env::{
-    flags, BatchSpec, BatchState, EpisodeMetrics, StepBackend, StepInput, StepOutput, ACT_DIM,
-    OBS_DIM,
-};
+use crate::env::runner::{Decision, FirstEpisodes, Policy};
+use crate::env::{BatchSpec, BatchState, EpisodeMetrics, StepBackend, StepInput, ACT_DIM, OBS_DIM};
 use crate::policy::teacher;
 use crate::rng::Pcg32;
 use anyhow::{Context, Result};
@@ -64,62 +62,68 @@ pub fn collect_demos(
     buf_w: &mut Replay,
 ) -> Result<Vec<EpisodeMetrics>> {
     let spec = BatchSpec::uniform(cfg, n, seed ^ 0xdead_beef);
-    let mut env = crate::env::cpu::CpuBackend::new(spec.clone()).with_threads(1);
-    env.reset();
-    let mut input = StepInput::new(n);
-    let mut out = StepOutput::new(n, false);
-    let features = super::features::Features::of(&cfg.train);
-    let mut obs = env.observe();
-    features.apply_all(&mut obs);
+    let mut env = crate::env::cpu::CpuBackend::new(spec).with_threads(1);
+    let mut demo = Demonstrator {
+        cfg,
+        head: ActionHead::of(&cfg.train),
+        sigma0: super::noise::sigma0(&cfg.train),
+        rng: Pcg32::for_env(seed, 0xd3e0),
+        units: vec![[0.0; ACT_DIM]; n],
+        labels: Vec::with_capacity(n),
+    };
     let mut rec = vec![Recorder::default(); n];
     let ns = NStep::of(&cfg.train, cfg.scenario.e_mmax);
-    let mut finished = vec![None; n];
-    let mut rng = Pcg32::for_env(seed, 0xd3e0);
-    let s0 = super::noise::sigma0(&cfg.train);
-    let limit = crate::rollout::max_episode_slots(&spec);
-    let sc = spec.scenario;
-    let head = ActionHead::of(&cfg.train);
-    for _ in 0..=limit {
-        if finished.iter().all(|f: &Option<_>| f.is_some()) {
-            break;
+    let view = super::acting::view(super::features::Features::of(&cfg.train));
+    let mut episodes = FirstEpisodes::start(&mut env, &[], Some(view))?;
+    while let Some(s) = episodes
+        .next_slot(&mut env, &mut demo)
+        .context("collecting teacher demonstrations")?
+    {
+        for i in (0..n).filter(|&i| s.in_first[i]) {
+            let t = Transition::of_slot(&s.slot, i, demo.units[i], Some(demo.labels[i]));
+            rec[i].record(&t, ns, buf_a, buf_w);
         }
-        let st = env.state();
-        let mut units = vec![[0.0f32; ACT_DIM]; n];
-        let mut labels = Vec::with_capacity(n);
-        for (i, unit) in units.iter_mut().enumerate() {
-            let (opt, physical) = teacher::act(&sc, &spec.layouts, &spec.params[i], &st.load(i));
-            let clean = unit_from_actions(cfg, physical, &obs[i]);
-            labels.push((opt, clean));
+    }
+    Ok(episodes.finish()?.episodes)
+}
+
+/// The teacher with demonstration noise (see [`collect_demos`]); keeps each slot's actor
+/// outputs and labels for the replay rows.
+struct Demonstrator<'a> {
+    cfg: &'a Config,
+    head: ActionHead,
+    sigma0: [f32; ACT_DIM],
+    rng: Pcg32,
+    units: Vec<[f32; ACT_DIM]>,
+    labels: Vec<Label>,
+}
+
+impl Policy for Demonstrator<'_> {
+    fn act(
+        &mut self,
+        env: &mut dyn StepBackend,
+        next: &Decision,
+        input: &mut StepInput,
+    ) -> Result<()> {
+        let (spec, st) = env.state_view()?;
+        let (sc, n) = (&spec.scenario, st.len());
+        self.labels.clear();
+        for (i, unit) in self.units.iter_mut().enumerate() {
+            let (opt, physical) = teacher::act(sc, &spec.layouts, &spec.params[i], &st.load(i));
+            let clean = unit_from_actions(self.cfg, physical, &next.obs[i]);
+            self.labels.push((opt, clean));
             input.options[i] = opt;
             input.actions[i] = physical;
             if i > 0 {
-                let sig = s0.map(|s| s * DEMO_NOISE * i as f32 / n as f32);
-                *unit = super::noise::perturb(clean, &sig, &head.wraps(), 0.0, &mut rng);
-                input.actions[i] = head.to_physical(&sc, *unit, &obs[i]);
+                let sig = self.sigma0.map(|s| s * DEMO_NOISE * i as f32 / n as f32);
+                *unit = super::noise::perturb(clean, &sig, &self.head.wraps(), 0.0, &mut self.rng);
+                input.actions[i] = self.head.to_physical(sc, *unit, &next.obs[i]);
             } else {
                 *unit = clean;
             }
         }
-        env.step(&input, &mut out)?;
-        features.apply_step(&mut out);
-        for i in 0..n {
-            if finished[i].is_some() {
-                continue;
-            }
-            let returning = st.flags[i] & flags::RETURNING != 0;
-            let decided = (obs[i], units[i], st.prev_opt[i], returning);
-            let t = Transition::of_step(&out, i, decided, Some(labels[i]));
-            rec[i].record(&t, ns, buf_a, buf_w);
-            if t.done {
-                finished[i] = Some(out.episode[i]);
-            }
-        }
-        obs.clone_from(&out.obs);
+        Ok(())
     }
-    finished
-        .into_iter()
-        .map(|f| f.context("a demonstration episode did not finish"))
-        .collect()
 }
 
 /// The actor loss with behaviour cloning: −Q/mean|Q| (as in TD3+BC) plus `weight` × the mean

@@ -3,15 +3,19 @@
 //! Option termination is greedy (keep ω^{n−1} iff β ≤ ½) unless `stochastic_beta`, which samples
 //! it as in training (then the E episodes differ).
 
+use super::action_head::ActionHead;
+use super::acting::{self, AgentPolicy};
+use super::features::Features;
 use super::nets::Dev;
 use super::train::{config_from_state, load_state};
 use super::{build_agent, Agent, Algo, Explore};
 use crate::backend::{make_backend, BackendKind};
 use crate::config::Config;
-use crate::env::{flags, BatchSpec, EpisodeMetrics, StepInput, StepOutput, TERM};
+use crate::env::runner::FirstEpisodes;
+use crate::env::{BatchSpec, StepBackend};
 use crate::rng::Pcg32;
-use crate::rollout::{max_episode_slots, RolloutResult, TrajectoryRow};
-use anyhow::{bail, Result};
+use crate::rollout::RolloutResult;
+use anyhow::Result;
 use std::path::Path;
 
 pub struct Evaluated {
@@ -53,53 +57,31 @@ pub fn rollout(
     seed: u64,
 ) -> Result<(RolloutResult, String)> {
     let spec = BatchSpec::uniform(cfg, episodes.max(1), seed);
-    let n = spec.num_envs();
-    let mut env = make_backend(kind, spec.clone())?;
-    env.reset();
-    let features = super::features::Features::of(&cfg.train);
-    let mut obs = env.observe();
-    features.apply_all(&mut obs);
-    let mut input = StepInput::new(n);
-    let mut out = StepOutput::new(n, true);
-    let mut finished: Vec<Option<EpisodeMetrics>> = vec![None; n];
-    let mut trajectory = Vec::new();
+    let mut env = make_backend(kind, spec)?;
+    let result = rollout_on(agent, cfg, env.as_mut(), stochastic_beta, seed)?;
+    Ok((result, env.name()))
+}
+
+/// [`rollout`] on a given backend (reset first), one episode per environment.
+pub fn rollout_on(
+    agent: &mut dyn Agent,
+    cfg: &Config,
+    env: &mut dyn StepBackend,
+    stochastic_beta: bool,
+    seed: u64,
+) -> Result<RolloutResult> {
     let mut rng = Pcg32::for_env(seed, 0xe7a1);
-    let ex = Explore::none(n);
-    let head = super::action_head::ActionHead::of(&cfg.train);
-    let limit = max_episode_slots(&spec);
-    for slot in 0.. {
-        if finished.iter().all(|f| f.is_some()) {
-            break;
-        }
-        if slot > limit {
-            bail!("episodes did not finish within {limit} slots");
-        }
-        let state = env.state();
-        let explore = stochastic_beta.then_some(&ex);
-        let (opts, units) = agent.act(&obs, &state.prev_opt, explore, &mut rng);
-        for i in 0..n {
-            let returning = state.flags[i] & flags::RETURNING != 0;
-            input.options[i] = if returning { TERM } else { opts[i] };
-            input.actions[i] = head.to_physical(&spec.scenario, units[i], &obs[i]);
-        }
-        env.step(&input, &mut out)?;
-        features.apply_step(&mut out);
-        if finished[0].is_none() {
-            let s0 = state.slot[0];
-            trajectory.push(TrajectoryRow::env0(&spec, s0, &out));
-        }
-        for i in out.finished() {
-            if finished[i].is_none() {
-                finished[i] = Some(out.episode[i]);
-            }
-        }
-        obs.clone_from(&out.obs);
-    }
-    Ok((
-        RolloutResult {
-            trajectory,
-            episodes: finished.into_iter().map(|e| e.expect("finished")).collect(),
-        },
-        env.name(),
-    ))
+    let ex = Explore::none(env.num_envs());
+    let scenario = env.spec().scenario;
+    let mut policy = AgentPolicy {
+        agent,
+        explore: stochastic_beta.then_some(&ex),
+        rng: &mut rng,
+        head: ActionHead::of(&cfg.train),
+        scenario: &scenario,
+    };
+    let view = acting::view(Features::of(&cfg.train));
+    Ok(FirstEpisodes::start(env, &[0], Some(view))?
+        .run(env, &mut policy)?
+        .into_rollout())
 }

@@ -5,10 +5,12 @@
 //!   [`noise`] (Gaussian exploration schedule), [`ddpg`] (the intra-option actor-critic π_1),
 //!   [`options`] (Q_Ω, β, the option target and selection with masking);
 //! * algorithms, one file each: [`ct_maddpg`], [`maddpoc`] (also MADDPOC-NM), [`ddpoc`], [`oc`];
-//! * [`transitions`] (slots → n-step replay rows), [`train`] (`airis train`) and [`eval`]
+//! * [`acting`] (the learners as policies of the episode runner), [`transitions`] (slots →
+//!   n-step replay rows), [`train`] (`airis train`) and [`eval`]
 //!   (`airis eval`);
 //! * [`aids`]: the teacher-aided recipe's labelled aids, which pure-RL training never uses.
 
+pub mod acting;
 pub mod action_head;
 pub mod aids;
 pub mod ct_maddpg;

@@ -327,7 +327,7 @@ fn warmup_episodes_cover_the_tour() {
         let spec = BatchSpec::uniform(&cfg, n, 1);
         let mut env = CpuBackend::new(spec.clone()).with_threads(1);
         env.reset();
-        let mut obs = env.observe();
+        let mut obs = env.observe().unwrap();
         let mut input = StepInput::new(n);
         let mut out = StepOutput::new(n, false);
         let mut rng = Pcg32::for_env(2, 0);
@@ -758,5 +758,76 @@ fn offset_features_and_xy_head_reach_replay_and_evaluation() {
         let ev =
             super::eval::eval(&dir.path().join("best"), 1, BackendKind::Cpu, false, 0).unwrap();
         assert_eq!(ev.result.episodes[0].throughput, b);
+    }
+}
+
+/// Counts the reads of a backend's state (each a full download on the GPU backend).
+struct CountingBackend {
+    inner: crate::env::cpu::CpuBackend,
+    reads: usize,
+}
+
+impl crate::env::StepBackend for CountingBackend {
+    fn spec(&self) -> &crate::env::BatchSpec {
+        self.inner.spec()
+    }
+    fn reset(&mut self) {
+        self.inner.reset()
+    }
+    fn observe(&mut self) -> anyhow::Result<Vec<[f32; OBS_DIM]>> {
+        self.reads += 1;
+        self.inner.observe()
+    }
+    fn step(
+        &mut self,
+        input: &crate::env::StepInput,
+        out: &mut crate::env::StepOutput,
+    ) -> anyhow::Result<()> {
+        self.inner.step(input, out)
+    }
+    fn state(&mut self) -> anyhow::Result<crate::env::BatchState> {
+        self.reads += 1;
+        self.inner.state()
+    }
+    fn restore(&mut self, state: &crate::env::BatchState) -> anyhow::Result<()> {
+        self.inner.restore(state)
+    }
+    fn state_view(
+        &mut self,
+    ) -> anyhow::Result<(
+        &crate::env::BatchSpec,
+        std::borrow::Cow<'_, crate::env::BatchState>,
+    )> {
+        self.reads += 1;
+        self.inner.state_view()
+    }
+    fn name(&self) -> String {
+        "counting cpu".into()
+    }
+}
+
+/// Regression (#10): the learners decided on `env.state()` every slot (a full download on the
+/// GPU). Now they decide on the step outputs alone: a whole evaluation reads the state twice
+/// (observations and flags at the start), however many slots it runs, and flies the same
+/// episodes as on the plain backend.
+#[test]
+fn learners_read_the_state_only_at_the_start() {
+    let cfg = small_cfg();
+    let dev = Dev::seed_from_u64(3);
+    for algo in [Algo::Maddpoc, Algo::CtMaddpg] {
+        let cfg = super::train::effective_config(algo, &cfg);
+        let mut agent = build_agent(algo, &cfg, &dev).unwrap();
+        let spec = crate::env::BatchSpec::uniform(&cfg, 3, 7);
+        let mut env = CountingBackend {
+            inner: crate::env::cpu::CpuBackend::new(spec),
+            reads: 0,
+        };
+        let res = super::eval::rollout_on(agent.as_mut(), &cfg, &mut env, false, 7).unwrap();
+        assert!(res.trajectory.len() > 1, "{algo:?}");
+        assert_eq!(env.reads, 2, "{algo:?}");
+        let (plain, _) =
+            super::eval::rollout(agent.as_mut(), &cfg, 3, BackendKind::Cpu, false, 7).unwrap();
+        assert_eq!(plain.episodes, res.episodes, "{algo:?}");
+        assert_eq!(plain.trajectory, res.trajectory, "{algo:?}");
     }
 }

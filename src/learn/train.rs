@@ -14,6 +14,7 @@
 //! step finishes, so a run stopped and resumed passes through exactly the states of one that ran
 //! on. Same seed, N and backend (CPU) ⇒ the same `metrics.csv`, resumed or not.
 
+use super::acting::{self, Chosen};
 use super::action_head::ActionHead;
 use super::features::Features;
 use super::nets::{AdamState, Dev};
@@ -24,9 +25,8 @@ use super::transitions::{NStep, Recorder, Transition};
 use super::{build_agent, Agent, Algo, Explore, Losses};
 use crate::backend::{make_backend, BackendKind};
 use crate::config::{Config, TrainCfg};
-use crate::env::{
-    flags, BatchSpec, BatchState, StepBackend, StepInput, StepOutput, ACT_DIM, COMM, OBS_DIM, TERM,
-};
+use crate::env::runner::Runner;
+use crate::env::{BatchSpec, BatchState, EpisodeMetrics, StepBackend, ACT_DIM, COMM, OBS_DIM};
 use crate::io::write_atomic;
 use crate::rng::Pcg32;
 use anyhow::{bail, ensure, Context, Result};
@@ -115,6 +115,7 @@ pub struct CheckpointState {
 #[derive(Clone, Debug, Serialize, Deserialize)]
 struct LoopState {
     env: BatchState,
+    /// The next decision's observations, as the learners see them.
     obs: Vec<[f32; OBS_DIM]>,
     recorders: Vec<Recorder>,
     /// Per-env exploration level (`train.noise = "per_env"`).
@@ -210,6 +211,7 @@ pub struct Run {
     out: PathBuf,
     spec: BatchSpec,
     env: Box<dyn StepBackend>,
+    runner: Runner,
     agent: Box<dyn Agent>,
     buf_a: Replay,
     buf_w: Replay,
@@ -245,11 +247,10 @@ impl Run {
             vec![1.0; args.envs]
         };
         let features = Features::of(t);
-        let mut obs = env.observe();
-        features.apply_all(&mut obs);
+        let runner = Runner::new(env.as_mut(), false)?.with_view(acting::view(features));
         let lp = LoopState {
-            obs,
-            env: env.state(),
+            obs: runner.next().obs.clone(),
+            env: env.state()?,
             recorders: vec![Recorder::default(); args.envs],
             levels,
             losses: LossAcc::default(),
@@ -286,6 +287,7 @@ impl Run {
             st,
             spec,
             env,
+            runner,
             agent,
             rng,
             sample_rng,
@@ -333,6 +335,9 @@ impl Run {
         )
         .with_context(|| format!("parsing {}", lp_path.display()))?;
         run.env.restore(&run.lp.env)?;
+        run.runner = Runner::new(run.env.as_mut(), false)?
+            .with_view(acting::view(run.features))
+            .with_obs(run.lp.obs.clone())?;
         run.rng = Pcg32 {
             state: st.rng.0,
             inc: st.rng.1,
@@ -377,15 +382,15 @@ impl Run {
         NStep::of(&self.cfg.train, self.cfg.scenario.e_mmax)
     }
 
-    /// Options and unit actions of every environment for this slot; `prev` is each env's
-    /// previous option.
-    fn decide(&mut self, prev: &[u32]) -> (Vec<u32>, Vec<[f32; ACT_DIM]>) {
+    /// Options and unit actions of every environment for the runner's next decision.
+    fn decide(&mut self) -> (Vec<u32>, Vec<[f32; ACT_DIM]>) {
         let t = &self.cfg.train;
         let n = self.args.envs;
+        let next = self.runner.next();
         if self.buf_w.len() < t.warmup as usize {
             let (algo, hold) = (self.args.algo, t.warmup_hold);
             let opts = (0..n)
-                .map(|i| warmup_option(algo, &self.lp.obs[i], &self.mask, hold, &mut self.rng))
+                .map(|i| warmup_option(algo, &next.obs[i], &self.mask, hold, &mut self.rng))
                 .collect();
             let units = (0..n)
                 .map(|_| std::array::from_fn(|_| self.rng.symmetric()))
@@ -401,11 +406,12 @@ impl Run {
             wraps: self.head.wraps(),
             joint: t.joint_noise as f32,
         };
-        self.agent.act(&self.lp.obs, prev, Some(&ex), &mut self.rng)
+        self.agent
+            .act(&next.obs, &next.prev_option, Some(&ex), &mut self.rng)
     }
 
     /// The metrics row of an episode that env `i` just finished.
-    fn episode_row(&mut self, i: usize, m: &crate::env::EpisodeMetrics, wall: f64) {
+    fn episode_row(&mut self, i: usize, m: &EpisodeMetrics, wall: f64) {
         let st = &mut self.st;
         st.episodes_done += 1;
         let l = self.lp.losses.take();
@@ -484,7 +490,8 @@ impl Run {
         self.st.wall_s = wall;
         self.st.rng = (self.rng.state, self.rng.inc);
         self.st.sample_rng = (self.sample_rng.state, self.sample_rng.inc);
-        self.lp.env = self.env.state();
+        self.lp.obs.clone_from(&self.runner.next().obs);
+        self.lp.env = self.env.state()?;
         write_atomic(&self.out.join("metrics.csv"), self.metrics.as_bytes())?;
         write_atomic(&self.out.join("timing.csv"), self.timing.as_bytes())?;
         write_atomic(&self.out.join("eval.csv"), self.evals.as_bytes())?;
@@ -636,58 +643,56 @@ pub fn train(
     let t: TrainCfg = run.cfg.train.clone();
     let n = run.args.envs;
     let bar = progress.then(|| progress_bar(run.args.episodes, run.st.episodes_done));
-    let mut input = StepInput::new(n);
-    let mut out_buf = StepOutput::new(n, false);
     let mut last_ckpt = Instant::now();
     let (steps0, upd0) = (run.st.env_steps, run.st.updates);
     let mut recent_thr = std::collections::VecDeque::new();
     let dagger = t.dagger;
     while run.st.episodes_done < run.args.episodes {
-        // 1. Decide. Returning envs execute TERM whatever is asked. The state is only read
-        // (borrowed on the CPU backend, not copied).
-        let (prev, returning, labels) = {
-            let state = run.env.state_view();
-            let returning: Vec<bool> = state
-                .flags
-                .iter()
-                .map(|f| f & flags::RETURNING != 0)
-                .collect();
-            let labels = dagger
-                .then(|| super::aids::teacher_labels(&run.cfg, &run.spec, &state, &run.lp.obs));
-            (state.prev_opt.clone(), returning, labels)
+        // 1. Decide (the runner makes returning envs execute TERM whatever is asked). Only the
+        // DAgger labels need the teacher, which plans on the state.
+        let labels = if dagger {
+            let (spec, state) = run.env.state_view()?;
+            Some(super::aids::teacher_labels(
+                &run.cfg,
+                spec,
+                &state,
+                &run.runner.next().obs,
+            ))
+        } else {
+            None
         };
-        let (opts, units) = run.decide(&prev);
-        for i in 0..n {
-            input.options[i] = if returning[i] { TERM } else { opts[i] };
-            input.actions[i] = run
-                .head
-                .to_physical(&run.spec.scenario, units[i], &run.lp.obs[i]);
-        }
+        let (opts, units) = run.decide();
         // 2. Step and record.
-        run.env.step(&input, &mut out_buf)?;
-        run.features.apply_step(&mut out_buf);
-        run.st.env_steps += n as u64;
         let ns = run.n_step();
-        let mut eval_due = false;
+        let mut chosen = Chosen {
+            options: &opts,
+            units: &units,
+            head: run.head,
+            scenario: &run.spec.scenario,
+        };
+        let slot = run.runner.step(run.env.as_mut(), &mut chosen)?;
+        let mut finished: Vec<(usize, EpisodeMetrics)> = Vec::new();
         for i in 0..n {
-            let decided = (run.lp.obs[i], units[i], prev[i], returning[i]);
-            let tr = Transition::of_step(&out_buf, i, decided, labels.as_ref().map(|l| l[i]));
+            let tr = Transition::of_slot(&slot, i, units[i], labels.as_ref().map(|l| l[i]));
             run.lp.recorders[i].record(&tr, ns, &mut run.buf_a, &mut run.buf_w);
             if tr.done {
-                let m = out_buf.episode[i];
-                run.episode_row(i, &m, wall());
-                run.lp.recorders[i].end_episode();
-                if noise::per_env(&t) {
-                    run.lp.levels[i] = noise::draw_level(&t, &mut run.rng);
-                }
-                eval_due |= t.eval_every > 0 && run.st.episodes_done % t.eval_every as u64 == 0;
-                recent_thr.push_back(m.throughput as f64);
-                if recent_thr.len() > 20 {
-                    recent_thr.pop_front();
-                }
+                finished.push((i, slot.out.episode[i]));
             }
         }
-        run.lp.obs.clone_from(&out_buf.obs);
+        run.st.env_steps += n as u64;
+        let mut eval_due = false;
+        for (i, m) in finished {
+            run.episode_row(i, &m, wall());
+            run.lp.recorders[i].end_episode();
+            if noise::per_env(&t) {
+                run.lp.levels[i] = noise::draw_level(&t, &mut run.rng);
+            }
+            eval_due |= t.eval_every > 0 && run.st.episodes_done % t.eval_every as u64 == 0;
+            recent_thr.push_back(m.throughput as f64);
+            if recent_thr.len() > 20 {
+                recent_thr.pop_front();
+            }
+        }
         // 3. Learn.
         run.update();
         // 4. Evaluate, report, checkpoint.

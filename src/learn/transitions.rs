@@ -18,7 +18,8 @@
 //! whole buffer at once.
 
 use super::replay::{da, dw, Replay};
-use crate::env::{StepOutput, ACT_DIM, CHARGE, COMM, OBS_DIM, TERM};
+use crate::env::runner::Slot;
+use crate::env::{ACT_DIM, CHARGE, COMM, OBS_DIM, TERM};
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 
@@ -48,21 +49,15 @@ pub struct Transition {
 }
 
 impl Transition {
-    /// Env `i`'s slot of a batched step: `o`, `u`, `prev`, `returning` as decided before it,
-    /// the rest from the step's output.
-    pub fn of_step(
-        out: &StepOutput,
-        i: usize,
-        decided: ([f32; OBS_DIM], [f32; ACT_DIM], u32, bool),
-        label: Option<Label>,
-    ) -> Transition {
-        let (o, u, prev, returning) = decided;
+    /// Env `i`'s part of an executed slot, whose actor outputs were `u`.
+    pub fn of_slot(slot: &Slot<'_>, i: usize, u: [f32; ACT_DIM], label: Option<Label>) -> Transition {
+        let (d, out) = (slot.decided, slot.out);
         let done = out.done[i] != 0;
         Transition {
-            o,
+            o: d.obs[i],
             u,
-            prev,
-            returning,
+            prev: d.prev_option[i],
+            returning: d.returning[i],
             executed: out.option[i],
             reward: out.reward[i],
             reward_option: out.reward_option[i],

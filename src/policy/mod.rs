@@ -7,7 +7,8 @@ pub mod heuristic;
 pub mod random;
 pub mod teacher;
 
-use crate::env::{BatchSpec, BatchState, StepInput};
+use crate::env::runner::{Decision, Policy};
+use crate::env::{BatchSpec, BatchState, StepBackend, StepInput};
 use crate::rng::Pcg32;
 
 crate::named_enum! {
@@ -33,19 +34,26 @@ impl PolicyKind {
     }
 }
 
-/// A built-in policy with one random stream per environment (`Pcg32::for_env(seed, i)`; the GPU
-/// policy kernel seeds its streams identically).
+/// Built-in policies, one per environment, each with its own random stream (by default
+/// `Pcg32::for_env(seed, i)`; the GPU policy kernel seeds its streams identically).
 pub struct PolicyRunner {
-    pub kind: PolicyKind,
-    pub rngs: Vec<Pcg32>,
+    kinds: Vec<PolicyKind>,
+    rngs: Vec<Pcg32>,
 }
 
 impl PolicyRunner {
+    /// `kind` in every environment of `spec`.
     pub fn new(kind: PolicyKind, spec: &BatchSpec) -> PolicyRunner {
         let rngs = (0..spec.num_envs())
             .map(|i| Pcg32::for_env(spec.seed, i as u64))
             .collect();
-        PolicyRunner { kind, rngs }
+        PolicyRunner::mixed(vec![kind; spec.num_envs()], rngs)
+    }
+
+    /// Environment i runs `kinds[i]` with the stream `rngs[i]` (a sweep's jobs share a batch).
+    pub fn mixed(kinds: Vec<PolicyKind>, rngs: Vec<Pcg32>) -> PolicyRunner {
+        assert_eq!(kinds.len(), rngs.len(), "one stream per environment");
+        PolicyRunner { kinds, rngs }
     }
 
     /// Decides options and actions for every environment.
@@ -54,7 +62,7 @@ impl PolicyRunner {
         for i in 0..state.len() {
             let s = state.load(i);
             let p = &spec.params[i];
-            let (o, a) = match self.kind {
+            let (o, a) = match self.kinds[i] {
                 PolicyKind::Heuristic => heuristic::act(sc, &spec.layouts, p, &s),
                 PolicyKind::Random => random::act(sc, p, &s, &mut self.rngs[i]),
                 PolicyKind::Teacher => teacher::act(sc, &spec.layouts, p, &s),
@@ -62,5 +70,19 @@ impl PolicyRunner {
             input.options[i] = o;
             input.actions[i] = a;
         }
+    }
+}
+
+/// The built-ins plan on the state (borrowed on the CPU backend, a download on the GPU).
+impl Policy for PolicyRunner {
+    fn act(
+        &mut self,
+        env: &mut dyn StepBackend,
+        _next: &Decision,
+        input: &mut StepInput,
+    ) -> anyhow::Result<()> {
+        let (spec, state) = env.state_view()?;
+        PolicyRunner::act(self, spec, &state, input);
+        Ok(())
     }
 }

@@ -5,16 +5,14 @@ use super::jobs::{job_layout, point_config, Job, LayoutId};
 use super::results::{traj_meta, ResultRow};
 use super::spec::SweepSpec;
 use crate::env::cpu::CpuBackend;
-use crate::env::{
-    BatchSpec, EnvParams, EpisodeMetrics, LayoutTable, StepBackend, StepInput, StepOutput,
-};
+use crate::env::runner::FirstEpisodes;
+use crate::env::{BatchSpec, EnvParams, EpisodeMetrics, LayoutTable};
 use crate::io::write_atomic;
-use crate::policy::{heuristic, random, teacher, PolicyKind};
+use crate::policy::{PolicyKind, PolicyRunner};
 use crate::rng::Pcg32;
-use crate::rollout::{max_episode_slots, trajectory_csv, TrajectoryRow};
+use crate::rollout::trajectory_csv;
 use crate::scenario::{Layout, Scenario};
-use anyhow::{bail, Result};
-use std::collections::BTreeMap;
+use anyhow::Result;
 use std::path::Path;
 
 fn aggregate(job: &Job, k: u32, eps: &[EpisodeMetrics], returns: &[f64]) -> ResultRow {
@@ -94,86 +92,31 @@ pub(super) fn run_builtin(spec: &SweepSpec, jobs: &[&Job], out: &Path) -> Result
         seed: spec.seed,
     };
     let n = batch.num_envs();
-    let traced: Vec<bool> = owner
-        .iter()
-        .map(|&(ji, r)| jobs[ji].trajectory && r == 0)
+    let traced: Vec<usize> = (0..n)
+        .filter(|&i| jobs[owner[i].0].trajectory && owner[i].1 == 0)
         .collect();
-    let any_trace = traced.iter().any(|&t| t);
-    let limit = max_episode_slots(&batch);
     let mut backend = CpuBackend::new(batch.clone());
-    let mut input = StepInput::new(n);
-    let mut output = StepOutput::new(n, any_trace);
-    let mut first: Vec<Option<EpisodeMetrics>> = vec![None; n];
-    // Σ r over each environment's first episode (f64, in slot order).
-    let mut returns = vec![0.0f64; n];
-    let mut rows_of: BTreeMap<usize, Vec<TrajectoryRow>> = BTreeMap::new();
-    let mut left = n;
-    let mut slot = 0u64;
+    let mut policy = PolicyRunner::mixed(kinds, rngs);
+    let done = FirstEpisodes::start(&mut backend, &traced, None)?.run(&mut backend, &mut policy)?;
     let sc = &batch.scenario;
-    while left > 0 {
-        if slot > limit {
-            bail!("{left} environments did not finish within {limit} slots");
-        }
-        let state = backend.state_ref();
-        let slots: Vec<u32> = state.slot.clone();
-        for i in 0..n {
-            let s = state.load(i);
-            let p = &batch.params[i];
-            let (o, a) = match kinds[i] {
-                PolicyKind::Random => random::act(sc, p, &s, &mut rngs[i]),
-                PolicyKind::Heuristic => heuristic::act(sc, &batch.layouts, p, &s),
-                PolicyKind::Teacher => teacher::act(sc, &batch.layouts, p, &s),
-            };
-            input.options[i] = o;
-            input.actions[i] = a;
-        }
-        backend.step(&input, &mut output)?;
-        for i in 0..n {
-            if first[i].is_none() {
-                returns[i] += output.reward[i] as f64;
-            }
-        }
-        if any_trace {
-            let trace = output.trace.as_ref().expect("trace enabled");
-            for i in (0..n).filter(|&i| traced[i] && first[i].is_none()) {
-                rows_of.entry(i).or_default().push(TrajectoryRow {
-                    slot: slots[i],
-                    option: output.option[i],
-                    trace: trace[i],
-                    gn: batch.layouts.linked(sc, batch.params[i].layout, slots[i]),
-                    rate: output.rate[i],
-                    valid: output.valid[i] != 0,
-                    reward: output.reward[i],
-                    reward_option: output.reward_option[i],
-                });
-            }
-        }
-        for i in output.finished() {
-            if first[i].is_none() {
-                first[i] = Some(output.episode[i]);
-                left -= 1;
-            }
-        }
-        slot += 1;
-    }
     let mut rows = Vec::with_capacity(jobs.len());
     for (ji, job) in jobs.iter().enumerate() {
         let eps: Vec<EpisodeMetrics> = (0..n)
             .filter(|&i| owner[i].0 == ji)
-            .map(|i| first[i].expect("finished"))
+            .map(|i| done.episodes[i])
             .collect();
         let li = batch.params[owner.iter().position(|o| o.0 == ji).expect("env")].layout;
         let k = batch.layouts.k[li as usize];
         let rets: Vec<f64> = (0..n)
             .filter(|&i| owner[i].0 == ji)
-            .map(|i| returns[i])
+            .map(|i| done.returns[i])
             .collect();
         let mut row = aggregate(job, k, &eps, &rets);
         if job.trajectory {
             let env = owner.iter().position(|&o| o == (ji, 0)).expect("env");
             let key = job.key();
             let rel = format!("trajectories/{key}.csv");
-            write_atomic(&out.join(&rel), trajectory_csv(&rows_of[&env]).as_bytes())?;
+            write_atomic(&out.join(&rel), trajectory_csv(done.trajectory(env).expect("traced")).as_bytes())?;
             let meta = traj_meta(spec, job, sc, &table[li as usize]);
             write_atomic(
                 &out.join(format!("trajectories/{key}.json")),

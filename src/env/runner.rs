@@ -1,0 +1,270 @@
+//! The one episode runner. Rollouts, evaluations, sweeps, demonstration collection and the
+//! training loop all step their environments through it, so the episode rules live here once
+//! (as Brax's training wrappers do auto-reset and episode bookkeeping for every policy):
+//!
+//! * [`Runner`]: a [`Policy`] decides on each environment's observation, previous option and
+//!   returning flag, all read off the last step's output (no state download); an environment
+//!   that is returning executes TERM whatever its policy asks; the policies' view of the
+//!   observations (the learners' `train.features`) is applied to every observation once.
+//! * [`FirstEpisodes`]: every environment runs to the end of its first episode, which is kept
+//!   (metrics, Σ r, the trajectory rows of traced environments); a batch whose episodes outlast
+//!   [`max_episode_slots`] is refused.
+
+use super::episode::{ensure_finished_within, max_episode_slots, RolloutResult, TrajectoryRow};
+use super::{flags, EpisodeMetrics, StepBackend, StepInput, StepOutput, OBS_DIM, TERM};
+use anyhow::{ensure, Result};
+
+/// What the policies decide on, per environment.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Decision {
+    /// The observation, as the runner's view shows it.
+    pub obs: Vec<[f32; OBS_DIM]>,
+    /// The option executed in the previous slot.
+    pub prev_option: Vec<u32>,
+    /// Returning to the station: the slot executes TERM whatever is decided.
+    pub returning: Vec<bool>,
+}
+
+/// A batch policy: an option and physical actions for every environment of one slot.
+pub trait Policy {
+    /// Fills `input` for the decision `next`. `env` is there for the policies that plan on the
+    /// full state (the built-in planners, the teacher; a download on the GPU backend).
+    fn act(
+        &mut self,
+        env: &mut dyn StepBackend,
+        next: &Decision,
+        input: &mut StepInput,
+    ) -> Result<()>;
+}
+
+/// How the policies of a run see observations, applied in place.
+pub type ObsView = Box<dyn Fn(&mut [[f32; OBS_DIM]])>;
+
+/// One executed slot: what was decided on, the step's input (as executed: TERM where
+/// returning) and its output.
+pub struct Slot<'a> {
+    pub decided: &'a Decision,
+    pub input: &'a StepInput,
+    pub out: &'a StepOutput,
+}
+
+/// Steps a backend slot by slot for a policy (see the module docs).
+pub struct Runner {
+    view: Option<ObsView>,
+    input: StepInput,
+    out: StepOutput,
+    decided: Decision,
+    next: Decision,
+}
+
+impl Runner {
+    /// A runner for `env` as it is now (after `reset` or `restore`): reads its observations and
+    /// state once. `trace`: steps fill [`StepOutput::trace`].
+    pub fn new(env: &mut dyn StepBackend, trace: bool) -> Result<Runner> {
+        let n = env.num_envs();
+        let obs = env.observe()?;
+        let (_, state) = env.state_view()?;
+        let next = Decision {
+            obs,
+            prev_option: state.prev_opt.clone(),
+            returning: state
+                .flags
+                .iter()
+                .map(|f| f & flags::RETURNING != 0)
+                .collect(),
+        };
+        Ok(Runner {
+            view: None,
+            input: StepInput::new(n),
+            out: StepOutput::new(n, trace),
+            decided: next.clone(),
+            next,
+        })
+    }
+
+    /// Shows the policies every observation through `view` from now on.
+    pub fn with_view(mut self, view: ObsView) -> Runner {
+        view(&mut self.next.obs);
+        self.view = Some(view);
+        self
+    }
+
+    /// Replaces the next decision's observations (already viewed): a resumed training run
+    /// continues from the ones it saved.
+    pub fn with_obs(mut self, obs: Vec<[f32; OBS_DIM]>) -> Result<Runner> {
+        ensure!(
+            obs.len() == self.next.obs.len(),
+            "{} saved observations for {} environments",
+            obs.len(),
+            self.next.obs.len()
+        );
+        self.next.obs = obs;
+        Ok(self)
+    }
+
+    /// The next decision's inputs.
+    pub fn next(&self) -> &Decision {
+        &self.next
+    }
+
+    /// Lets `policy` decide and steps every environment once.
+    pub fn step(&mut self, env: &mut dyn StepBackend, policy: &mut dyn Policy) -> Result<Slot<'_>> {
+        policy.act(env, &self.next, &mut self.input)?;
+        for (o, &returning) in self.input.options.iter_mut().zip(&self.next.returning) {
+            if returning {
+                *o = TERM;
+            }
+        }
+        env.step(&self.input, &mut self.out)?;
+        if let Some(view) = &self.view {
+            view(&mut self.out.obs);
+            view(&mut self.out.terminal_obs);
+        }
+        std::mem::swap(&mut self.decided, &mut self.next);
+        self.next.obs.clone_from(&self.out.obs);
+        self.next.prev_option.clone_from(&self.out.prev_option);
+        self.next.returning.clone_from(&self.out.returning);
+        Ok(Slot {
+            decided: &self.decided,
+            input: &self.input,
+            out: &self.out,
+        })
+    }
+}
+
+/// Each environment's first episode.
+pub struct Finished {
+    pub episodes: Vec<EpisodeMetrics>,
+    /// Σ r over the episode (f64, in slot order).
+    pub returns: Vec<f64>,
+    /// The traced environments and their slots, in order.
+    pub trajectories: Vec<(usize, Vec<TrajectoryRow>)>,
+}
+
+impl Finished {
+    /// The traced environment `i`'s slots.
+    pub fn trajectory(&self, i: usize) -> Option<&[TrajectoryRow]> {
+        self.trajectories
+            .iter()
+            .find(|(e, _)| *e == i)
+            .map(|(_, rows)| rows.as_slice())
+    }
+
+    /// The rollout's result: the episodes and env 0's slots (empty unless env 0 was traced).
+    pub fn into_rollout(self) -> RolloutResult {
+        let trajectory = self
+            .trajectories
+            .into_iter()
+            .find(|(e, _)| *e == 0)
+            .map(|(_, rows)| rows)
+            .unwrap_or_default();
+        RolloutResult {
+            trajectory,
+            episodes: self.episodes,
+        }
+    }
+}
+
+/// A [`Slot`] of a first-episode rollout.
+pub struct FirstSlot<'a> {
+    pub slot: Slot<'a>,
+    /// The environments whose first episode this slot belongs to.
+    pub in_first: &'a [bool],
+}
+
+/// Runs every environment of a batch to the end of its first episode (see the module docs).
+pub struct FirstEpisodes {
+    runner: Runner,
+    first: Vec<Option<EpisodeMetrics>>,
+    in_first: Vec<bool>,
+    returns: Vec<f64>,
+    trajectories: Vec<(usize, Vec<TrajectoryRow>)>,
+    left: usize,
+    /// Slots run; during an environment's first episode also its slot index.
+    slots: u64,
+    limit: u64,
+}
+
+impl FirstEpisodes {
+    /// Resets `env`. `traced`: the environments whose slots become trajectory rows; `view`: the
+    /// policies' view of the observations.
+    pub fn start(
+        env: &mut dyn StepBackend,
+        traced: &[usize],
+        view: Option<ObsView>,
+    ) -> Result<FirstEpisodes> {
+        let n = env.num_envs();
+        env.reset();
+        let mut runner = Runner::new(env, !traced.is_empty())?;
+        if let Some(view) = view {
+            runner = runner.with_view(view);
+        }
+        Ok(FirstEpisodes {
+            runner,
+            first: vec![None; n],
+            in_first: vec![true; n],
+            returns: vec![0.0; n],
+            trajectories: traced.iter().map(|&i| (i, Vec::new())).collect(),
+            left: n,
+            slots: 0,
+            limit: max_episode_slots(env.spec()),
+        })
+    }
+
+    /// One slot, or `None` once every environment finished its first episode.
+    pub fn next_slot(
+        &mut self,
+        env: &mut dyn StepBackend,
+        policy: &mut dyn Policy,
+    ) -> Result<Option<FirstSlot<'_>>> {
+        if self.left == 0 {
+            return Ok(None);
+        }
+        ensure_finished_within(self.slots, self.left, self.limit)?;
+        let slot = self.runner.step(env, policy)?;
+        let out = slot.out;
+        let spec = env.spec();
+        for (i, rows) in self.trajectories.iter_mut() {
+            if self.first[*i].is_none() {
+                rows.push(TrajectoryRow::of(spec, *i, self.slots as u32, out));
+            }
+        }
+        for (i, first) in self.first.iter().enumerate() {
+            self.in_first[i] = first.is_none();
+            if first.is_none() {
+                self.returns[i] += out.reward[i] as f64;
+            }
+        }
+        for i in out.finished() {
+            if self.first[i].is_none() {
+                self.first[i] = Some(out.episode[i]);
+                self.left -= 1;
+            }
+        }
+        self.slots += 1;
+        Ok(Some(FirstSlot {
+            slot,
+            in_first: &self.in_first,
+        }))
+    }
+
+    /// Runs to the end and returns the episodes.
+    pub fn run(mut self, env: &mut dyn StepBackend, policy: &mut dyn Policy) -> Result<Finished> {
+        while self.next_slot(env, policy)?.is_some() {}
+        self.finish()
+    }
+
+    /// The episodes, once [`FirstEpisodes::next_slot`] returned `None`.
+    pub fn finish(self) -> Result<Finished> {
+        ensure!(
+            self.left == 0,
+            "{} environments are still in their first episode",
+            self.left
+        );
+        Ok(Finished {
+            episodes: self.first.into_iter().flatten().collect(),
+            returns: self.returns,
+            trajectories: self.trajectories,
+        })
+    }
+}
