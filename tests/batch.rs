@@ -113,7 +113,10 @@ fn step_output_carries_the_next_decisions_option_and_returning_flag() {
             done += out.finished().count();
         }
         if kind == PolicyKind::Random {
-            assert!(returning > 0 && done > 0, "{returning} returning, {done} done");
+            assert!(
+                returning > 0 && done > 0,
+                "{returning} returning, {done} done"
+            );
         }
     }
 }

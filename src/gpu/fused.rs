@@ -4,7 +4,9 @@
 
 use super::buffers::{Control, ROW_WORDS};
 use super::{pack, GpuBackend};
-use crate::env::episode::{ensure_finished_within, max_episode_slots, RolloutResult, TrajectoryRow};
+use crate::env::episode::{
+    ensure_finished_within, max_episode_slots, RolloutResult, TrajectoryRow,
+};
 use crate::env::{EpisodeMetrics, StepBackend};
 use crate::policy::PolicyKind;
 use anyhow::{anyhow, Context, Result};

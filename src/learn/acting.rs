@@ -25,7 +25,12 @@ pub struct Chosen<'a> {
 }
 
 impl Policy for Chosen<'_> {
-    fn act(&mut self, _: &mut dyn StepBackend, next: &Decision, input: &mut StepInput) -> Result<()> {
+    fn act(
+        &mut self,
+        _: &mut dyn StepBackend,
+        next: &Decision,
+        input: &mut StepInput,
+    ) -> Result<()> {
         input.options.copy_from_slice(self.options);
         for (i, a) in input.actions.iter_mut().enumerate() {
             *a = self
@@ -52,9 +57,9 @@ impl Policy for AgentPolicy<'_> {
         next: &Decision,
         input: &mut StepInput,
     ) -> Result<()> {
-        let (options, units) =
-            self.agent
-                .act(&next.obs, &next.prev_option, self.explore, self.rng);
+        let (options, units) = self
+            .agent
+            .act(&next.obs, &next.prev_option, self.explore, self.rng);
         Chosen {
             options: &options,
             units: &units,

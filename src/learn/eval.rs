@@ -3,8 +3,8 @@
 //! Option termination is greedy (keep ω^{n−1} iff β ≤ ½) unless `stochastic_beta`, which samples
 //! it as in training (then the E episodes differ).
 
-use super::action_head::ActionHead;
 use super::acting::{self, AgentPolicy};
+use super::action_head::ActionHead;
 use super::features::Features;
 use super::nets::Dev;
 use super::train::{config_from_state, load_state};

@@ -50,7 +50,12 @@ pub struct Transition {
 
 impl Transition {
     /// Env `i`'s part of an executed slot, whose actor outputs were `u`.
-    pub fn of_slot(slot: &Slot<'_>, i: usize, u: [f32; ACT_DIM], label: Option<Label>) -> Transition {
+    pub fn of_slot(
+        slot: &Slot<'_>,
+        i: usize,
+        u: [f32; ACT_DIM],
+        label: Option<Label>,
+    ) -> Transition {
         let (d, out) = (slot.decided, slot.out);
         let done = out.done[i] != 0;
         Transition {

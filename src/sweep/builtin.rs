@@ -116,7 +116,10 @@ pub(super) fn run_builtin(spec: &SweepSpec, jobs: &[&Job], out: &Path) -> Result
             let env = owner.iter().position(|&o| o == (ji, 0)).expect("env");
             let key = job.key();
             let rel = format!("trajectories/{key}.csv");
-            write_atomic(&out.join(&rel), trajectory_csv(done.trajectory(env).expect("traced")).as_bytes())?;
+            write_atomic(
+                &out.join(&rel),
+                trajectory_csv(done.trajectory(env).expect("traced")).as_bytes(),
+            )?;
             let meta = traj_meta(spec, job, sc, &table[li as usize]);
             write_atomic(
                 &out.join(format!("trajectories/{key}.json")),
