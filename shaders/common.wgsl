@@ -17,7 +17,7 @@ struct Scenario {
     irs_kx: u32, irs_kz: u32, _pad0: u32, _pad1: u32,
 }
 
-// `Control` in src/gpu/mod.rs.
+// `Control` in src/gpu/buffers.rs.
 struct Control {
     n_envs: u32,
     // Invocations per row of the 2-D dispatch grid (groups_x · WG_SIZE).

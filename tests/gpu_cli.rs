@@ -115,8 +115,9 @@ fn rollout_gpu_matches_cpu_end_to_end() {
                 assert_eq!(a[j], b[j], "{policy} row {k} col {j}");
             }
             for j in 2..a.len() {
-                // Column 3/6 are headings: std atan2 vs fm_atan2 (~1 ulp) — and a degenerate
-                // steering step (a few mm) can make them differ more while positions agree.
+                // Columns 3/6 are headings: the same fastmath atan2 on both sides, but of
+                // inputs a few ulp apart, and a degenerate steering step (a few mm) turns that
+                // into a larger angle difference while positions agree.
                 let tol = if j == 3 || j == 6 { 1e-2 } else { 1e-4 };
                 assert!(
                     (a[j] - b[j]).abs() <= tol * (1.0 + a[j].abs()),
