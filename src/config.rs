@@ -5,9 +5,11 @@
 //! The embedded default doubles as the schema: a key that it does not have is unknown, and a
 //! value must have the type of the default's value (an integer is accepted where a float is
 //! expected). Semantic checks (positive energies, H_M > H_A, …) run on the merged result and
-//! name the source that last set the offending key. The layering itself is in `config/layering.rs`.
+//! name the source that last set the offending key. The layering itself is in `config/layering.rs`,
+//! the table of checks (one rule per key) in `config/validate.rs`.
 
 mod layering;
+mod validate;
 
 pub use layering::layer_checked;
 use serde::{Deserialize, Serialize};
@@ -15,159 +17,279 @@ use std::fmt;
 
 /// The default configuration (the paper's charging scenario), embedded in the binary.
 pub const DEFAULT_TOML: &str = include_str!("../configs/paper.toml");
+/// How messages name the embedded default as a source.
 pub const DEFAULT_NAME: &str = "configs/paper.toml (embedded default)";
 
 /// Upper bound on K per layout (the GPU layout table has fixed-size rows).
 pub const MAX_GNS: usize = 32;
 
+/// The whole configuration; one section per TOML table. Every field is documented with its
+/// unit, meaning, paper symbol and the embedded default (`configs/paper.toml`); the model behind
+/// them is `docs/MODEL.md` (section numbers below refer to it).
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct Config {
+    /// `[scenario]`: area, altitudes, slots, batteries and ground nodes (MODEL.md §1.1, §1.3).
     pub scenario: ScenarioCfg,
+    /// `[channel]`: carrier, noise, path-loss fit and antenna counts (MODEL.md §2.1).
     pub channel: ChannelCfg,
+    /// `[irs]`: the IRS array and its phase shifters (MODEL.md §2.2).
     pub irs: IrsCfg,
+    /// `[power]`: transmit and charging powers, speed limit, coverage radius.
     pub power: PowerCfg,
+    /// `[propulsion]`: the rotary-wing power model of both UAVs (MODEL.md §2.4).
     pub propulsion: PropulsionCfg,
+    /// `[reward]`: the reward constants κ (MODEL.md §4).
     pub reward: RewardCfg,
+    /// `[train]`: learning hyper-parameters (MODEL.md §6).
     pub train: TrainCfg,
+    /// `[run]`: where the environments run.
     pub run: RunCfg,
 }
 
+/// Scenario geometry, time and energy (paper Table 3; MODEL.md §1.1, §1.3).
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct ScenarioCfg {
+    /// P2 (true: the MUAV may charge the AUAV; options CHARGE, COMM, TERM) or P1 (false: COMM
+    /// only, the episode ends by the safety rule of MODEL.md §3.5). Default true.
     pub charging: bool,
+    /// E_Mmax: MUAV battery capacity [J]; the MUAV starts full. Default 35000.
     pub e_mmax: f64,
+    /// E_Amax: AUAV battery capacity [J]; the AUAV starts full. Default 15000.
     pub e_amax: f64,
+    /// E_th: MUAV energy [J] at or below which TERM may be chosen (the learners' TERM mask and
+    /// the random policy). Default 5000, 2 p_c δ (two transfer slots).
     pub e_th: f64,
+    /// Area along x, [min, max] [m]; crossing it is the cross-border penalty. Default [−100, 100].
     pub x_range: [f64; 2],
+    /// Area along y, [min, max] [m]. Default [−100, 100].
     pub y_range: [f64; 2],
+    /// l_C: charging station, take-off and landing point (x, y) [m]; inside the area.
+    /// Default (−75, 0).
     pub station: [f64; 2],
+    /// H_M: MUAV altitude [m], above H_A. Default 100.
     pub h_m: f64,
+    /// H_A: AUAV (IRS) altitude [m]. Default 98.
     pub h_a: f64,
+    /// δ: slot length [s]. Default 0.5.
     pub slot: f64,
+    /// N_u: link switch period [slots]; each GN of the tour is linked for N_u slots. Default 30.
     pub n_u: u32,
+    /// K: number of ground nodes, 1..=32 ([`MAX_GNS`]). Default 10.
     pub k: u32,
+    /// GN positions [[x, y], …] [m], exactly K points inside the area; empty: K points drawn
+    /// uniformly in [−90, 90]² from `gn_seed`. Default: the canonical 10-point layout (§1.3).
     pub gn_layout: Vec<[f64; 2]>,
+    /// Seed of a random layout (only read when `gn_layout` is empty). Default 0.
     pub gn_seed: u64,
 }
 
+/// Radio channel (paper Table 3; MODEL.md §2.1–§2.3).
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct ChannelCfg {
+    /// f_c: carrier frequency [Hz]; λ = c / f_c. Default 1e9 (λ = 0.3 m).
     pub f_c: f64,
+    /// c: speed of light [m/s]. Default 3e8.
     pub c: f64,
+    /// σ²: receiver noise power [W]. Default 1e-13.
     pub sigma2: f64,
+    /// η_a: PLoS (Al-Hourani) fit constant, for an elevation angle in degrees. Default 12.08.
     pub eta_a: f64,
+    /// η_b: PLoS fit constant [1/degree]. Default 0.11.
     pub eta_b: f64,
+    /// η_LoS: excess path loss of a line-of-sight link [dB]. Default 1.6.
     pub eta_los: f64,
+    /// η_NLoS: excess path loss of a non-line-of-sight link [dB]. Default 23.
     pub eta_nlos: f64,
+    /// S_M: MUAV antennas (its MRT array gain). Default 128.
     pub s_m: u32,
+    /// S_A: AUAV energy-receiving antennas (the charging link's gain). Default 128.
     pub s_a: u32,
 }
 
+/// The IRS on the AUAV (MODEL.md §2.2).
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct IrsCfg {
+    /// K_x: IRS elements along x, 1..=64; S_R = K_x K_z. Default 8.
     pub kx: u32,
+    /// K_z: IRS elements along z, 1..=64. Default 16.
     pub kz: u32,
+    /// Sum the element phasors one by one instead of using the closed form S_R² (the same value
+    /// with continuous phases; b-bit phases always take this path). Default false.
     pub explicit: bool,
+    /// b: phase-shifter resolution in bits, 0..=8; b ≥ 1 quantises the ideal phases to 2^b
+    /// levels and implies `explicit`; 0: continuous phases. Default 0.
     pub phase_bits: u32,
 }
 
+/// Powers and motion limits (paper Table 3).
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct PowerCfg {
+    /// p_tmax: maximum MUAV transmit power [W]; p_t ∈ [0, p_tmax]. Default 10.
     pub p_tmax: f64,
+    /// p_c: charging transmit power [W]; the MUAV pays p_c δ per transfer slot. Default 5000.
     pub p_c: f64,
+    /// α_c: RF-to-DC conversion efficiency of the AUAV's harvester, in (0, 1]. Default 0.9.
     pub alpha_c: f64,
+    /// v_max: maximum horizontal speed of either UAV [m/s]. Default 20.
     pub v_max: f64,
+    /// l_min: coverage radius [m]; a slot is valid only with the MUAV this close (horizontally)
+    /// to the linked GN. Default 25.
     pub l_min: f64,
 }
 
+/// Rotary-wing propulsion power P(v) of both UAVs (paper Table 1; MODEL.md §2.4).
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct PropulsionCfg {
+    /// Ω: blade angular velocity [rad/s]. Default 300.
     pub omega: f64,
+    /// R: rotor radius [m]. Default 0.4.
     pub r: f64,
+    /// ρ: air density [kg/m³]. Default 1.225.
     pub rho: f64,
+    /// s: rotor solidity (dimensionless). Default 0.05.
     pub s: f64,
+    /// A: rotor disc area [m²]. Default 0.503.
     pub a: f64,
+    /// v0: mean rotor induced velocity in hover [m/s]. Default 4.03.
     pub v0: f64,
+    /// d0: fuselage drag ratio (dimensionless). Default 0.6.
     pub d0: f64,
+    /// P0: blade profile power in hover [W]. Default 79.86.
     pub p0: f64,
+    /// Pi: induced power in hover [W]. Default 88.63.
     pub pi: f64,
 }
 
+/// Reward constants (paper Table 3; MODEL.md §4.1, §4.2).
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct RewardCfg {
+    /// κ_th: throughput reward exponent, r_th = R^κ_th on valid COMM slots. Default 1.2.
     pub kappa_th: f64,
+    /// κ_cb: cross-border penalty per UAV that tried to leave the area in a COMM slot.
+    /// Default −5.
     pub kappa_cb: f64,
+    /// κ_dc: option-reward penalty for leaving COMM (a slot after COMM that is not COMM).
+    /// Default −5.
     pub kappa_dc: f64,
+    /// κ_po: option-reward penalty for a power-off (a battery at or below 0). Default −1000.
     pub kappa_po: f64,
 }
 
-/// Learning hyper-parameters (MODEL.md §6; `src/learn`).
+/// Learning hyper-parameters (paper Table 3, lower half; MODEL.md §6; `src/learn`). Keys marked
+/// "not in the paper" are neutral at their defaults unless said otherwise.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct TrainCfg {
+    /// γ: discount factor, in (0, 1]. Default 0.95.
     pub gamma: f64,
+    /// τ: soft target update, target ← (1 − τ) target + τ online, in (0, 1]. Default 0.001.
     pub tau: f64,
+    /// Adam learning rate of the actors (and OC's Gaussian policy). Default 1e-3.
     pub lr_actor: f64,
+    /// Adam learning rate of the critic. Default 1e-3.
     pub lr_critic: f64,
+    /// Adam learning rate of the option level, Q_Ω and β. Default 1e-3.
     pub lr_option: f64,
+    /// Minibatch size [rows]. Default 128.
     pub batch: u32,
+    /// Capacity of each of the buffers D_A and D_Ω [rows]. Default 30000.
     pub buffer: u32,
+    /// Width of the two hidden ReLU layers of every network: 64, 128 or 256 (not in the paper,
+    /// whose figure is empty). Default 256.
     pub hidden: u32,
+    /// σ0 of the MUAV: initial exploration noise of (v, az, p_t) in actor units.
+    /// Default [0.15, 0.3, 0.15].
     pub sigma0_m: [f64; 3],
+    /// σ0 of the AUAV: initial exploration noise of (v, az) in actor units. Default [0.15, 0.3].
     pub sigma0_a: [f64; 2],
+    /// M_d: episode from which σ decays [episodes finished by all environments since the
+    /// policy started acting; warm-up episodes do not count]. Default 1000.
     pub m_d: u32,
+    /// M_f: decay period [episodes], σ = σ0 · decay^((e − M_d) / M_f); > 0. Default 2.
     pub m_f: f64,
+    /// The σ decay factor per M_f episodes, in (0, 1]. Default 0.99.
     pub decay: f64,
+    /// Warm-up: random options and actions until D_Ω holds this many rows; at most `buffer`.
+    /// Default 30000 (the paper's "until D_Ω is full").
     pub warmup: u32,
+    /// q_m: the TERM mask constant subtracted from Q_Ω(TERM) while E_M > E_th; accepted but not
+    /// read (TERM is left out of the argmax instead, i.e. q_m → ∞; MODEL.md §6.5). Default 1e6.
     pub q_m: f64,
+    /// ξ_reg: regulariser added to the advantage in the β loss. Default 0 (paper).
     pub xi_reg: f64,
+    /// ε of an ε-greedy choice among the allowed options while exploring, scaled like σ, in
+    /// [0, 1] (not in the paper). Default 0.
     pub option_eps: f64,
     /// Gradient updates per environment step (the update-to-data ratio; the paper's single
-    /// environment with one update per slot is 1).
+    /// environment with one update per slot is 1). Default 1.
     pub utd: f64,
-    /// n of the n-step returns in D_A and D_Ω (1: the paper's one-step targets).
+    /// n of the n-step returns in D_A and D_Ω, 1..=64 (1: the paper's one-step targets).
+    /// Default 1.
     pub n_step: u32,
-    /// Mean number of warm-up slots between random option draws (1: a new random option every
-    /// slot); COMM in between, so warm-up episodes cover the whole tour.
+    /// Mean number of warm-up slots between random option draws, ≥ 1 (1: a new random option
+    /// every slot, the paper); COMM in between, so warm-up episodes cover the whole tour.
+    /// Default 10 (the one knob not neutral at its default).
     pub warmup_hold: f64,
     /// Exploration noise: "schedule" (one σ for all, the paper's decay) or "per_env" (a fixed
     /// level per environment, drawn from `noise_range` × σ0 at each episode start).
+    /// Default "schedule".
     pub noise: String,
+    /// "per_env" noise: each environment's level is drawn uniformly in [lo, hi] (a multiple of
+    /// σ0), 0 ≤ lo ≤ hi. Default [0.2, 1.0].
     pub noise_range: [f64; 2],
     /// How actor outputs become actions: "polar" (the paper's speed and heading), "xy" (each
     /// UAV's velocity as a Cartesian vector, its norm clipped to v_max) or "gn_frame" (that vector
-    /// in the linked GN's frame at the MUAV: away from the GN and across; see learn::action_head).
+    /// in the linked GN's frame at the MUAV: away from the GN and across; see
+    /// [`crate::learn::action_head`]). Default "polar".
     pub action_head: String,
     /// What the learners see: "paper" (the observation as it is), "offset" (the constant height
     /// entries carry the AUAV's offset from the MUAV at 10 m per unit) or "gn_offset" (that offset
-    /// in the linked GN's frame; see learn::features).
+    /// in the linked GN's frame; see [`crate::learn::features`]). Default "paper".
     pub features: String,
-    /// Price of the MUAV's energy in the learners' rewards: λ per joule spent in a slot is
-    /// subtracted from r and r_ω (0: the paper's rewards). A Lagrangian price on the budget that
-    /// ends the episode, so a CHARGE (p_c·δ = 2500 J) is no longer free to a discounted learner.
+    /// Price λ [reward per J] of the MUAV's energy in the learners' rewards: λ per joule spent in
+    /// a slot is subtracted from r and r_ω (0: the paper's rewards). A Lagrangian price on the
+    /// budget that ends the episode, so a CHARGE (p_c·δ = 2500 J) is no longer free to a
+    /// discounted learner. Default 0.
     pub energy_price: f64,
-    /// Further prices [λ_M, λ_A] per joule of the MUAV's and the AUAV's energy, in the agents'
-    /// reward r only (COMM slots). They price flight: hovering (168 W) against cruising at
-    /// v_eco (126 W) is worth the slots it saves at the episode's end, which a discounted
-    /// critic does not see. r_ω, and with it the choice of CHARGE and TERM, keeps `energy_price`.
+    /// Further prices [λ_M, λ_A] [reward per J] of the MUAV's and the AUAV's energy, in the
+    /// agents' reward r only (COMM slots). They price flight: hovering (168 W) against cruising
+    /// at v_eco (126 W) is worth the slots it saves at the episode's end, which a discounted
+    /// critic does not see. r_ω, and with it the choice of CHARGE and TERM, keeps
+    /// `energy_price`. Default [0, 0].
     pub comm_energy_price: [f64; 2],
     /// Correlation ρ ∈ [0, 1] of the MUAV's and the AUAV's motion noise, pairwise per component
     /// (0: independent, the paper). Flying together is then explored as often as apart.
+    /// Default 0.
     pub joint_noise: f64,
+    /// Factor applied to every reward inside the learning targets, > 0 (not in the paper; the
+    /// reported metrics are unscaled). Default 1.
     pub reward_scale: f64,
+    /// Aid (not in the paper): teacher episodes pre-loaded into D_A and D_Ω as protected
+    /// demonstrations. Default 0.
     pub demo_episodes: u32,
+    /// Aid: weight of the actors' behaviour-cloning loss toward the teacher's actions.
+    /// Default 0.
     pub bc_weight: f64,
+    /// Aid: weight of the DQfD large-margin loss of Q_Ω toward the teacher's option. Default 0.
     pub demo_margin: f64,
+    /// Aid: gradient updates on the demonstrations alone before the first interaction.
+    /// Default 0.
     pub pretrain_updates: u32,
+    /// Aid: label the agent's own transitions with the teacher's choice too (DAgger).
+    /// Default false.
     pub dagger: bool,
+    /// Greedy evaluation every this many finished episodes (0: off); writes `eval.csv` and keeps
+    /// the best policy in `DIR/best/`. Default 0.
     pub eval_every: u32,
+    /// Checkpoint period [s] of wall time (a checkpoint is also written at the end).
+    /// Default 180.
     pub checkpoint_secs: f64,
 }
 
@@ -183,9 +305,12 @@ impl TrainCfg {
     }
 }
 
+/// Execution settings (no model meaning).
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct RunCfg {
+    /// Where environments are stepped: "cpu", "gpu" or "auto" (a real GPU if one works, else
+    /// the CPU; see [`BackendKind`]); `--backend` overrides it. Default "auto".
     pub backend: String,
 }
 
@@ -265,308 +390,6 @@ fn err(
 }
 
 impl Config {
-    /// Semantic checks; `origin` maps a dotted key to the source that set it.
-    fn validate_with(&self, origin: &dyn Fn(&str) -> String) -> Result<(), ConfigError> {
-        let positive: [(&str, f64); 25] = [
-            ("scenario.e_mmax", self.scenario.e_mmax),
-            ("scenario.e_amax", self.scenario.e_amax),
-            ("scenario.h_m", self.scenario.h_m),
-            ("scenario.h_a", self.scenario.h_a),
-            ("scenario.slot", self.scenario.slot),
-            ("channel.f_c", self.channel.f_c),
-            ("channel.c", self.channel.c),
-            ("channel.sigma2", self.channel.sigma2),
-            ("channel.eta_a", self.channel.eta_a),
-            ("channel.eta_b", self.channel.eta_b),
-            ("power.p_tmax", self.power.p_tmax),
-            ("power.p_c", self.power.p_c),
-            ("power.alpha_c", self.power.alpha_c),
-            ("power.v_max", self.power.v_max),
-            ("power.l_min", self.power.l_min),
-            ("propulsion.omega", self.propulsion.omega),
-            ("propulsion.r", self.propulsion.r),
-            ("propulsion.rho", self.propulsion.rho),
-            ("propulsion.s", self.propulsion.s),
-            ("propulsion.a", self.propulsion.a),
-            ("propulsion.v0", self.propulsion.v0),
-            ("propulsion.d0", self.propulsion.d0),
-            ("propulsion.p0", self.propulsion.p0),
-            ("propulsion.pi", self.propulsion.pi),
-            ("scenario.e_th", self.scenario.e_th.max(f64::MIN_POSITIVE)),
-        ];
-        for (key, v) in positive {
-            if !v.is_finite() {
-                return Err(err(&origin(key), key, v, "must be a finite number"));
-            }
-            if v <= 0.0 {
-                return Err(err(&origin(key), key, v, "must be > 0"));
-            }
-        }
-        let finite: [(&str, f64); 9] = [
-            ("scenario.e_th", self.scenario.e_th),
-            ("channel.eta_los", self.channel.eta_los),
-            ("channel.eta_nlos", self.channel.eta_nlos),
-            ("reward.kappa_th", self.reward.kappa_th),
-            ("reward.kappa_cb", self.reward.kappa_cb),
-            ("reward.kappa_dc", self.reward.kappa_dc),
-            ("reward.kappa_po", self.reward.kappa_po),
-            (
-                "scenario.x_range",
-                self.scenario.x_range[0] + self.scenario.x_range[1],
-            ),
-            (
-                "scenario.y_range",
-                self.scenario.y_range[0] + self.scenario.y_range[1],
-            ),
-        ];
-        for (key, v) in finite {
-            if !v.is_finite() {
-                return Err(err(&origin(key), key, v, "must be a finite number"));
-            }
-        }
-        let s = &self.scenario;
-        if s.e_th < 0.0 {
-            return Err(err(
-                &origin("scenario.e_th"),
-                "scenario.e_th",
-                s.e_th,
-                "must be ≥ 0",
-            ));
-        }
-        if s.h_m <= s.h_a {
-            return Err(err(
-                &origin("scenario.h_m"),
-                "scenario.h_m",
-                s.h_m,
-                format!("must be greater than scenario.h_a = {}", s.h_a),
-            ));
-        }
-        for (key, r) in [
-            ("scenario.x_range", s.x_range),
-            ("scenario.y_range", s.y_range),
-        ] {
-            if r[0] >= r[1] {
-                return Err(err(
-                    &origin(key),
-                    key,
-                    fmt_pair(r),
-                    "must be [min, max] with min < max",
-                ));
-            }
-        }
-        if s.k == 0 {
-            return Err(err(&origin("scenario.k"), "scenario.k", 0, "must be ≥ 1"));
-        }
-        if s.k > MAX_GNS as u32 {
-            return Err(err(
-                &origin("scenario.k"),
-                "scenario.k",
-                s.k,
-                format!("at most {} ground nodes are supported", MAX_GNS),
-            ));
-        }
-        if s.n_u == 0 {
-            return Err(err(
-                &origin("scenario.n_u"),
-                "scenario.n_u",
-                0,
-                "must be ≥ 1",
-            ));
-        }
-        let inside = |p: [f64; 2]| {
-            p[0].is_finite()
-                && p[1].is_finite()
-                && p[0] >= s.x_range[0]
-                && p[0] <= s.x_range[1]
-                && p[1] >= s.y_range[0]
-                && p[1] <= s.y_range[1]
-        };
-        if !inside(s.station) {
-            return Err(err(
-                &origin("scenario.station"),
-                "scenario.station",
-                fmt_pair(s.station),
-                "station lies outside the area (scenario.x_range × scenario.y_range)",
-            ));
-        }
-        if !s.gn_layout.is_empty() {
-            if s.gn_layout.len() != s.k as usize {
-                // Blame whichever of the two keys the user touched last.
-                let src = match (origin("scenario.k"), origin("scenario.gn_layout")) {
-                    (k, l) if l == DEFAULT_NAME => k,
-                    (_, l) => l,
-                };
-                return Err(err(
-                    &src,
-                    "scenario.gn_layout",
-                    format!("[{} points]", s.gn_layout.len()),
-                    format!("layout length must equal scenario.k = {}", s.k),
-                ));
-            }
-            for (i, p) in s.gn_layout.iter().enumerate() {
-                if !inside(*p) {
-                    return Err(err(
-                        &origin("scenario.gn_layout"),
-                        &format!("scenario.gn_layout[{i}]"),
-                        fmt_pair(*p),
-                        "ground node lies outside the area",
-                    ));
-                }
-            }
-        }
-        let ch = &self.channel;
-        for (key, v) in [("channel.s_m", ch.s_m), ("channel.s_a", ch.s_a)] {
-            if v == 0 {
-                return Err(err(&origin(key), key, v, "must be ≥ 1"));
-            }
-        }
-        for (key, v) in [("irs.kx", self.irs.kx), ("irs.kz", self.irs.kz)] {
-            if v == 0 || v > 64 {
-                return Err(err(&origin(key), key, v, "must be in 1..=64"));
-            }
-        }
-        if self.irs.phase_bits > 8 {
-            return Err(err(
-                &origin("irs.phase_bits"),
-                "irs.phase_bits",
-                self.irs.phase_bits,
-                "must be in 0..=8 (0 = continuous phases)",
-            ));
-        }
-        if self.power.alpha_c > 1.0 {
-            return Err(err(
-                &origin("power.alpha_c"),
-                "power.alpha_c",
-                self.power.alpha_c,
-                "conversion efficiency must be ≤ 1",
-            ));
-        }
-        let t = &self.train;
-        let unit: [(&str, f64); 3] = [
-            ("train.gamma", t.gamma),
-            ("train.tau", t.tau),
-            ("train.decay", t.decay),
-        ];
-        for (key, v) in unit {
-            if !(v > 0.0 && v <= 1.0) {
-                return Err(err(&origin(key), key, v, "must be in (0, 1]"));
-            }
-        }
-        if t.warmup > t.buffer {
-            return Err(err(
-                &origin("train.warmup"),
-                "train.warmup",
-                t.warmup,
-                format!(
-                    "warm-up waits for D_Ω to hold this many transitions, but train.buffer = {} holds fewer: it would never end",
-                    t.buffer
-                ),
-            ));
-        }
-        if t.n_step == 0 || t.n_step > 64 {
-            return Err(err(
-                &origin("train.n_step"),
-                "train.n_step",
-                t.n_step,
-                "must be in 1..=64",
-            ));
-        }
-        if t.warmup_hold.is_nan() || t.warmup_hold < 1.0 {
-            return Err(err(
-                &origin("train.warmup_hold"),
-                "train.warmup_hold",
-                t.warmup_hold,
-                "must be at least 1 (slots)",
-            ));
-        }
-        // The string-valued choices: (key, value, the names it accepts).
-        let choices: [(&str, &str, &[&str]); 4] = [
-            ("train.noise", &t.noise, &["schedule", "per_env"]),
-            ("train.action_head", &t.action_head, ActionHead::NAMES),
-            ("train.features", &t.features, Features::NAMES),
-            ("run.backend", &self.run.backend, BackendKind::NAMES),
-        ];
-        for (key, value, names) in choices {
-            if !names.contains(&value) {
-                let quoted: Vec<String> = names.iter().map(|n| format!("\"{n}\"")).collect();
-                return Err(err(
-                    &origin(key),
-                    key,
-                    format!("{value:?}"),
-                    format!("must be {}", quoted.join(" or ")),
-                ));
-            }
-        }
-        let [lo, hi] = t.noise_range;
-        if !(lo >= 0.0 && hi >= lo) {
-            return Err(err(
-                &origin("train.noise_range"),
-                "train.noise_range",
-                fmt_pair(t.noise_range),
-                "must be [lo, hi] with 0 ≤ lo ≤ hi",
-            ));
-        }
-        for (key, v) in [
-            ("train.option_eps", t.option_eps),
-            ("train.joint_noise", t.joint_noise),
-        ] {
-            if !(0.0..=1.0).contains(&v) {
-                return Err(err(&origin(key), key, v, "must be in [0, 1]"));
-            }
-        }
-        if t.reward_scale <= 0.0 {
-            return Err(err(
-                &origin("train.reward_scale"),
-                "train.reward_scale",
-                t.reward_scale,
-                "must be positive",
-            ));
-        }
-        if ![64, 128, 256].contains(&t.hidden) {
-            return Err(err(
-                &origin("train.hidden"),
-                "train.hidden",
-                t.hidden,
-                "must be 64, 128 or 256",
-            ));
-        }
-        for (key, v) in [("train.batch", t.batch), ("train.buffer", t.buffer)] {
-            if v == 0 {
-                return Err(err(&origin(key), key, v, "must be at least 1"));
-            }
-        }
-        let nonneg: [(&str, f64); 13] = [
-            ("train.lr_actor", t.lr_actor),
-            ("train.lr_critic", t.lr_critic),
-            ("train.lr_option", t.lr_option),
-            ("train.m_f", t.m_f - f64::MIN_POSITIVE),
-            ("train.q_m", t.q_m),
-            ("train.utd", t.utd),
-            ("train.energy_price", t.energy_price),
-            (
-                "train.comm_energy_price",
-                t.comm_energy_price[0].min(t.comm_energy_price[1]),
-            ),
-            ("train.bc_weight", t.bc_weight),
-            ("train.demo_margin", t.demo_margin),
-            ("train.checkpoint_secs", t.checkpoint_secs),
-            (
-                "train.sigma0_m",
-                t.sigma0_m.iter().cloned().fold(f64::INFINITY, f64::min),
-            ),
-            (
-                "train.sigma0_a",
-                t.sigma0_a.iter().cloned().fold(f64::INFINITY, f64::min),
-            ),
-        ];
-        for (key, v) in nonneg {
-            if v < 0.0 {
-                return Err(err(&origin(key), key, v, "must not be negative"));
-            }
-        }
-        Ok(())
-    }
-
     /// Re-validates a config built in code (e.g. a sweep point).
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.validate_with(&|_| "config".to_string())
@@ -673,6 +496,24 @@ mod tests {
             assert!(e.key.starts_with(key), "{s}: got key {} ({e})", e.key);
             assert!(e.source.contains(s), "{s}: source {}", e.source);
         }
+    }
+
+    /// The rule table covers the schema: every key of the embedded default has exactly one rule
+    /// or is listed as free, so a new key cannot go unchecked by accident.
+    #[test]
+    fn every_key_has_one_rule_or_is_free() {
+        let schema: toml::Table = DEFAULT_TOML.parse().unwrap();
+        let mut keys = Vec::new();
+        for (section, table) in &schema {
+            for key in table.as_table().unwrap().keys() {
+                keys.push(format!("{section}.{key}"));
+            }
+        }
+        let mut ruled: Vec<&str> = validate::RULES.iter().map(|(k, _)| *k).collect();
+        ruled.extend(validate::FREE);
+        ruled.sort();
+        keys.sort();
+        assert_eq!(ruled, keys);
     }
 
     #[test]

@@ -1,0 +1,263 @@
+//! Semantic checks of a merged config, as a table: one rule per key, run in table order, the
+//! first failure reported with the key, the value and the source that last set the key.
+//!
+//! The order is the config's field order, except where a cross-key rule must win over a
+//! single-key one (noted at the rule), so that each refused input keeps its message.
+
+use super::{
+    err, fmt_pair, ActionHead, BackendKind, Config, ConfigError, Features, DEFAULT_NAME, MAX_GNS,
+};
+use std::fmt;
+
+/// Why a rule refuses a value: the value as the message shows it, and the reason.
+pub(super) struct Bad {
+    value: String,
+    reason: String,
+    /// One element of a list is at fault: the key becomes `key[i]`.
+    index: Option<usize>,
+    /// A second key the rule reads: when the rule's own key still has its embedded default,
+    /// that key's source is blamed instead (the user touched the other one).
+    or_blame: Option<&'static str>,
+}
+
+pub(super) type Checked = Result<(), Bad>;
+
+/// A key and its rule.
+pub(super) type Rule = (&'static str, fn(&Config) -> Checked);
+
+/// Refuses `value` with `reason` unless `ok`.
+fn ensure(ok: bool, value: impl fmt::Display, reason: impl Into<String>) -> Checked {
+    if ok {
+        return Ok(());
+    }
+    Err(Bad {
+        value: value.to_string(),
+        reason: reason.into(),
+        index: None,
+        or_blame: None,
+    })
+}
+
+fn finite(v: f64) -> Checked {
+    ensure(v.is_finite(), v, "must be a finite number")
+}
+
+fn positive(v: f64) -> Checked {
+    finite(v)?;
+    ensure(v > 0.0, v, "must be > 0")
+}
+
+/// Every element ≥ 0; the smallest is the one shown.
+fn non_negative(vs: &[f64]) -> Checked {
+    let min = vs.iter().copied().fold(f64::INFINITY, f64::min);
+    finite(min)?;
+    ensure(min >= 0.0, min, "must not be negative")
+}
+
+/// A factor in (0, 1] (discounts, soft-update rates, decays).
+fn unit_open(v: f64) -> Checked {
+    ensure(v > 0.0 && v <= 1.0, v, "must be in (0, 1]")
+}
+
+/// A probability or correlation in [0, 1].
+fn unit(v: f64) -> Checked {
+    ensure((0.0..=1.0).contains(&v), v, "must be in [0, 1]")
+}
+
+/// A count of at least one (GNs, antennas, slots).
+fn count(v: u32) -> Checked {
+    ensure(v >= 1, v, "must be ≥ 1")
+}
+
+fn int_in(v: u32, lo: u32, hi: u32) -> Checked {
+    ensure((lo..=hi).contains(&v), v, format!("must be in {lo}..={hi}"))
+}
+
+/// A string-valued choice among `names`.
+fn choice(value: &str, names: &[&str]) -> Checked {
+    let quoted: Vec<String> = names.iter().map(|n| format!("\"{n}\"")).collect();
+    ensure(
+        names.contains(&value),
+        format!("{value:?}"),
+        format!("must be {}", quoted.join(" or ")),
+    )
+}
+
+/// An interval [min, max] of the area.
+fn range(r: [f64; 2]) -> Checked {
+    ensure(
+        r.iter().all(|v| v.is_finite()),
+        fmt_pair(r),
+        "must be a finite number",
+    )?;
+    ensure(
+        r[0] < r[1],
+        fmt_pair(r),
+        "must be [min, max] with min < max",
+    )
+}
+
+/// Whether the point `p` lies in the (closed) area.
+fn inside(c: &Config, p: [f64; 2]) -> bool {
+    let s = &c.scenario;
+    p[0].is_finite()
+        && p[1].is_finite()
+        && (s.x_range[0]..=s.x_range[1]).contains(&p[0])
+        && (s.y_range[0]..=s.y_range[1]).contains(&p[1])
+}
+
+/// An explicit layout has K points inside the area; an empty one means "draw K points".
+fn gn_layout(c: &Config) -> Checked {
+    let s = &c.scenario;
+    if s.gn_layout.is_empty() {
+        return Ok(());
+    }
+    ensure(
+        s.gn_layout.len() == s.k as usize,
+        format!("[{} points]", s.gn_layout.len()),
+        format!("layout length must equal scenario.k = {}", s.k),
+    )
+    .map_err(|b| Bad {
+        or_blame: Some("scenario.k"),
+        ..b
+    })?;
+    for (i, p) in s.gn_layout.iter().enumerate() {
+        ensure(
+            inside(c, *p),
+            fmt_pair(*p),
+            "ground node lies outside the area",
+        )
+        .map_err(|b| Bad {
+            index: Some(i),
+            ..b
+        })?;
+    }
+    Ok(())
+}
+
+/// Warm-up waits for D_Ω to hold `train.warmup` rows, which a smaller buffer never does.
+fn warmup_fits(c: &Config) -> Checked {
+    let t = &c.train;
+    ensure(
+        t.warmup <= t.buffer,
+        t.warmup,
+        format!(
+            "warm-up waits for D_Ω to hold this many transitions, but train.buffer = {} holds \
+             fewer: it would never end",
+            t.buffer
+        ),
+    )
+}
+
+/// Keys without a rule: any value of the right type is meaningful.
+#[cfg(test)]
+pub(super) const FREE: &[&str] = &[
+    "scenario.charging",
+    "scenario.gn_seed",
+    "irs.explicit",
+    "train.m_d",
+    "train.xi_reg",
+    "train.demo_episodes",
+    "train.pretrain_updates",
+    "train.dagger",
+    "train.eval_every",
+];
+
+#[rustfmt::skip]
+pub(super) const RULES: &[Rule] = &[
+    ("scenario.e_mmax", |c| positive(c.scenario.e_mmax)),
+    ("scenario.e_amax", |c| positive(c.scenario.e_amax)),
+    ("scenario.e_th", |c| finite(c.scenario.e_th).and(ensure(c.scenario.e_th >= 0.0, c.scenario.e_th, "must be ≥ 0"))),
+    ("scenario.x_range", |c| range(c.scenario.x_range)),
+    ("scenario.y_range", |c| range(c.scenario.y_range)),
+    ("scenario.station", |c| ensure(inside(c, c.scenario.station), fmt_pair(c.scenario.station), "station lies outside the area (scenario.x_range × scenario.y_range)")),
+    ("scenario.h_m", |c| positive(c.scenario.h_m).and(ensure(c.scenario.h_m > c.scenario.h_a, c.scenario.h_m, format!("must be greater than scenario.h_a = {}", c.scenario.h_a)))),
+    ("scenario.h_a", |c| positive(c.scenario.h_a)),
+    ("scenario.slot", |c| positive(c.scenario.slot)),
+    ("scenario.n_u", |c| count(c.scenario.n_u)),
+    ("scenario.k", |c| count(c.scenario.k).and(ensure(c.scenario.k <= MAX_GNS as u32, c.scenario.k, format!("at most {MAX_GNS} ground nodes are supported")))),
+    ("scenario.gn_layout", gn_layout),
+    ("channel.f_c", |c| positive(c.channel.f_c)),
+    ("channel.c", |c| positive(c.channel.c)),
+    ("channel.sigma2", |c| positive(c.channel.sigma2)),
+    ("channel.eta_a", |c| positive(c.channel.eta_a)),
+    ("channel.eta_b", |c| positive(c.channel.eta_b)),
+    ("channel.eta_los", |c| finite(c.channel.eta_los)),
+    ("channel.eta_nlos", |c| finite(c.channel.eta_nlos)),
+    ("channel.s_m", |c| count(c.channel.s_m)),
+    ("channel.s_a", |c| count(c.channel.s_a)),
+    ("irs.kx", |c| int_in(c.irs.kx, 1, 64)),
+    ("irs.kz", |c| int_in(c.irs.kz, 1, 64)),
+    ("irs.phase_bits", |c| ensure(c.irs.phase_bits <= 8, c.irs.phase_bits, "must be in 0..=8 (0 = continuous phases)")),
+    ("power.p_tmax", |c| positive(c.power.p_tmax)),
+    ("power.p_c", |c| positive(c.power.p_c)),
+    ("power.alpha_c", |c| positive(c.power.alpha_c).and(ensure(c.power.alpha_c <= 1.0, c.power.alpha_c, "conversion efficiency must be ≤ 1"))),
+    ("power.v_max", |c| positive(c.power.v_max)),
+    ("power.l_min", |c| positive(c.power.l_min)),
+    ("propulsion.omega", |c| positive(c.propulsion.omega)),
+    ("propulsion.r", |c| positive(c.propulsion.r)),
+    ("propulsion.rho", |c| positive(c.propulsion.rho)),
+    ("propulsion.s", |c| positive(c.propulsion.s)),
+    ("propulsion.a", |c| positive(c.propulsion.a)),
+    ("propulsion.v0", |c| positive(c.propulsion.v0)),
+    ("propulsion.d0", |c| positive(c.propulsion.d0)),
+    ("propulsion.p0", |c| positive(c.propulsion.p0)),
+    ("propulsion.pi", |c| positive(c.propulsion.pi)),
+    ("reward.kappa_th", |c| finite(c.reward.kappa_th)),
+    ("reward.kappa_cb", |c| finite(c.reward.kappa_cb)),
+    ("reward.kappa_dc", |c| finite(c.reward.kappa_dc)),
+    ("reward.kappa_po", |c| finite(c.reward.kappa_po)),
+    ("train.gamma", |c| unit_open(c.train.gamma)),
+    ("train.tau", |c| unit_open(c.train.tau)),
+    ("train.lr_actor", |c| non_negative(&[c.train.lr_actor])),
+    ("train.lr_critic", |c| non_negative(&[c.train.lr_critic])),
+    ("train.lr_option", |c| non_negative(&[c.train.lr_option])),
+    // Before train.buffer: a buffer smaller than the warm-up is reported as the warm-up's
+    // problem, which is what the user has to resolve either way.
+    ("train.warmup", warmup_fits),
+    ("train.batch", |c| ensure(c.train.batch >= 1, c.train.batch, "must be at least 1")),
+    ("train.buffer", |c| ensure(c.train.buffer >= 1, c.train.buffer, "must be at least 1")),
+    ("train.hidden", |c| ensure([64, 128, 256].contains(&c.train.hidden), c.train.hidden, "must be 64, 128 or 256")),
+    ("train.sigma0_m", |c| non_negative(&c.train.sigma0_m)),
+    ("train.sigma0_a", |c| non_negative(&c.train.sigma0_a)),
+    ("train.m_f", |c| positive(c.train.m_f)),
+    ("train.decay", |c| unit_open(c.train.decay)),
+    ("train.q_m", |c| non_negative(&[c.train.q_m])),
+    ("train.option_eps", |c| unit(c.train.option_eps)),
+    ("train.utd", |c| non_negative(&[c.train.utd])),
+    ("train.n_step", |c| int_in(c.train.n_step, 1, 64)),
+    ("train.warmup_hold", |c| ensure(c.train.warmup_hold >= 1.0, c.train.warmup_hold, "must be at least 1 (slots)")),
+    ("train.noise", |c| choice(&c.train.noise, &["schedule", "per_env"])),
+    ("train.noise_range", |c| ensure(c.train.noise_range[0] >= 0.0 && c.train.noise_range[1] >= c.train.noise_range[0], fmt_pair(c.train.noise_range), "must be [lo, hi] with 0 ≤ lo ≤ hi")),
+    ("train.action_head", |c| choice(&c.train.action_head, ActionHead::NAMES)),
+    ("train.features", |c| choice(&c.train.features, Features::NAMES)),
+    ("train.energy_price", |c| non_negative(&[c.train.energy_price])),
+    ("train.comm_energy_price", |c| non_negative(&c.train.comm_energy_price)),
+    ("train.joint_noise", |c| unit(c.train.joint_noise)),
+    ("train.reward_scale", |c| ensure(c.train.reward_scale > 0.0, c.train.reward_scale, "must be positive")),
+    ("train.bc_weight", |c| non_negative(&[c.train.bc_weight])),
+    ("train.demo_margin", |c| non_negative(&[c.train.demo_margin])),
+    ("train.checkpoint_secs", |c| non_negative(&[c.train.checkpoint_secs])),
+    ("run.backend", |c| choice(&c.run.backend, BackendKind::NAMES)),
+];
+
+impl Config {
+    /// Runs [`RULES`] in order; `origin` maps a dotted key to the source that set it.
+    pub(super) fn validate_with(&self, origin: &dyn Fn(&str) -> String) -> Result<(), ConfigError> {
+        for (key, check) in RULES {
+            let Err(bad) = check(self) else { continue };
+            let mut source = origin(key);
+            if let Some(other) = bad.or_blame {
+                if source == DEFAULT_NAME {
+                    source = origin(other);
+                }
+            }
+            let key = match bad.index {
+                Some(i) => format!("{key}[{i}]"),
+                None => key.to_string(),
+            };
+            return Err(err(&source, &key, bad.value, bad.reason));
+        }
+        Ok(())
+    }
+}
