@@ -30,7 +30,7 @@ pub struct Bound {
     pub valid_slots: u32,
     pub slots: u32,
     pub charges: u32,
-    /// Its constant transmit power [W] (the lower end of the grid interval whose energy it
+    /// Its constant transmit power in W (the lower end of the grid interval whose energy it
     /// pays) and rate bound R* [bit/s/Hz] (at the interval's upper end).
     pub p_t: f64,
     pub rate: f64,

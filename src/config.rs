@@ -54,31 +54,31 @@ pub struct ScenarioCfg {
     /// P2 (true: the MUAV may charge the AUAV; options CHARGE, COMM, TERM) or P1 (false: COMM
     /// only, the episode ends by the safety rule of MODEL.md §3.5). Default true.
     pub charging: bool,
-    /// E_Mmax: MUAV battery capacity [J]; the MUAV starts full. Default 35000.
+    /// E_Mmax: MUAV battery capacity (J); the MUAV starts full. Default 35000.
     pub e_mmax: f64,
-    /// E_Amax: AUAV battery capacity [J]; the AUAV starts full. Default 15000.
+    /// E_Amax: AUAV battery capacity (J); the AUAV starts full. Default 15000.
     pub e_amax: f64,
-    /// E_th: MUAV energy [J] at or below which TERM may be chosen (the learners' TERM mask and
+    /// E_th: MUAV energy (J) at or below which TERM may be chosen (the learners' TERM mask and
     /// the random policy). Default 5000, 2 p_c δ (two transfer slots).
     pub e_th: f64,
-    /// Area along x, [min, max] [m]; crossing it is the cross-border penalty. Default [−100, 100].
+    /// Area along x, [min, max] (m); crossing it is the cross-border penalty. Default [−100, 100].
     pub x_range: [f64; 2],
-    /// Area along y, [min, max] [m]. Default [−100, 100].
+    /// Area along y, [min, max] (m). Default [−100, 100].
     pub y_range: [f64; 2],
-    /// l_C: charging station, take-off and landing point (x, y) [m]; inside the area.
+    /// l_C: charging station, take-off and landing point (x, y) (m); inside the area.
     /// Default (−75, 0).
     pub station: [f64; 2],
-    /// H_M: MUAV altitude [m], above H_A. Default 100.
+    /// H_M: MUAV altitude (m), above H_A. Default 100.
     pub h_m: f64,
-    /// H_A: AUAV (IRS) altitude [m]. Default 98.
+    /// H_A: AUAV (IRS) altitude (m). Default 98.
     pub h_a: f64,
-    /// δ: slot length [s]. Default 0.5.
+    /// δ: slot length (s). Default 0.5.
     pub slot: f64,
-    /// N_u: link switch period [slots]; each GN of the tour is linked for N_u slots. Default 30.
+    /// N_u: link switch period (slots); each GN of the tour is linked for N_u slots. Default 30.
     pub n_u: u32,
     /// K: number of ground nodes, 1..=32 ([`MAX_GNS`]). Default 10.
     pub k: u32,
-    /// GN positions [[x, y], …] [m], exactly K points inside the area; empty: K points drawn
+    /// GN positions [[x, y], …] (m), exactly K points inside the area; empty: K points drawn
     /// uniformly in [−90, 90]² from `gn_seed`. Default: the canonical 10-point layout (§1.3).
     pub gn_layout: Vec<[f64; 2]>,
     /// Seed of a random layout (only read when `gn_layout` is empty). Default 0.
@@ -89,19 +89,19 @@ pub struct ScenarioCfg {
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct ChannelCfg {
-    /// f_c: carrier frequency [Hz]; λ = c / f_c. Default 1e9 (λ = 0.3 m).
+    /// f_c: carrier frequency (Hz); λ = c / f_c. Default 1e9 (λ = 0.3 m).
     pub f_c: f64,
     /// c: speed of light [m/s]. Default 3e8.
     pub c: f64,
-    /// σ²: receiver noise power [W]. Default 1e-13.
+    /// σ²: receiver noise power (W). Default 1e-13.
     pub sigma2: f64,
     /// η_a: PLoS (Al-Hourani) fit constant, for an elevation angle in degrees. Default 12.08.
     pub eta_a: f64,
     /// η_b: PLoS fit constant [1/degree]. Default 0.11.
     pub eta_b: f64,
-    /// η_LoS: excess path loss of a line-of-sight link [dB]. Default 1.6.
+    /// η_LoS: excess path loss of a line-of-sight link (dB). Default 1.6.
     pub eta_los: f64,
-    /// η_NLoS: excess path loss of a non-line-of-sight link [dB]. Default 23.
+    /// η_NLoS: excess path loss of a non-line-of-sight link (dB). Default 23.
     pub eta_nlos: f64,
     /// S_M: MUAV antennas (its MRT array gain). Default 128.
     pub s_m: u32,
@@ -129,15 +129,15 @@ pub struct IrsCfg {
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct PowerCfg {
-    /// p_tmax: maximum MUAV transmit power [W]; p_t ∈ [0, p_tmax]. Default 10.
+    /// p_tmax: maximum MUAV transmit power (W); p_t ∈ [0, p_tmax]. Default 10.
     pub p_tmax: f64,
-    /// p_c: charging transmit power [W]; the MUAV pays p_c δ per transfer slot. Default 5000.
+    /// p_c: charging transmit power (W); the MUAV pays p_c δ per transfer slot. Default 5000.
     pub p_c: f64,
     /// α_c: RF-to-DC conversion efficiency of the AUAV's harvester, in (0, 1]. Default 0.9.
     pub alpha_c: f64,
     /// v_max: maximum horizontal speed of either UAV [m/s]. Default 20.
     pub v_max: f64,
-    /// l_min: coverage radius [m]; a slot is valid only with the MUAV this close (horizontally)
+    /// l_min: coverage radius (m); a slot is valid only with the MUAV this close (horizontally)
     /// to the linked GN. Default 25.
     pub l_min: f64,
 }
@@ -148,7 +148,7 @@ pub struct PowerCfg {
 pub struct PropulsionCfg {
     /// Ω: blade angular velocity [rad/s]. Default 300.
     pub omega: f64,
-    /// R: rotor radius [m]. Default 0.4.
+    /// R: rotor radius (m). Default 0.4.
     pub r: f64,
     /// ρ: air density [kg/m³]. Default 1.225.
     pub rho: f64,
@@ -160,9 +160,9 @@ pub struct PropulsionCfg {
     pub v0: f64,
     /// d0: fuselage drag ratio (dimensionless). Default 0.6.
     pub d0: f64,
-    /// P0: blade profile power in hover [W]. Default 79.86.
+    /// P0: blade profile power in hover (W). Default 79.86.
     pub p0: f64,
-    /// Pi: induced power in hover [W]. Default 88.63.
+    /// Pi: induced power in hover (W). Default 88.63.
     pub pi: f64,
 }
 
@@ -197,9 +197,9 @@ pub struct TrainCfg {
     pub lr_critic: f64,
     /// Adam learning rate of the option level, Q_Ω and β. Default 1e-3.
     pub lr_option: f64,
-    /// Minibatch size [rows]. Default 128.
+    /// Minibatch size (rows). Default 128.
     pub batch: u32,
-    /// Capacity of each of the buffers D_A and D_Ω [rows]. Default 30000.
+    /// Capacity of each of the buffers D_A and D_Ω (rows). Default 30000.
     pub buffer: u32,
     /// Width of the two hidden ReLU layers of every network: 64, 128 or 256 (not in the paper,
     /// whose figure is empty). Default 256.
@@ -212,7 +212,7 @@ pub struct TrainCfg {
     /// M_d: episode from which σ decays [episodes finished by all environments since the
     /// policy started acting; warm-up episodes do not count]. Default 1000.
     pub m_d: u32,
-    /// M_f: decay period [episodes], σ = σ0 · decay^((e − M_d) / M_f); > 0. Default 2.
+    /// M_f: decay period (episodes), σ = σ0 · decay^((e − M_d) / M_f); > 0. Default 2.
     pub m_f: f64,
     /// The σ decay factor per M_f episodes, in (0, 1]. Default 0.99.
     pub decay: f64,
@@ -288,7 +288,7 @@ pub struct TrainCfg {
     /// Greedy evaluation every this many finished episodes (0: off); writes `eval.csv` and keeps
     /// the best policy in `DIR/best/`. Default 0.
     pub eval_every: u32,
-    /// Checkpoint period [s] of wall time (a checkpoint is also written at the end).
+    /// Checkpoint period (s) of wall time (a checkpoint is also written at the end).
     /// Default 180.
     pub checkpoint_secs: f64,
 }

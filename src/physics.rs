@@ -10,7 +10,7 @@ use crate::scenario::Scenario;
 
 const DEG_PER_RAD: f32 = 180.0 / std::f32::consts::PI;
 
-/// Rotary-wing propulsion power P(v) [W] (MODEL.md §2.4).
+/// Rotary-wing propulsion power P(v) in W (MODEL.md §2.4).
 #[inline(always)]
 pub fn propulsion_power(sc: &Scenario, v: f32) -> f32 {
     let v2 = v * v;

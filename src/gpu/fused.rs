@@ -20,9 +20,9 @@ pub const ROLLOUT_CHUNK: u32 = 64;
 /// GPU and wall time of one [`GpuBackend::step_many`].
 #[derive(Clone, Copy, Debug)]
 pub struct FusedTiming {
-    /// Submit to completion, host clock [s].
+    /// Submit to completion, host clock (s).
     pub wall_s: f64,
-    /// First to last dispatch by timestamp queries [s], where the adapter supports them.
+    /// First to last dispatch by timestamp queries (s), where the adapter supports them.
     pub gpu_s: Option<f64>,
 }
 

@@ -15,7 +15,7 @@ pub enum LayoutId {
 }
 
 impl LayoutId {
-    /// "base" or "s<seed>" (the `layout` column).
+    /// `"base"` or `"s<seed>"` (the `layout` column).
     pub fn tag(self) -> String {
         match self {
             LayoutId::Base => "base".into(),

@@ -20,7 +20,7 @@ pub struct ResultRow {
     pub e_mmax: f64,
     pub e_amax: f64,
     pub k: u32,
-    /// "base" (the base config's layout) or "s<seed>" (K seeded random points).
+    /// `"base"` (the base config's layout) or `"s<seed>"` (K seeded random points).
     pub layout: String,
     /// Episodes behind the row (means over them).
     pub episodes: u32,
