@@ -154,7 +154,7 @@ pub struct PropulsionCfg {
     pub rho: f64,
     /// s: rotor solidity (dimensionless). Default 0.05.
     pub s: f64,
-    /// A: rotor disc area [m²]. Default 0.503.
+    /// A: rotor disc area \[m²\]. Default 0.503.
     pub a: f64,
     /// v0: mean rotor induced velocity in hover [m/s]. Default 4.03.
     pub v0: f64,

@@ -132,7 +132,7 @@ pub fn rate_explicit(sc: &Scenario, p_t: f32, geo: LinkGeometry) -> f32 {
 }
 
 /// Energy of the slotted straight return over horizontal distance d (MODEL.md §3, E_r):
-/// ⌊d / (v_mee δ)⌋ δ P(v_mee) + [rem > 0] δ P(rem / δ).
+/// ⌊d / (v_mee δ)⌋ δ P(v_mee) + \[rem > 0\] δ P(rem / δ).
 #[inline(always)]
 pub fn return_energy(sc: &Scenario, d: f32) -> f32 {
     let full = (d / sc.step_mee).floor();

@@ -27,7 +27,7 @@ fn linked_index(n: u32, inv_nu: f32, k: u32) -> u32 {
     (q - kf * ((q + 0.5) / kf).floor()) as u32
 }
 
-/// Largest slot index the fast path accepts (see [`linked_index`]).
+/// Largest slot index the fast path accepts (see `linked_index`).
 pub const FAST_SLOT_LIMIT: u32 = 1 << 20;
 
 /// Processes envs [j0, j0 + LANES) of the chunk (global index `lo + j0`). Returns a bit mask of

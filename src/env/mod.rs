@@ -575,6 +575,6 @@ pub trait StepBackend {
         let state = self.state()?;
         Ok((self.spec(), std::borrow::Cow::Owned(state)))
     }
-    /// Human-readable name ("cpu", "gpu: <adapter>").
+    /// Human-readable name (`"cpu"`, `"gpu: <adapter>"`).
     fn name(&self) -> String;
 }

@@ -15,10 +15,10 @@ pub const LAY_ROW: usize = 1 + 4 * MAX_GNS;
 pub const STATE_FIELDS: usize = 16;
 /// Step inputs per env: option bits and 5 actions.
 pub const INPUT_WORDS: usize = 6;
-/// Step outputs per env: obs[12], reward, reward_option, rate, done, valid, option, then the
+/// Step outputs per env: obs\[12\], reward, reward_option, rate, done, valid, option, then the
 /// next decision's previous option and returning flag.
 pub const OUT_WORDS: usize = 20;
-/// Terminal record per env: terminal obs[12], `EpisodeMetrics` (12 words).
+/// Terminal record per env: terminal obs\[12\], `EpisodeMetrics` (12 words).
 pub const TERM_WORDS: usize = 24;
 /// `SlotTrace` per env.
 pub const TRACE_WORDS: usize = 11;

@@ -12,7 +12,7 @@ use crate::env::{OBS_DIM, TERM};
 use crate::rng::Pcg32;
 use dfdx::prelude::*;
 
-/// Options allowed at an observation: TERM is masked while E_M > E_th (obs[8] = E_M/E_Mmax),
+/// Options allowed at an observation: TERM is masked while E_M > E_th (obs\[8\] = E_M/E_Mmax),
 /// unless masking is off (MADDPOC-NM).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Mask {

@@ -121,7 +121,7 @@ pub struct Recorder {
 pub struct NStep {
     pub n: usize,
     pub gamma: f32,
-    /// λ · E_Mmax: the reward deducted per unit of E_M/E_Mmax (obs[8]) spent.
+    /// λ · E_Mmax: the reward deducted per unit of E_M/E_Mmax (obs\[8\]) spent.
     pub price: f32,
 }
 
@@ -136,7 +136,7 @@ impl NStep {
 }
 
 /// `train.comm_energy_price` [λ_M, λ_A] as λ_M E_Mmax and λ_A E_Amax: reward per unit of the
-/// observation's energy fractions o[8] = E_M/E_Mmax and o[9] = E_A/E_Amax.
+/// observation's energy fractions o\[8\] = E_M/E_Mmax and o\[9\] = E_A/E_Amax.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct CommPrice(pub [f32; 2]);
 

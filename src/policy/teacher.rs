@@ -25,13 +25,13 @@ use crate::fastmath;
 use crate::policy::heuristic::{plan_option, steer};
 use crate::scenario::Scenario;
 
-/// The MUAV's mean distance from the linked GN [m] (l_min = 25 m; the dither adds v_eco·δ/2).
+/// The MUAV's mean distance from the linked GN \[m\] (l_min = 25 m; the dither adds v_eco·δ/2).
 pub const REACH: f32 = 19.0;
-/// ... of which at least this much in y [m], so the MUAV never crosses the GN's y.
+/// ... of which at least this much in y \[m\], so the MUAV never crosses the GN's y.
 pub const STANDOFF: f32 = 8.0;
-/// The AUAV sits this far beyond the MUAV, away from the GN, in y [m].
+/// The AUAV sits this far beyond the MUAV, away from the GN, in y \[m\].
 pub const SIDE_OFFSET: f32 = 1.0;
-/// TERM is chosen while both UAVs still have this much conditional leftover energy [J]
+/// TERM is chosen while both UAVs still have this much conditional leftover energy \[J\]
 /// (about five slots of flight).
 pub const TERM_MARGIN: f32 = 400.0;
 
