@@ -174,6 +174,27 @@ class VecEnv(_GymVectorEnv):
         return self._batch.max_episode_slots
 
     @property
+    def e_mmax(self) -> np.ndarray:
+        """Each env's E_Mmax [J] (observation entries 8 and 10 are divided by it)."""
+        return self._batch.batteries()[0]
+
+    @property
+    def e_amax(self) -> np.ndarray:
+        """Each env's E_Amax [J] (observation entries 9 and 11 are divided by it)."""
+        return self._batch.batteries()[1]
+
+    @property
+    def e_th(self) -> float:
+        """E_th [J]: airis's learners and random baseline offer TERM only once E_M <= E_th
+        (MODEL.md §6); the env itself accepts TERM at any time."""
+        return self._batch.e_th
+
+    @property
+    def action_scale(self) -> tuple:
+        """(v_max [m/s], p_tmax [W]): what the unit actions map onto (MODEL.md §4.4)."""
+        return self._batch.action_scale
+
+    @property
     def p1(self) -> bool:
         """P1 (no CHARGE option; only the safety rule terminates) rather than P2."""
         return self._batch.charging == 0

@@ -26,6 +26,8 @@ struct Batch {
     // released.
     backend: Box<dyn StepBackend + Send + Sync>,
     scenario: Scenario,
+    e_mmax: Vec<f32>,
+    e_amax: Vec<f32>,
     n: usize,
     input: StepInput,
     // Never reallocated after construction: the numpy views point into these buffers.
@@ -130,21 +132,22 @@ impl Batch {
             .parse()
             .map_err(|e: String| value_err(format!("backend: {e}")))?;
         let scenario = Scenario::from_config(&cfg);
-        let station = [cfg.scenario.station[0] as f32, cfg.scenario.station[1] as f32];
+        let station = [
+            cfg.scenario.station[0] as f32,
+            cfg.scenario.station[1] as f32,
+        ];
 
-        let per_env = |a: &Option<PyReadonlyArray1<f64>>, name: &str, default: f64| {
-            match a {
-                None => Ok(vec![default; num_envs]),
-                Some(a) => {
-                    let v = a.as_array();
-                    if v.len() != num_envs {
-                        return Err(value_err(format!(
-                            "{name}: shape ({},), expected ({num_envs},)",
-                            v.len()
-                        )));
-                    }
-                    Ok(v.to_vec())
+        let per_env = |a: &Option<PyReadonlyArray1<f64>>, name: &str, default: f64| match a {
+            None => Ok(vec![default; num_envs]),
+            Some(a) => {
+                let v = a.as_array();
+                if v.len() != num_envs {
+                    return Err(value_err(format!(
+                        "{name}: shape ({},), expected ({num_envs},)",
+                        v.len()
+                    )));
                 }
+                Ok(v.to_vec())
             }
         };
         let em = per_env(&e_mmax, "e_mmax", cfg.scenario.e_mmax)?;
@@ -247,14 +250,19 @@ impl Batch {
             seed,
         };
         let max_slots = max_episode_slots(&spec);
-        let backend = match make_gpu_backend(kind, &spec).map_err(|e| value_err(format!("{e:#}")))? {
-            Some(g) => Box::new(g) as Box<dyn StepBackend + Send + Sync>,
-            None => Box::new(CpuBackend::new(spec)),
-        };
+        let e_mmax: Vec<f32> = spec.params.iter().map(|p| p.e_mmax).collect();
+        let e_amax: Vec<f32> = spec.params.iter().map(|p| p.e_amax).collect();
+        let backend =
+            match make_gpu_backend(kind, &spec).map_err(|e| value_err(format!("{e:#}")))? {
+                Some(g) => Box::new(g) as Box<dyn StepBackend + Send + Sync>,
+                None => Box::new(CpuBackend::new(spec)),
+            };
         let mut b = Batch {
             backend_name: String::new(),
             backend,
             scenario,
+            e_mmax,
+            e_amax,
             n: num_envs,
             input: StepInput::new(num_envs),
             out: StepOutput::new(num_envs, false),
@@ -324,7 +332,11 @@ impl Batch {
         {
             *opt = o[i];
             let u: [f32; ACT_DIM] = [m[(i, 0)], m[(i, 1)], m[(i, 2)], a[(i, 0)], a[(i, 1)]];
-            *dst = if physical { u } else { actions_from_unit(sc, u) };
+            *dst = if physical {
+                u
+            } else {
+                actions_from_unit(sc, u)
+            };
         }
         let (backend, input, out) = (&mut self.backend, &self.input, &mut self.out);
         py.detach(|| backend.step(input, out))
@@ -348,7 +360,10 @@ impl Batch {
             d.set_item("obs", view_obs(slf, &out.obs))?;
             d.set_item("final_obs", view_obs(slf, &out.terminal_obs))?;
             d.set_item("reward", view1(slf, out.reward.as_ptr(), n, 1))?;
-            d.set_item("reward_option", view1(slf, out.reward_option.as_ptr(), n, 1))?;
+            d.set_item(
+                "reward_option",
+                view1(slf, out.reward_option.as_ptr(), n, 1),
+            )?;
             d.set_item("rate", view1(slf, out.rate.as_ptr(), n, 1))?;
             d.set_item("valid", view1(slf, out.valid.as_ptr(), n, 1))?;
             d.set_item("option", view1(slf, out.option.as_ptr(), n, 1))?;
@@ -398,6 +413,24 @@ impl Batch {
     #[getter]
     fn action_scale(&self) -> (f32, f32) {
         (self.scenario.v_max, self.scenario.p_tmax)
+    }
+
+    /// Each env's (E_Mmax, E_Amax) [J], as numpy copies.
+    fn batteries<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> (Bound<'py, PyArray1<f32>>, Bound<'py, PyArray1<f32>>) {
+        (
+            PyArray1::from_slice(py, &self.e_mmax),
+            PyArray1::from_slice(py, &self.e_amax),
+        )
+    }
+
+    /// E_th [J]: the learners and the random baseline offer TERM only once E_M <= E_th
+    /// (the option mask of MODEL.md §6).
+    #[getter]
+    fn e_th(&self) -> f32 {
+        self.scenario.e_th
     }
 
     /// 0 in P1 (no CHARGE: every option but TERM is COMM), 1 in P2.

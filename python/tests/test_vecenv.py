@@ -1,0 +1,261 @@
+"""airis.VecEnv: the Gymnasium vector API, determinism, agreement with the Rust CLI, the
+zero-copy buffers, and bad input refused with the CLI's messages."""
+
+import csv
+import json
+import os
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import airis
+from airis import CHARGE, COMM, TERM
+from conftest import run_cli
+
+
+def random_actions(rng, n, dtype=np.float32):
+    return {
+        "option": rng.integers(0, 3, n),
+        "muav": rng.uniform(-1, 1, (n, 3)).astype(dtype),
+        "auav": rng.uniform(-1, 1, (n, 2)).astype(dtype),
+    }
+
+
+# -- API conformance ------------------------------------------------------------------------
+def test_spaces_and_step_contract():
+    n = 8
+    env = airis.VecEnv(n, seed=3)
+    assert isinstance(env, gym.vector.VectorEnv)
+    assert env.metadata["autoreset_mode"] == gym.vector.AutoresetMode.SAME_STEP
+    assert env.single_observation_space.shape == (12,)
+    assert set(env.single_action_space.spaces) == {"option", "muav", "auav"}
+    obs, info = env.reset(seed=3)
+    assert obs.shape == (n, 12) and obs.dtype == np.float32 and isinstance(info, dict)
+    assert env.observation_space.contains(obs)
+    for _ in range(50):
+        a = env.action_space.sample()
+        assert env.action_space.contains(a)
+        obs, rew, term, trunc, infos = env.step(a)
+        assert obs.shape == (n, 12) and rew.shape == (n,) and rew.dtype == np.float32
+        assert term.dtype == np.bool_ and trunc.dtype == np.bool_ and not trunc.any()
+        assert np.isfinite(obs).all()
+        for k in ("final_obs", "_final_obs", "episode", "_episode", "reward_option"):
+            assert k in infos
+        assert (infos["_episode"] == term).all()
+
+
+def test_episodes_end_and_report_metrics_and_reset_same_step():
+    """Every env finishes within max_episode_slots, reports its metrics on the finishing step,
+    and its obs that step is the start observation again (same-step auto-reset)."""
+    n = 16
+    env = airis.VecEnv(n, seed=0)
+    obs0 = env.reset()[0].copy()
+    rng = np.random.default_rng(0)
+    finished = np.zeros(n, bool)
+    for _ in range(env.max_episode_slots):
+        obs, _, term, _, infos = env.step(random_actions(rng, n))
+        if term.any():
+            i = np.flatnonzero(term)
+            np.testing.assert_array_equal(obs[i], obs0[i])
+            assert (infos["episode"]["n_tau"][i] >= 1).all()
+            assert (infos["episode"]["e_mmax"][i] == 35000).all()
+            flew = i[infos["episode"]["n_tau"][i] >= 2]
+            assert (infos["final_obs"][flew, 8] < 1).all(), "the end state has spent energy"
+            finished[i] = True
+        if finished.all():
+            break
+    assert finished.all()
+
+
+# -- determinism ----------------------------------------------------------------------------
+def rollout(seed, steps=120, n=32, **kw):
+    env = airis.VecEnv(n, seed=seed, **kw)
+    env.reset(seed=seed)
+    out = []
+    for _ in range(steps):
+        obs, rew, term, _, infos = env.step(env.action_space.sample())
+        out.append((obs.copy(), rew.copy(), term.copy(), infos["episode"]["throughput"].copy()))
+    return out
+
+
+def test_same_seed_same_trajectories_other_seed_differs():
+    a, b, c = rollout(7), rollout(7), rollout(8)
+    for x, y in zip(a, b):
+        for u, v in zip(x, y):
+            np.testing.assert_array_equal(u, v)
+    assert any(not np.array_equal(x[0], y[0]) for x, y in zip(a, c))
+
+
+# -- Python and Rust give the same trajectory -------------------------------------------------
+@pytest.mark.parametrize("p1", [False, True])
+def test_replaying_the_cli_heuristic_rollout_gives_its_trajectory(airis_bin, tmp_path, p1):
+    """`airis rollout` (the heuristic, env 0) writes every slot's option and applied actions;
+    replayed through VecEnv in physical units they give the same rates, rewards and the
+    same episode metrics, bit for bit. P1's safety rule turns a COMM slot into TERM from the
+    action asked, which the trace does not keep: there the replay asks for the costliest slot
+    (full speed away from the station, full power), which the rule refuses as it refused the
+    heuristic's."""
+    sets = ["--set", "scenario.charging=false"] if p1 else []
+    r = run_cli(airis_bin, "rollout", "--out", tmp_path, *sets)
+    assert r.returncode == 0, r.stderr
+    rows = list(csv.DictReader(open(tmp_path / "trajectory.csv")))
+    summary = json.load(open(tmp_path / "summary.json"))
+    env = airis.VecEnv(1, set={"scenario.charging": False} if p1 else None, physical_actions=True)
+    obs, _ = env.reset()
+    station = obs[0, :2].astype(np.float64) * 100
+    v_max, p_tmax = env._batch.action_scale
+    f32 = lambda k: np.float32(float(row[k]))
+    for t, row in enumerate(rows):
+        first_term = p1 and int(row["option"]) == TERM and int(rows[t - 1]["option"]) != TERM
+        a = {
+            "option": np.array([int(row["option"])]),
+            "muav": np.array([[f32("v_m"), f32("az_m"), f32("p_t")]], np.float32),
+            "auav": np.array([[f32("v_a"), f32("az_a")]], np.float32),
+        }
+        if first_term:
+            away = lambda x, y: np.arctan2(y * 100 - station[1], x * 100 - station[0])
+            a["muav"][0] = [v_max, away(obs[0, 0], obs[0, 1]), p_tmax]
+            a["auav"][0] = [v_max, away(obs[0, 3], obs[0, 4])]
+        obs, rew, term, _, infos = env.step(a)
+        assert infos["option"][0] == int(row["option"]), t
+        assert infos["rate"][0] == f32("rate"), t
+        assert rew[0] == f32("reward"), t
+        assert infos["reward_option"][0] == f32("reward_option"), t
+        assert bool(term[0]) == (t == len(rows) - 1), t
+    ep = infos["episode"]
+    assert ep["n_tau"][0] == summary["n_tau"] == len(rows)
+    assert ep["charges"][0] == summary["charges"]
+    assert np.float32(ep["throughput"][0]) == np.float32(summary["throughput"])
+    assert bool(ep["crashed"][0]) == summary["crashed"]
+
+
+# -- zero copy ------------------------------------------------------------------------------
+def test_step_returns_the_same_buffers_rewritten_in_place():
+    n = 64
+    env = airis.VecEnv(n)
+    obs0, _ = env.reset()
+    rng = np.random.default_rng(1)
+    o1, r1, t1, tr1, i1 = env.step(random_actions(rng, n))
+    first = o1.copy()
+    o2, r2, t2, tr2, i2 = env.step(random_actions(rng, n))
+    assert o1 is o2 is obs0 and r1 is r2 and t1 is t2 and tr1 is tr2
+    assert i1["final_obs"] is i2["final_obs"] and i1["episode"]["throughput"] is i2["episode"]["throughput"]
+    assert o2.ctypes.data == obs0.ctypes.data and not o2.flags.owndata
+    assert not np.array_equal(first, o2), "the buffer is rewritten by the next step"
+    # The views keep the simulator alive after the env object goes.
+    del env
+    assert np.isfinite(o2).all()
+
+
+# -- bad input ------------------------------------------------------------------------------
+def test_unknown_config_key_has_the_cli_message(airis_bin, tmp_path):
+    r = run_cli(airis_bin, "rollout", "--set", "scenario.nope=1", "--out", tmp_path)
+    assert r.returncode == 2
+    cli = r.stderr.strip().removeprefix("error: ")
+    with pytest.raises(ValueError) as e:
+        airis.VecEnv(2, set={"scenario.nope": 1})
+    assert str(e.value) == cli
+
+
+def test_bad_config_values_name_key_and_value(airis_bin, tmp_path):
+    r = run_cli(airis_bin, "rollout", "--set", "scenario.e_mmax=-5", "--out", tmp_path)
+    with pytest.raises(ValueError) as e:
+        airis.VecEnv(2, set={"scenario.e_mmax": -5})
+    assert str(e.value) == r.stderr.strip().removeprefix("error: ")
+    with pytest.raises(ValueError, match=r"e_mmax\[1\] = -1.*scenario.e_mmax = -1"):
+        airis.VecEnv(2, e_mmax=[35000, -1])
+    with pytest.raises(ValueError, match=r"e_amax: shape \(3,\), expected \(2,\)"):
+        airis.VecEnv(2, e_amax=[1, 2, 3])
+    with pytest.raises(ValueError, match=r"backend: unknown backend \"tpu\""):
+        airis.VecEnv(2, backend="tpu")
+    with pytest.raises(ValueError, match=r"num_envs"):
+        airis.VecEnv(0)
+    with pytest.raises(ValueError, match=r"layouts\[0\]"):
+        airis.VecEnv(2, layouts=[np.zeros((3, 3))])
+    with pytest.raises(ValueError, match=r"layout_index\[1\] = 5"):
+        airis.VecEnv(2, layouts=[np.ones((3, 2)) * 10], layout_index=[0, 5])
+
+
+def test_bad_actions_are_refused_and_change_nothing():
+    n = 4
+    env = airis.VecEnv(n)
+    obs, _ = env.reset()
+    before = obs.copy()
+    good = random_actions(np.random.default_rng(0), n)
+    cases = [
+        (dict(good, muav=good["muav"][:, :2]), ValueError, r"muav: shape \(4, 2\), expected \(4, 3\)"),
+        (dict(good, auav=good["auav"][:3]), ValueError, r"auav: shape \(3, 2\), expected \(4, 2\)"),
+        (dict(good, option=good["option"][:2]), ValueError, r"option: shape \(2,\), expected \(4,\)"),
+        (dict(good, option=good["option"].astype(np.float32)), TypeError, r"option: dtype float32"),
+        (dict(good, muav=good["muav"].astype(np.int64)), TypeError, r"muav: dtype int64"),
+        (dict(good, option=np.array([0, 1, 7, 2])), ValueError, r"option\[2\] = 7"),
+        (dict(good, option=np.array([0, 1, 3, 2], np.uint32)), ValueError, r"option\[2\] = 3"),
+        ({"option": good["option"], "muav": good["muav"]}, KeyError, r"missing auav"),
+        (dict(good, extra=1), KeyError, r"unknown key 'extra'"),
+        ((good["option"], good["muav"]), TypeError, r"expected a dict"),
+    ]
+    for actions, exc, msg in cases:
+        with pytest.raises(exc, match=msg):
+            env.step(actions)
+        np.testing.assert_array_equal(obs, before)
+
+
+def test_nan_actions_are_counted_and_never_reach_the_state():
+    n = 8
+    env = airis.VecEnv(n)
+    env.reset()
+    rng = np.random.default_rng(2)
+    finished = np.zeros(n, bool)
+    counted = np.zeros(n, np.int64)
+    for t in range(env.max_episode_slots):
+        a = random_actions(rng, n)
+        a["option"][:] = COMM if t < 30 else TERM
+        a["muav"][:, 0] = np.nan
+        a["auav"][::2, 1] = np.inf
+        obs, rew, term, _, infos = env.step(a)
+        assert np.isfinite(obs).all() and np.isfinite(rew).all()
+        counted[term & ~finished] = infos["episode"]["nonfinite"][term & ~finished]
+        finished |= term
+        if finished.all():
+            break
+    assert finished.all()
+    assert (counted >= 30).all(), counted
+
+
+# -- per-env parameters and backends --------------------------------------------------------
+def test_per_env_batteries_and_layouts():
+    n = 4
+    lay = [np.array([[10.0, 10.0], [-20.0, 30.0]]), np.array([[50.0, -50.0]])]
+    env = airis.VecEnv(n, e_mmax=[30000, 35000, 40000, 45000], e_amax=15000,
+                       layouts=lay, layout_index=[0, 1, 0, 1])
+    obs, _ = env.reset()
+    # The linked GN in the observation is each env's own first tour point (/100).
+    # (-20, 30) is nearer the station (-75, 0) than (10, 10), so it is visited first.
+    np.testing.assert_allclose(obs[:, 6:8], [[-0.2, 0.3], [0.5, -0.5], [-0.2, 0.3], [0.5, -0.5]], rtol=1e-6)
+    done = np.zeros(n, bool)
+    em = np.zeros(n)
+    rng = np.random.default_rng(0)
+    while not done.all():
+        _, _, term, _, infos = env.step(random_actions(rng, n))
+        new = term & ~done
+        em[new] = infos["episode"]["e_mmax"][new]
+        done |= term
+    np.testing.assert_array_equal(em, [30000, 35000, 40000, 45000])
+
+
+@pytest.mark.skipif(os.environ.get("VK_DRIVER_FILES") is None and os.environ.get("CI") is None,
+                    reason="needs a wgpu adapter (the README's test command sets one up)")
+def test_gpu_backend_agrees_with_cpu():
+    n = 256
+    cpu, gpu = airis.VecEnv(n, backend="cpu"), airis.VecEnv(n, backend="gpu")
+    assert gpu.backend.startswith("gpu")
+    oc, og = cpu.reset()[0], gpu.reset()[0]
+    rng = np.random.default_rng(5)
+    for _ in range(100):
+        a = random_actions(rng, n)
+        oc, rc, tc, _, _ = cpu.step(a)
+        og, rg, tg, _, _ = gpu.step(a)
+        np.testing.assert_allclose(og, oc, rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(rg, rc, rtol=1e-4, atol=1e-5)
+        np.testing.assert_array_equal(tg, tc)
