@@ -135,6 +135,30 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Measure the learner: milliseconds per full update of an algorithm's networks at a batch
+    /// size and width (random replay rows), with the matmul GFLOP/s for CT-MADDPG
+    BenchLearn {
+        #[arg(long, value_enum, default_value = "ct-maddpg")]
+        algo: airis::learn::Algo,
+        /// Hidden width (64, 128 or 256).
+        #[arg(long, default_value_t = 256)]
+        hidden: usize,
+        /// Minibatch sizes to time (repeatable).
+        #[arg(long, default_values_t = [128usize, 1024, 4096])]
+        batch: Vec<usize>,
+        /// Updates per timed block (default: about 2 s of work per block, at least 3).
+        #[arg(long)]
+        updates: Option<usize>,
+        /// Timed blocks per batch size; the median is reported.
+        #[arg(long, default_value_t = 5)]
+        repeats: usize,
+        /// rayon threads for dfdx's matmuls (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Print one JSON object per batch size instead of text.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 /// The Vulkan loader prints "error: XDG_RUNTIME_DIR is invalid or not set" on every adapter probe
@@ -346,6 +370,43 @@ fn run(cli: Cli) -> Result<()> {
                 println!("{}", serde_json::to_string(&r)?);
             } else {
                 println!("{}", r.text());
+            }
+            Ok(())
+        }
+        Cmd::BenchLearn {
+            algo,
+            hidden,
+            batch,
+            updates,
+            repeats,
+            threads,
+            json,
+        } => {
+            let threads = threads
+                .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+            for b in batch {
+                anyhow::ensure!(b >= 1, "--batch {b}: must be at least 1");
+                // A first estimate of one update's cost sizes the timed blocks to ~2 s.
+                let n = match updates {
+                    Some(n) => n,
+                    None => {
+                        let probe =
+                            airis::learn::update_bench::run(algo, hidden, b, 2, 1, threads)?;
+                        ((2000.0 / probe.ms_per_update) as usize).clamp(3, 2000)
+                    }
+                };
+                let r = airis::learn::update_bench::run(algo, hidden, b, n, repeats, threads)?;
+                if json {
+                    println!("{}", serde_json::to_string(&r)?);
+                } else {
+                    let g = r
+                        .gflops
+                        .map_or(String::new(), |g| format!(", {g:.1} GFLOP/s matmul"));
+                    println!(
+                        "{} h{} b{} threads {}: {:.3} ms per update (median of {} x {}){g}",
+                        r.algo, r.hidden, r.batch, r.threads, r.ms_per_update, r.repeats, r.updates
+                    );
+                }
             }
             Ok(())
         }

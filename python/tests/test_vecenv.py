@@ -259,3 +259,44 @@ def test_gpu_backend_agrees_with_cpu():
         np.testing.assert_allclose(og, oc, rtol=1e-4, atol=1e-5)
         np.testing.assert_allclose(rg, rc, rtol=1e-4, atol=1e-5)
         np.testing.assert_array_equal(tg, tc)
+
+
+def test_the_step_releases_the_gil():
+    """Another Python thread runs while a step is in progress. With the GIL held, it could run
+    only at the forced switches around the call (every 0.5 ms here), never in the middle of a
+    step that takes tens of milliseconds."""
+    import sys
+    import threading
+    import time
+
+    n = 262144
+    env = airis.VecEnv(n)
+    env.reset()
+    a = random_actions(np.random.default_rng(0), n)
+    opt = a["option"].astype(np.uint32)
+    stamps, stop = [], threading.Event()
+
+    def stamp():
+        while not stop.is_set():
+            stamps.append(time.perf_counter())
+
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(0.0005)
+    t = threading.Thread(target=stamp)
+    t.start()
+    try:
+        windows = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            env._batch.step(opt, a["muav"], a["auav"], False)
+            t1 = time.perf_counter()
+            windows.append((t0, t1))
+    finally:
+        stop.set()
+        t.join()
+        sys.setswitchinterval(old)
+    for t0, t1 in windows:
+        assert t1 - t0 > 0.02, "the step is too short for this test"
+        lo, hi = t0 + 0.3 * (t1 - t0), t1 - 0.3 * (t1 - t0)
+        inside = sum(lo < x < hi for x in stamps)
+        assert inside > 10, (inside, t1 - t0)

@@ -26,6 +26,7 @@ pub mod options;
 pub mod replay;
 pub mod train;
 pub mod transitions;
+pub mod update_bench;
 
 use crate::config::Config;
 use crate::env::{ACT_DIM, OBS_DIM};

@@ -1,0 +1,137 @@
+//! Learner throughput: seconds per full update (critic, actors, option heads, soft updates) of
+//! any algorithm at a given batch and width, on replays of random rows, in a thread pool of a
+//! given size (dfdx's matmuls run on rayon). `airis bench-learn` prints it; the PyTorch peer in
+//! bench/peers/learn_torch.py times the same CT-MADDPG update for `bench/peers/learn_side_by_side.py`.
+
+use super::nets::Dev;
+use super::replay::{da, dw, Replay};
+use super::{build_agent, Algo};
+use crate::config::Config;
+use crate::rng::Pcg32;
+use anyhow::{Context, Result};
+use std::time::Instant;
+
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct UpdateBench {
+    pub algo: String,
+    pub hidden: usize,
+    pub batch: usize,
+    pub threads: usize,
+    pub updates: usize,
+    /// Median over `repeats` timed blocks of `updates` updates.
+    pub ms_per_update: f64,
+    pub repeats: usize,
+    /// Matmul FLOPs of one update ([`ct_maddpg_flops`]); CT-MADDPG only.
+    pub matmul_flops: Option<f64>,
+    pub gflops: Option<f64>,
+}
+
+/// Matmul FLOPs (2 per multiply-add) of one CT-MADDPG update at batch `b`, width `h`, as dfdx
+/// runs it. Critic step: target actors and target critic forward, critic forward, critic
+/// backward (weight gradients everywhere, input gradients below the first layer). Actor step:
+/// both actors and the critic forward, the critic backward to the actions only (its weights
+/// are not on the actors' tape), both actors backward. Bias adds, activations and Adam are not
+/// counted. The PyTorch peer runs the same products (critic weights frozen in the actor step).
+pub fn ct_maddpg_flops(b: usize, h: usize) -> f64 {
+    let (o, m, a) = (crate::env::OBS_DIM, 3, 2);
+    let actor = |out: usize| (o * h + h * h + h * out) as f64;
+    let critic = ((o + m + a) * h + h * h + h) as f64;
+    // Weight gradients of every layer plus input gradients of every layer but the first.
+    let backward = |macs: f64, first_layer: f64| 2.0 * macs - first_layer;
+    let first_actor = (o * h) as f64;
+    let critic_step =
+        actor(m) + actor(a) + 2.0 * critic + backward(critic, ((o + m + a) * h) as f64);
+    let critic_to_actions = critic - (o * h) as f64;
+    let actor_step = actor(m)
+        + actor(a)
+        + critic
+        + critic_to_actions
+        + backward(actor(m), first_actor)
+        + backward(actor(a), first_actor);
+    2.0 * b as f64 * (critic_step + actor_step)
+}
+
+fn filled(width: usize, rows: usize, opt_col: Option<usize>, seed: u64) -> Replay {
+    let mut r = Replay::new(width, rows);
+    let mut rng = Pcg32::for_env(seed, 0);
+    for _ in 0..rows {
+        let mut row: Vec<f32> = (0..width).map(|_| rng.symmetric()).collect();
+        if let Some(c) = opt_col {
+            row[c] = (rng.draw() % 3) as f32;
+        }
+        r.push(&row);
+    }
+    r
+}
+
+/// Times `updates` updates `repeats` times (after 3 warm-up updates) with `threads` rayon threads.
+pub fn run(
+    algo: Algo,
+    hidden: usize,
+    batch: usize,
+    updates: usize,
+    repeats: usize,
+    threads: usize,
+) -> Result<UpdateBench> {
+    let cfg = Config::load(None, &[format!("train.hidden={hidden}")])?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .context("building the thread pool")?;
+    pool.install(|| {
+        let rows = (4 * batch).max(4096);
+        let da_buf = filled(da::WIDTH, rows, None, 0);
+        let dw_buf = filled(dw::WIDTH, rows, Some(dw::OPT), 1);
+        let dev = Dev::seed_from_u64(0);
+        let mut agent = build_agent(algo, &cfg, &dev)?;
+        let mut rng = Pcg32::for_env(2, 0);
+        for _ in 0..3 {
+            agent.update(&da_buf, &dw_buf, batch, &mut rng);
+        }
+        let mut times = Vec::with_capacity(repeats);
+        for _ in 0..repeats.max(1) {
+            let t = Instant::now();
+            for _ in 0..updates.max(1) {
+                agent.update(&da_buf, &dw_buf, batch, &mut rng);
+            }
+            times.push(t.elapsed().as_secs_f64() * 1e3 / updates.max(1) as f64);
+        }
+        times.sort_by(f64::total_cmp);
+        let ms = times[times.len() / 2];
+        let flops = (algo == Algo::CtMaddpg).then(|| ct_maddpg_flops(batch, hidden));
+        Ok(UpdateBench {
+            algo: algo.name().to_string(),
+            hidden,
+            batch,
+            threads,
+            updates: updates.max(1),
+            ms_per_update: ms,
+            repeats: times.len(),
+            matmul_flops: flops,
+            gflops: flops.map(|f| f / (ms * 1e-3) / 1e9),
+        })
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flops_scale_with_batch_and_width() {
+        let f = ct_maddpg_flops(128, 256);
+        assert_eq!(ct_maddpg_flops(256, 256), 2.0 * f);
+        // Dominated by the H×H layers: 14 of them per row (6 in the critic step, 8 in the
+        // actor step), plus the thin input and output layers.
+        let hh = 2.0 * 128.0 * (256.0 * 256.0);
+        assert!(f > 14.0 * hh && f < 15.5 * hh, "{}", f / hh);
+    }
+
+    #[test]
+    fn times_a_small_update() {
+        let r = run(Algo::CtMaddpg, 64, 32, 2, 1, 1).unwrap();
+        assert!(r.ms_per_update > 0.0 && r.gflops.unwrap() > 0.0);
+        let r = run(Algo::Maddpoc, 64, 32, 1, 1, 1).unwrap();
+        assert!(r.matmul_flops.is_none());
+    }
+}
