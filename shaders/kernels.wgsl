@@ -61,6 +61,67 @@ fn step_kernel(@builtin(global_invocation_id) gid: vec3<u32>) {
 // contains only its own policy's code.
 override POLICY: u32 = 0u;
 
+// What a fused invocation accumulates for its env across its slots.
+struct FusedAcc {
+    n_fin: u32,
+    thr_sum: f32,
+}
+
+fn fused_acc_load(i: u32) -> FusedAcc {
+    return FusedAcc(acc[ctl.n_envs * MET_WORDS + i],
+                    bitcast<f32>(acc[ctl.n_envs * (MET_WORDS + 1u) + i]));
+}
+
+fn fused_acc_store(i: u32, a: FusedAcc) {
+    acc[ctl.n_envs * MET_WORDS + i] = a.n_fin;
+    acc[ctl.n_envs * (MET_WORDS + 1u) + i] = bitcast<u32>(a.thr_sum);
+}
+
+// One fused slot of env i with decision d: the step, env 0's trajectory row, the first-episode
+// metrics and the auto-reset. Shared by `fused_kernel` and the learned policy's kernel
+// (shaders/learned_policy.wgsl).
+fn fused_slot(i: u32, p: EnvParams, s: ptr<function, Env>, d: Decision, a: ptr<function, FusedAcc>) {
+    let slot0 = (*s).slot;
+    // Env 0's first-episode trajectory (the rollout's trajectory.csv), one row per slot.
+    let row = i == 0u && ctl.trace != 0u && (*a).n_fin == 0u && slot0 < ctl.trace_cap;
+    let r = step_env(p, s, d.option, d.a, row);
+    if (row) {
+        let b = slot0 * ROW_WORDS;
+        let g = linked(p.lay_id, slot0);
+        trc[b] = slot0;
+        trc[b + 1u] = r.option;
+        trc[b + 2u] = bitcast<u32>(r.ap0);
+        trc[b + 3u] = bitcast<u32>(r.ap1);
+        trc[b + 4u] = bitcast<u32>(r.ap2);
+        trc[b + 5u] = bitcast<u32>(r.ap3);
+        trc[b + 6u] = bitcast<u32>(r.ap4);
+        trc[b + 7u] = bitcast<u32>((*s).xm);
+        trc[b + 8u] = bitcast<u32>((*s).ym);
+        trc[b + 9u] = bitcast<u32>((*s).xa);
+        trc[b + 10u] = bitcast<u32>((*s).ya);
+        trc[b + 11u] = bitcast<u32>((*s).em);
+        trc[b + 12u] = bitcast<u32>((*s).ea);
+        trc[b + 13u] = bitcast<u32>(g.x);
+        trc[b + 14u] = bitcast<u32>(g.y);
+        trc[b + 15u] = bitcast<u32>(r.rate);
+        trc[b + 16u] = u32(r.valid);
+        trc[b + 17u] = bitcast<u32>(r.reward);
+        trc[b + 18u] = bitcast<u32>(r.reward_option);
+        trc[b + 19u] = 0u;
+    }
+    if (r.done) {
+        if ((*a).n_fin == 0u) {
+            let met = metrics(p, *s, r.crashed);
+            for (var j = 0u; j < 12u; j = j + 1u) {
+                acc[i * MET_WORDS + j] = met[j];
+            }
+        }
+        (*a).n_fin = (*a).n_fin + 1u;
+        (*a).thr_sum = (*a).thr_sum + (*s).throughput;
+        *s = initial_env(p);
+    }
+}
+
 // `ctl.inner` slots of one env per invocation: the state is loaded once, kept in registers
 // across the slots and stored once (the envs are independent, so this is the same sequence as
 // `inner` single-slot dispatches).
@@ -73,10 +134,7 @@ fn fused_kernel(@builtin(global_invocation_id) gid: vec3<u32>) {
     let p = params[i];
     var s = load_env(i);
     var rng = Pcg(ld(F_RNG_STATE, i), ld(F_RNG_INC, i));
-    let n_fin_idx = ctl.n_envs * MET_WORDS + i;
-    let thr_idx = ctl.n_envs * (MET_WORDS + 1u) + i;
-    var n_fin = acc[n_fin_idx];
-    var thr_sum = bitcast<f32>(acc[thr_idx]);
+    var a = fused_acc_load(i);
     for (var t = 0u; t < ctl.inner; t = t + 1u) {
         var d: Decision;
         if (POLICY == 0u) {
@@ -84,48 +142,9 @@ fn fused_kernel(@builtin(global_invocation_id) gid: vec3<u32>) {
         } else {
             d = random_act(s, &rng);
         }
-        let slot0 = s.slot;
-        // Env 0's first-episode trajectory (the rollout's trajectory.csv), one row per slot.
-        let row = i == 0u && ctl.trace != 0u && n_fin == 0u && slot0 < ctl.trace_cap;
-        let r = step_env(p, &s, d.option, d.a, row);
-        if (row) {
-            let b = slot0 * ROW_WORDS;
-            let g = linked(p.lay_id, slot0);
-            trc[b] = slot0;
-            trc[b + 1u] = r.option;
-            trc[b + 2u] = bitcast<u32>(r.ap0);
-            trc[b + 3u] = bitcast<u32>(r.ap1);
-            trc[b + 4u] = bitcast<u32>(r.ap2);
-            trc[b + 5u] = bitcast<u32>(r.ap3);
-            trc[b + 6u] = bitcast<u32>(r.ap4);
-            trc[b + 7u] = bitcast<u32>(s.xm);
-            trc[b + 8u] = bitcast<u32>(s.ym);
-            trc[b + 9u] = bitcast<u32>(s.xa);
-            trc[b + 10u] = bitcast<u32>(s.ya);
-            trc[b + 11u] = bitcast<u32>(s.em);
-            trc[b + 12u] = bitcast<u32>(s.ea);
-            trc[b + 13u] = bitcast<u32>(g.x);
-            trc[b + 14u] = bitcast<u32>(g.y);
-            trc[b + 15u] = bitcast<u32>(r.rate);
-            trc[b + 16u] = u32(r.valid);
-            trc[b + 17u] = bitcast<u32>(r.reward);
-            trc[b + 18u] = bitcast<u32>(r.reward_option);
-            trc[b + 19u] = 0u;
-        }
-        if (r.done) {
-            if (n_fin == 0u) {
-                let met = metrics(p, s, r.crashed);
-                for (var j = 0u; j < 12u; j = j + 1u) {
-                    acc[i * MET_WORDS + j] = met[j];
-                }
-            }
-            n_fin = n_fin + 1u;
-            thr_sum = thr_sum + s.throughput;
-            s = initial_env(p);
-        }
+        fused_slot(i, p, &s, d, &a);
     }
-    acc[n_fin_idx] = n_fin;
-    acc[thr_idx] = bitcast<u32>(thr_sum);
+    fused_acc_store(i, a);
     if (POLICY != 0u) {
         sto(F_RNG_STATE, i, rng.state);
     }

@@ -1,6 +1,7 @@
 //! `airis bench`: env-steps/s of the batched step with random actions.
 
 pub mod gpu;
+pub mod learned;
 
 use crate::backend::BackendKind;
 use crate::config::Config;

@@ -103,7 +103,7 @@ enum Cmd {
         /// Sample option termination with probability β (as in training) instead of β > ½.
         #[arg(long)]
         stochastic_beta: bool,
-        /// Where the policy is evaluated.
+        /// Where the policy is evaluated (on the GPU the greedy policy runs fused on the device).
         #[arg(long, default_value = "cpu")]
         backend: BackendKind,
         /// Output folder (default: CHECKPOINT/eval).
@@ -134,6 +134,10 @@ enum Cmd {
         /// Print one JSON object instead of text.
         #[arg(long)]
         json: bool,
+        /// Greedy env-steps/s of this checkpoint's policy instead: fused on the GPU (any
+        /// adapter) against the host-stepped path (dfdx and the CPU step).
+        #[arg(long, value_name = "DIR")]
+        checkpoint: Option<PathBuf>,
     },
 }
 
@@ -334,7 +338,26 @@ fn run(cli: Cli) -> Result<()> {
             steps,
             threads,
             json,
+            checkpoint,
         } => {
+            if let Some(dir) = checkpoint {
+                let r = bench::learned::run(
+                    &dir,
+                    airis::gpu::AdapterChoice::Any,
+                    envs,
+                    steps,
+                    threads,
+                )?;
+                println!(
+                    "{}",
+                    if json {
+                        serde_json::to_string(&r)?
+                    } else {
+                        r.text()
+                    }
+                );
+                return Ok(());
+            }
             let (mut cfg, kind) = common.load()?;
             if irs_bits > 0 {
                 cfg.irs.phase_bits = irs_bits;

@@ -7,19 +7,7 @@ use airis::config::Config;
 use airis::env::BatchSpec;
 use airis::gpu::{pick_adapter, AdapterChoice};
 use common::cli::airis;
-
-fn ci() -> bool {
-    std::env::var("CI").is_ok_and(|v| !v.is_empty() && v != "false" && v != "0")
-}
-
-fn have_adapter() -> bool {
-    if pick_adapter(AdapterChoice::Any).is_some() {
-        return true;
-    }
-    assert!(!ci(), "CI: no wgpu adapter for the GPU tests");
-    eprintln!("\n*** SKIPPED: no wgpu adapter; install mesa-vulkan-drivers for lavapipe ***\n");
-    false
-}
+use common::gpu::have_adapter;
 
 /// `gpu` takes any adapter (lavapipe included); `auto` takes only a real GPU, else the CPU.
 #[test]

@@ -19,6 +19,17 @@ pub const FUSED_INNER: u32 = 16;
 /// Slots per fused submission in [`GpuBackend::run_first_episodes`].
 pub const ROLLOUT_CHUNK: u32 = 64;
 
+/// What one fused submission runs: the pipeline, its group-0 bind groups for the full
+/// dispatches and the shorter last one, any group 1 (the learned policy's networks) and the
+/// policy's code for the control uniform.
+pub(super) struct FusedPass<'a> {
+    pub pipe: &'a wgpu::ComputePipeline,
+    pub bind: &'a wgpu::BindGroup,
+    pub bind_tail: &'a wgpu::BindGroup,
+    pub extra: Option<&'a wgpu::BindGroup>,
+    pub code: u32,
+}
+
 /// GPU and wall time of one [`GpuBackend::step_many`].
 #[derive(Clone, Copy, Debug)]
 pub struct FusedTiming {
@@ -52,6 +63,28 @@ impl GpuBackend {
         let code = policy
             .device_code()
             .with_context(|| format!("the {} policy runs on the host only", policy.name()))?;
+        let pass = FusedPass {
+            pipe: if code == 0 {
+                &self.fused_heuristic
+            } else {
+                &self.fused_random
+            },
+            bind: &self.bind,
+            bind_tail: &self.bind_tail,
+            extra: None,
+            code,
+        };
+        self.submit_fused(k, trace_env0, &pass)
+    }
+
+    /// One fused submission of `k` slots: ⌈k / inner⌉ dispatches of `fp`.
+    pub(super) fn submit_fused(
+        &self,
+        k: u32,
+        trace_env0: bool,
+        fp: &FusedPass,
+    ) -> Result<FusedTiming> {
+        let code = fp.code;
         let inner = self.fused_inner;
         let (full, tail) = (k / inner, k % inner);
         let c = self.control(trace_env0, code, inner);
@@ -71,17 +104,16 @@ impl GpuBackend {
                 label: Some("airis.fused"),
                 timestamp_writes: tw,
             });
-            pass.set_pipeline(if code == 0 {
-                &self.fused_heuristic
-            } else {
-                &self.fused_random
-            });
-            pass.set_bind_group(0, &self.bind, &[]);
+            pass.set_pipeline(fp.pipe);
+            pass.set_bind_group(0, fp.bind, &[]);
+            if let Some(extra) = fp.extra {
+                pass.set_bind_group(1, extra, &[]);
+            }
             for _ in 0..full {
                 pass.dispatch_workgroups(self.groups.0, self.groups.1, 1);
             }
             if tail > 0 {
-                pass.set_bind_group(0, &self.bind_tail, &[]);
+                pass.set_bind_group(0, fp.bind_tail, &[]);
                 pass.dispatch_workgroups(self.groups.0, self.groups.1, 1);
             }
         }
@@ -157,11 +189,22 @@ impl GpuBackend {
         policy: PolicyKind,
         trace_env0: bool,
     ) -> Result<RolloutResult> {
+        self.first_episodes_by(trace_env0, |g| {
+            g.step_many(ROLLOUT_CHUNK, policy, trace_env0).map(drop)
+        })
+    }
+
+    /// [`GpuBackend::run_first_episodes`] with `chunk` running the next [`ROLLOUT_CHUNK`] slots.
+    pub(super) fn first_episodes_by(
+        &mut self,
+        trace_env0: bool,
+        mut chunk: impl FnMut(&mut GpuBackend) -> Result<()>,
+    ) -> Result<RolloutResult> {
         self.reset();
         let limit = max_episode_slots(&self.spec);
         let mut slots = 0u64;
         loop {
-            self.step_many(ROLLOUT_CHUNK, policy, trace_env0)?;
+            chunk(self)?;
             slots += ROLLOUT_CHUNK as u64;
             let left = self.read_finished()?.iter().filter(|c| **c == 0).count();
             if left == 0 {

@@ -19,7 +19,8 @@
 //!   first-episode trajectory can be recorded too ([`GpuBackend::read_trajectory`]).
 //!
 //! Files: `adapter` (instance, adapter, device), `backend` ([`GpuBackend`] and its step
-//! contract), `fused` (the fused rollouts), [`buffers`] with `pack` (the buffers and the word
+//! contract), `fused` (the fused rollouts), `learned` (a trained policy in the fused
+//! rollout, [`LearnedPolicy`]), [`buffers`] with `pack` (the buffers and the word
 //! layouts packed into them), [`irs_layouts`] (a measurement). The GPU bench is in `src/bench/gpu.rs`.
 
 mod adapter;
@@ -27,12 +28,14 @@ mod backend;
 pub mod buffers;
 mod fused;
 pub mod irs_layouts;
+mod learned;
 mod pack;
 
 pub use adapter::{pick_adapter, AdapterChoice};
 pub use backend::GpuBackend;
 pub use buffers::check_fits;
 pub use fused::{EnvAccumulator, FusedTiming, FUSED_INNER, ROLLOUT_CHUNK};
+pub use learned::{LearnedCfg, LearnedNets, LearnedPolicy, Probe};
 
 /// The WGSL program: the shader files concatenated (WGSL has no `#include`).
 pub const SHADER_SOURCE: &str = concat!(
@@ -54,7 +57,7 @@ mod tests {
     use super::*;
     use wgpu::naga;
 
-    fn module(src: &str) -> naga::Module {
+    pub(super) fn module(src: &str) -> naga::Module {
         let m = naga::front::wgsl::parse_str(src)
             .unwrap_or_else(|e| panic!("{}", e.emit_to_string(src)));
         naga::valid::Validator::new(
@@ -66,7 +69,7 @@ mod tests {
         m
     }
 
-    fn struct_span(m: &naga::Module, name: &str) -> u32 {
+    pub(super) fn struct_span(m: &naga::Module, name: &str) -> u32 {
         m.types
             .iter()
             .find_map(|(_, t)| match (&t.name, &t.inner) {

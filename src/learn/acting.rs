@@ -50,6 +50,25 @@ pub struct AgentPolicy<'a> {
     pub scenario: &'a Scenario,
 }
 
+impl<'a> AgentPolicy<'a> {
+    /// The greedy policy (σ = 0, β > ½ ends an option) of `agent` trained with `t`, as
+    /// `airis eval` runs it.
+    pub fn greedy(
+        agent: &'a mut dyn Agent,
+        rng: &'a mut Pcg32,
+        t: &crate::config::TrainCfg,
+        scenario: &'a Scenario,
+    ) -> AgentPolicy<'a> {
+        AgentPolicy {
+            agent,
+            explore: None,
+            rng,
+            head: ActionHead::of(t),
+            scenario,
+        }
+    }
+}
+
 impl Policy for AgentPolicy<'_> {
     fn act(
         &mut self,

@@ -1,7 +1,10 @@
 //! `airis eval`: a trained checkpoint's policies with σ = 0 over E environments (one episode
 //! each), written like `airis rollout` (trajectory.csv of env 0, summary.json, Table-4 row).
 //! Option termination is greedy (keep ω^{n−1} iff β ≤ ½) unless `stochastic_beta`, which samples
-//! it as in training (then the E episodes differ).
+//! it as in training (then the E episodes differ). On the GPU backend the greedy policy runs
+//! fused on the device ([`crate::gpu::LearnedPolicy`]: networks, options, action head and step in
+//! one submission per 64 slots); `stochastic_beta` draws from the host's stream, so it steps the
+//! GPU from the host.
 
 use super::acting::{self, AgentPolicy};
 use super::action_head::ActionHead;
@@ -34,6 +37,19 @@ pub fn eval(
 ) -> Result<Evaluated> {
     let (dir, st) = load_state(checkpoint)?;
     let cfg = config_from_state(&st)?;
+    if !stochastic_beta {
+        let spec = BatchSpec::uniform(&cfg, episodes.max(1), seed);
+        if let Some(mut g) = crate::backend::make_gpu_backend(kind, &spec)? {
+            let nets = crate::gpu::LearnedNets::load(&dir, st.args.algo, &cfg)?;
+            let policy = crate::gpu::LearnedPolicy::new(&g, &nets)?;
+            return Ok(Evaluated {
+                result: policy.run_first_episodes(&mut g, true)?,
+                algo: st.args.algo,
+                config: cfg,
+                backend: format!("{} (fused)", g.name()),
+            });
+        }
+    }
     let dev = Dev::seed_from_u64(seed);
     let mut agent = build_agent(st.args.algo, &cfg, &dev)?;
     super::ddpg::load_all(&dir, agent.persist())?;
