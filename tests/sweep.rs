@@ -525,7 +525,10 @@ fn shipped_sweep_configs_are_valid() {
             "sweep-train" => {
                 // MADDPOC's own default-point run is in sweep-train-energy.
                 assert_eq!(jobs.len(), 4);
-                assert_eq!(spec.train.checkpoint, "best");
+                assert_eq!(
+                    spec.train.checkpoint,
+                    airis::sweep::spec::CheckpointChoice::Best
+                );
             }
             _ => {
                 assert_eq!(spec.algorithms, vec!["maddpoc".to_string()]);

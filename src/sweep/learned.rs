@@ -82,7 +82,7 @@ pub(super) fn run_learned(
             .arg(&eval_dir);
         c
     };
-    let policy = if t.checkpoint == "best" {
+    let policy = if t.checkpoint == super::spec::CheckpointChoice::Best {
         dir.join("best")
     } else {
         dir.clone()

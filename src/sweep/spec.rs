@@ -86,16 +86,25 @@ pub struct SweepSpec {
     pub text: String,
 }
 
+crate::named_enum! {
+    /// `train.checkpoint` of a sweep: which policy of a trained job `airis eval` scores.
+    pub enum CheckpointChoice: "train.checkpoint" {
+        /// The policy at the end of training.
+        Final = "final",
+        /// The best periodic greedy evaluation without a crash (`DIR/best/`, needs
+        /// `train.eval_every > 0`); the final policy where no evaluation was crash-free.
+        Best = "best",
+    }
+}
+
 #[derive(Clone, Debug, PartialEq)]
 pub struct TrainSpec {
     pub episodes: u64,
     pub envs: u64,
     pub seed: u64,
     pub eval_episodes: u64,
-    /// Which policy `airis eval` scores: "final" (the end of training) or "best" (the best
-    /// periodic greedy evaluation without a crash, `DIR/best/`, which needs `train.eval_every`;
-    /// the final policy where no evaluation was crash-free).
-    pub checkpoint: String,
+    /// Which policy `airis eval` scores (`train.checkpoint`).
+    pub checkpoint: CheckpointChoice,
     pub sets: Vec<String>,
 }
 
@@ -341,23 +350,25 @@ impl SweepSpec {
             envs: int("train.envs"),
             seed: int("train.seed"),
             eval_episodes: int("train.eval_episodes"),
-            checkpoint: g("train.checkpoint").as_str().expect("str").to_string(),
+            checkpoint: {
+                let v = g("train.checkpoint").as_str().expect("str");
+                CheckpointChoice::parse(v).ok_or_else(|| {
+                    err(
+                        source,
+                        "train.checkpoint",
+                        format!("{v:?}"),
+                        "must be \"final\" or \"best\"",
+                    )
+                })?
+            },
             sets: list("train.set"),
         };
-        if !["final", "best"].contains(&train.checkpoint.as_str()) {
-            return Err(err(
-                source,
-                "train.checkpoint",
-                format!("{:?}", train.checkpoint),
-                "must be \"final\" or \"best\"",
-            ));
-        }
         // What `airis train` will run with: the base config and then train.set, in that order.
         let evaluates = || -> Result<bool, ConfigError> {
             let sets = [base_sets.clone(), train.sets.clone()].concat();
             Ok(Config::load(base_file.as_deref(), &sets)?.train.eval_every > 0)
         };
-        if train.checkpoint == "best" && !evaluates()? {
+        if train.checkpoint == CheckpointChoice::Best && !evaluates()? {
             return Err(err(
                 source,
                 "train.checkpoint",
