@@ -1,8 +1,9 @@
 // airis — structs and bindings shared by every kernel. The Rust side concatenates
 // common.wgsl, fastmath.wgsl, physics.wgsl, rng.wgsl, slot.wgsl, policy.wgsl and kernels.wgsl
-// (WGSL has no #include); see src/gpu/mod.rs.
+// (WGSL has no #include) and appends the part generated from the state's field list; see
+// src/gpu/shader.rs.
 
-// Byte-for-byte the `#[repr(C)]` Rust `Scenario` (src/scenario.rs), uploaded as-is.
+// The Rust `Scenario` (src/scenario.rs), uploaded as-is.
 struct Scenario {
     x_min: f32, x_max: f32, y_min: f32, y_max: f32,
     station_x: f32, station_y: f32, h_m: f32, h_a: f32,
@@ -17,7 +18,11 @@ struct Scenario {
     irs_kx: u32, irs_kz: u32, _pad0: u32, _pad1: u32,
 }
 
-// `Control` in src/gpu/buffers.rs.
+// Records, each the twin of the Rust struct of the same name (src/gpu/records.rs, src/env/mod.rs,
+// src/env/episode.rs), read and written whole; tests/wgsl_records.rs compares their members and
+// offsets. The state struct `EnvState` and its load/store are generated from the Rust field list
+// (src/gpu/shader.rs).
+
 struct Control {
     n_envs: u32,
     // Invocations per row of the 2-D dispatch grid (groups_x · WG_SIZE).
@@ -31,47 +36,106 @@ struct Control {
     trace_cap: u32,
     // Fused kernel: slots each invocation runs, state held in registers in between.
     inner: u32,
+    _pad0: u32,
     _pad1: u32,
-    _pad2: u32,
 }
 
-// Rust `EnvParams`.
 struct EnvParams {
     e_mmax: f32,
     e_amax: f32,
-    lay_id: u32,
+    layout_id: u32,
     _pad: u32,
 }
 
+// K, the tour, then the heuristic's disc exit point per tour position (host-computed).
+struct LayoutRow {
+    k: u32,
+    tour: array<array<f32, 2>, 32>,
+    exit: array<array<f32, 2>, 32>,
+}
+
+struct StepIn {
+    option: u32,
+    // (v_M, az_M, p_t, v_A, az_A).
+    action: array<f32, 5>,
+}
+
+// After any auto-reset: obs, prev_option and returning describe the next decision.
+struct StepOut {
+    obs: array<f32, 12>,
+    reward: f32,
+    reward_option: f32,
+    rate: f32,
+    done: u32,
+    valid: u32,
+    option: u32,
+    prev_option: u32,
+    returning: u32,
+}
+
+struct EpisodeMetrics {
+    n_tau: u32,
+    charges: u32,
+    crashed: u32,
+    cross_border: u32,
+    invalid: u32,
+    nonfinite: u32,
+    e_m: f32,
+    e_a: f32,
+    throughput: f32,
+    e_mmax: f32,
+    e_amax: f32,
+    _pad: u32,
+}
+
+struct TermRecord {
+    obs: array<f32, 12>,
+    episode: EpisodeMetrics,
+}
+
+struct SlotTrace {
+    applied: array<f32, 5>,
+    // x_M, y_M, x_A, y_A, E_M, E_A at the end of the slot (before any auto-reset).
+    end: array<f32, 6>,
+}
+
+struct TrajectoryRow {
+    slot: u32,
+    option: u32,
+    trace: SlotTrace,
+    gn: array<f32, 2>,
+    rate: f32,
+    valid: u32,
+    reward: f32,
+    reward_option: f32,
+}
+
+struct Accumulator {
+    first: EpisodeMetrics,
+    throughput_sum: f32,
+}
+
+// Bindings of every kernel.
 @group(0) @binding(0) var<uniform> sc: Scenario;
 @group(0) @binding(1) var<uniform> ctl: Control;
-// SoA state: field f of env i at word f·n + i (fields: see the F_* constants).
+// SoA state: word f of env i at f·n + i: the STATE_WORDS fields of EnvState, then the policy's
+// PCG32 state and increment. Kept as u32 words so no driver can canonicalise a bit pattern.
 @group(0) @binding(2) var<storage, read_write> st: array<u32>;
 @group(0) @binding(3) var<storage, read> params: array<EnvParams>;
-// Layout table: row r is LAY_ROW words, K, the tour's (x, y) as f32 bits, then the heuristic's
-// disc exit points (x, y) per tour position, computed on the host. Everything that is
-// not a typed float is kept in u32 arrays so no driver can canonicalise a bit pattern.
-@group(0) @binding(4) var<storage, read> lay: array<u32>;
-// Step inputs: 6 words per env, (option, then v_M, az_M, p_t, v_A, az_A as f32 bits).
-@group(0) @binding(5) var<storage, read> inp: array<u32>;
-// Step outputs: OUT_WORDS per env: obs[12], reward, reward_option, rate, done, valid, option,
-// then the next decision's previous option and returning flag (after any auto-reset).
-@group(0) @binding(6) var<storage, read_write> outb: array<u32>;
-// Terminal record: TERM_WORDS per env: terminal_obs[12], EpisodeMetrics (12 words).
-@group(0) @binding(7) var<storage, read_write> term: array<u32>;
-// Step kernel: SlotTrace (11 words) per env. Fused kernel: env 0's trajectory, ROW_WORDS per slot.
-@group(0) @binding(8) var<storage, read_write> trc: array<u32>;
-// Fused accumulators: EpisodeMetrics of the first finished episode (12 words per env, AoS),
-// then n finished-episode counts, then n summed throughputs (f32 bits).
-@group(0) @binding(9) var<storage, read_write> acc: array<u32>;
+@group(0) @binding(4) var<storage, read> lay: array<LayoutRow>;
+// Bindings of the step kernel only.
+@group(0) @binding(5) var<storage, read> inp: array<StepIn>;
+@group(0) @binding(6) var<storage, read_write> outb: array<StepOut>;
+// Written where the episode ended.
+@group(0) @binding(7) var<storage, read_write> term: array<TermRecord>;
+// Written when ctl.trace != 0.
+@group(0) @binding(8) var<storage, read_write> traces: array<SlotTrace>;
+// Bindings of the fused kernel only (`rows` is the buffer `traces` is in the step kernel).
+@group(0) @binding(9) var<storage, read_write> rows: array<TrajectoryRow>;
+@group(0) @binding(10) var<storage, read_write> acc: array<Accumulator>;
+@group(0) @binding(11) var<storage, read_write> finished: array<u32>;
 
 const MAX_GNS: u32 = 32u;
-const LAY_ROW: u32 = 129u;
-const OUT_WORDS: u32 = 20u;
-const TERM_WORDS: u32 = 24u;
-const TRACE_WORDS: u32 = 11u;
-const ROW_WORDS: u32 = 20u;
-const MET_WORDS: u32 = 12u;
 
 const CHARGE: u32 = 0u;
 const COMM: u32 = 1u;
@@ -81,29 +145,8 @@ const FL_RETURNING: u32 = 1u;
 const FL_LANDED_M: u32 = 2u;
 const FL_LANDED_A: u32 = 4u;
 
-const F_XM: u32 = 0u;
-const F_YM: u32 = 1u;
-const F_XA: u32 = 2u;
-const F_YA: u32 = 3u;
-const F_EM: u32 = 4u;
-const F_EA: u32 = 5u;
-const F_SLOT: u32 = 6u;
-const F_PREV: u32 = 7u;
-const F_FLAGS: u32 = 8u;
-const F_THR: u32 = 9u;
-const F_CHARGES: u32 = 10u;
-const F_CROSS: u32 = 11u;
-const F_INVALID: u32 = 12u;
-const F_NONFINITE: u32 = 13u;
-const F_RNG_STATE: u32 = 14u;
-const F_RNG_INC: u32 = 15u;
-
-// One environment's state (Rust `EnvState`).
-struct Env {
-    xm: f32, ym: f32, xa: f32, ya: f32, em: f32, ea: f32,
-    slot: u32, prev_opt: u32, flags: u32, throughput: f32,
-    charges: u32, cross: u32, invalid: u32, nonfinite: u32,
-}
+const F_RNG_STATE: u32 = STATE_WORDS;
+const F_RNG_INC: u32 = STATE_WORDS + 1u;
 
 fn ld(f: u32, i: u32) -> u32 {
     return st[f * ctl.n_envs + i];
@@ -113,53 +156,29 @@ fn sto(f: u32, i: u32, v: u32) {
     st[f * ctl.n_envs + i] = v;
 }
 
-fn load_env(i: u32) -> Env {
-    return Env(
-        bitcast<f32>(ld(F_XM, i)), bitcast<f32>(ld(F_YM, i)),
-        bitcast<f32>(ld(F_XA, i)), bitcast<f32>(ld(F_YA, i)),
-        bitcast<f32>(ld(F_EM, i)), bitcast<f32>(ld(F_EA, i)),
-        ld(F_SLOT, i), ld(F_PREV, i), ld(F_FLAGS, i), bitcast<f32>(ld(F_THR, i)),
-        ld(F_CHARGES, i), ld(F_CROSS, i), ld(F_INVALID, i), ld(F_NONFINITE, i),
-    );
-}
-
-fn store_env(i: u32, s: Env) {
-    sto(F_XM, i, bitcast<u32>(s.xm));
-    sto(F_YM, i, bitcast<u32>(s.ym));
-    sto(F_XA, i, bitcast<u32>(s.xa));
-    sto(F_YA, i, bitcast<u32>(s.ya));
-    sto(F_EM, i, bitcast<u32>(s.em));
-    sto(F_EA, i, bitcast<u32>(s.ea));
-    sto(F_SLOT, i, s.slot);
-    sto(F_PREV, i, s.prev_opt);
-    sto(F_FLAGS, i, s.flags);
-    sto(F_THR, i, bitcast<u32>(s.throughput));
-    sto(F_CHARGES, i, s.charges);
-    sto(F_CROSS, i, s.cross);
-    sto(F_INVALID, i, s.invalid);
-    sto(F_NONFINITE, i, s.nonfinite);
-}
-
-// Start of an episode (Rust `EnvState::initial`).
-fn initial_env(p: EnvParams) -> Env {
-    return Env(sc.station_x, sc.station_y, sc.station_x, sc.station_y, p.e_mmax, p.e_amax,
-               0u, COMM, 0u, 0.0, 0u, 0u, 0u, 0u);
+// Start of an episode (Rust `EnvState::initial`); the other fields start at 0.
+fn initial_env(p: EnvParams) -> EnvState {
+    var s: EnvState;
+    s.xm = sc.station_x;
+    s.ym = sc.station_y;
+    s.xa = sc.station_x;
+    s.ya = sc.station_y;
+    s.em = p.e_mmax;
+    s.ea = p.e_amax;
+    s.prev_opt = COMM;
+    return s;
 }
 
 // The GN linked at slot n: tour[(n / N_u) mod K].
-fn linked(lay_id: u32, n: u32) -> vec2<f32> {
-    let base = lay_id * LAY_ROW;
-    let k = lay[base];
-    let j = base + 1u + 2u * ((n / sc.n_u) % k);
-    return vec2<f32>(bitcast<f32>(lay[j]), bitcast<f32>(lay[j + 1u]));
+fn linked(layout_id: u32, n: u32) -> vec2<f32> {
+    let t = lay[layout_id].tour[(n / sc.n_u) % lay[layout_id].k];
+    return vec2<f32>(t[0], t[1]);
 }
 
 // The heuristic's exit point from the disc of the GN linked at slot n (host-computed).
-fn linked_exit(lay_id: u32, n: u32) -> vec2<f32> {
-    let base = lay_id * LAY_ROW;
-    let k = lay[base];
-    let j = base + 1u + 2u * MAX_GNS + 2u * ((n / sc.n_u) % k);
-    return vec2<f32>(bitcast<f32>(lay[j]), bitcast<f32>(lay[j + 1u]));
+fn linked_exit(layout_id: u32, n: u32) -> vec2<f32> {
+    let e = lay[layout_id].exit[(n / sc.n_u) % lay[layout_id].k];
+    return vec2<f32>(e[0], e[1]);
 }
 
 // Environment index of an invocation of the 2-D grid.

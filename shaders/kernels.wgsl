@@ -11,49 +11,29 @@ fn step_kernel(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let p = params[i];
     var s = load_env(i);
-    let b = i * 6u;
-    let act = array<f32, 5>(
-        bitcast<f32>(inp[b + 1u]), bitcast<f32>(inp[b + 2u]), bitcast<f32>(inp[b + 3u]),
-        bitcast<f32>(inp[b + 4u]), bitcast<f32>(inp[b + 5u]),
-    );
-    let r = step_env(p, &s, inp[b], act, ctl.trace != 0u);
+    let step_in = inp[i];
+    let r = step_env(p, &s, step_in.option, step_in.action, ctl.trace != 0u);
     if (ctl.trace != 0u) {
-        let t = i * TRACE_WORDS;
-        trc[t] = bitcast<u32>(r.ap0);
-        trc[t + 1u] = bitcast<u32>(r.ap1);
-        trc[t + 2u] = bitcast<u32>(r.ap2);
-        trc[t + 3u] = bitcast<u32>(r.ap3);
-        trc[t + 4u] = bitcast<u32>(r.ap4);
-        trc[t + 5u] = bitcast<u32>(s.xm);
-        trc[t + 6u] = bitcast<u32>(s.ym);
-        trc[t + 7u] = bitcast<u32>(s.xa);
-        trc[t + 8u] = bitcast<u32>(s.ya);
-        trc[t + 9u] = bitcast<u32>(s.em);
-        trc[t + 10u] = bitcast<u32>(s.ea);
+        traces[i] = SlotTrace(r.applied, array<f32, 6>(s.xm, s.ym, s.xa, s.ya, s.em, s.ea));
     }
     if (r.done) {
-        let tobs = observe(p, s);
-        let met = metrics(p, s, r.crashed);
-        let tb = i * TERM_WORDS;
-        for (var j = 0u; j < 12u; j = j + 1u) {
-            term[tb + j] = bitcast<u32>(tobs[j]);
-            term[tb + 12u + j] = met[j];
-        }
+        var t: TermRecord;
+        t.obs = observe(p, s);
+        t.episode = metrics(p, s, r.crashed);
+        term[i] = t;
         s = initial_env(p);
     }
-    let obs = observe(p, s);
-    let o = i * OUT_WORDS;
-    for (var j = 0u; j < 12u; j = j + 1u) {
-        outb[o + j] = bitcast<u32>(obs[j]);
-    }
-    outb[o + 12u] = bitcast<u32>(r.reward);
-    outb[o + 13u] = bitcast<u32>(r.reward_option);
-    outb[o + 14u] = bitcast<u32>(r.rate);
-    outb[o + 15u] = u32(r.done);
-    outb[o + 16u] = u32(r.valid);
-    outb[o + 17u] = r.option;
-    outb[o + 18u] = s.prev_opt;
-    outb[o + 19u] = u32((s.flags & FL_RETURNING) != 0u);
+    var o: StepOut;
+    o.obs = observe(p, s);
+    o.reward = r.reward;
+    o.reward_option = r.reward_option;
+    o.rate = r.rate;
+    o.done = u32(r.done);
+    o.valid = u32(r.valid);
+    o.option = r.option;
+    o.prev_option = s.prev_opt;
+    o.returning = u32((s.flags & FL_RETURNING) != 0u);
+    outb[i] = o;
     store_env(i, s);
 }
 
@@ -73,10 +53,8 @@ fn fused_kernel(@builtin(global_invocation_id) gid: vec3<u32>) {
     let p = params[i];
     var s = load_env(i);
     var rng = Pcg(ld(F_RNG_STATE, i), ld(F_RNG_INC, i));
-    let n_fin_idx = ctl.n_envs * MET_WORDS + i;
-    let thr_idx = ctl.n_envs * (MET_WORDS + 1u) + i;
-    var n_fin = acc[n_fin_idx];
-    var thr_sum = bitcast<f32>(acc[thr_idx]);
+    var n_fin = finished[i];
+    var thr_sum = acc[i].throughput_sum;
     for (var t = 0u; t < ctl.inner; t = t + 1u) {
         var d: Decision;
         if (POLICY == 0u) {
@@ -89,43 +67,29 @@ fn fused_kernel(@builtin(global_invocation_id) gid: vec3<u32>) {
         let row = i == 0u && ctl.trace != 0u && n_fin == 0u && slot0 < ctl.trace_cap;
         let r = step_env(p, &s, d.option, d.a, row);
         if (row) {
-            let b = slot0 * ROW_WORDS;
-            let g = linked(p.lay_id, slot0);
-            trc[b] = slot0;
-            trc[b + 1u] = r.option;
-            trc[b + 2u] = bitcast<u32>(r.ap0);
-            trc[b + 3u] = bitcast<u32>(r.ap1);
-            trc[b + 4u] = bitcast<u32>(r.ap2);
-            trc[b + 5u] = bitcast<u32>(r.ap3);
-            trc[b + 6u] = bitcast<u32>(r.ap4);
-            trc[b + 7u] = bitcast<u32>(s.xm);
-            trc[b + 8u] = bitcast<u32>(s.ym);
-            trc[b + 9u] = bitcast<u32>(s.xa);
-            trc[b + 10u] = bitcast<u32>(s.ya);
-            trc[b + 11u] = bitcast<u32>(s.em);
-            trc[b + 12u] = bitcast<u32>(s.ea);
-            trc[b + 13u] = bitcast<u32>(g.x);
-            trc[b + 14u] = bitcast<u32>(g.y);
-            trc[b + 15u] = bitcast<u32>(r.rate);
-            trc[b + 16u] = u32(r.valid);
-            trc[b + 17u] = bitcast<u32>(r.reward);
-            trc[b + 18u] = bitcast<u32>(r.reward_option);
-            trc[b + 19u] = 0u;
+            let g = linked(p.layout_id, slot0);
+            var w: TrajectoryRow;
+            w.slot = slot0;
+            w.option = r.option;
+            w.trace = SlotTrace(r.applied, array<f32, 6>(s.xm, s.ym, s.xa, s.ya, s.em, s.ea));
+            w.gn = array<f32, 2>(g.x, g.y);
+            w.rate = r.rate;
+            w.valid = u32(r.valid);
+            w.reward = r.reward;
+            w.reward_option = r.reward_option;
+            rows[slot0] = w;
         }
         if (r.done) {
             if (n_fin == 0u) {
-                let met = metrics(p, s, r.crashed);
-                for (var j = 0u; j < 12u; j = j + 1u) {
-                    acc[i * MET_WORDS + j] = met[j];
-                }
+                acc[i].first = metrics(p, s, r.crashed);
             }
             n_fin = n_fin + 1u;
             thr_sum = thr_sum + s.throughput;
             s = initial_env(p);
         }
     }
-    acc[n_fin_idx] = n_fin;
-    acc[thr_idx] = bitcast<u32>(thr_sum);
+    finished[i] = n_fin;
+    acc[i].throughput_sum = thr_sum;
     if (POLICY != 0u) {
         sto(F_RNG_STATE, i, rng.state);
     }

@@ -29,10 +29,10 @@ fn advance(p0: vec2<f32>, v: f32, az: f32) -> vec2<f32> {
     return vec2<f32>(p0.x + v * sc.dt * scz.y, p0.y + v * sc.dt * scz.x);
 }
 
-fn muav_target(p: EnvParams, s: Env) -> vec2<f32> {
-    let g = linked(p.lay_id, s.slot);
+fn muav_target(p: EnvParams, s: EnvState) -> vec2<f32> {
+    let g = linked(p.layout_id, s.slot);
     // heuristic::exit_point, as the host computed it.
-    let exit_pt = linked_exit(p.lay_id, s.slot);
+    let exit_pt = linked_exit(p.layout_id, s.slot);
     let r_in = max(sc.l_min - DISC_MARGIN, 0.0);
     let m = vec2<f32>(s.xm, s.ym);
     let gx = m.x - g.x;
@@ -62,7 +62,7 @@ fn muav_target(p: EnvParams, s: Env) -> vec2<f32> {
     return m;
 }
 
-fn heuristic_act(p: EnvParams, s: Env) -> Decision {
+fn heuristic_act(p: EnvParams, s: EnvState) -> Decision {
     if ((s.flags & FL_RETURNING) != 0u) {
         return Decision(TERM, array<f32, 5>(0.0, 0.0, 0.0, 0.0, 0.0));
     }
@@ -71,7 +71,7 @@ fn heuristic_act(p: EnvParams, s: Env) -> Decision {
     let tm = muav_target(p, s);
     let vm = steer(m, tm, sc.v_max);
     let nm = advance(m, vm.x, vm.y);
-    let g = linked(p.lay_id, s.slot);
+    let g = linked(p.layout_id, s.slot);
     var ta = nm;
     if (sc.charging == 0u) {
         let away = select(1.0, -1.0, g.y >= nm.y);
@@ -119,7 +119,7 @@ fn heuristic_act(p: EnvParams, s: Env) -> Decision {
 }
 
 // Uniform available option and uniform u ∈ [−1, 1)⁵; always six draws.
-fn random_act(s: Env, r: ptr<function, Pcg>) -> Decision {
+fn random_act(s: EnvState, r: ptr<function, Pcg>) -> Decision {
     let pick = pcg_uniform(r);
     var option = COMM;
     if (sc.charging == 0u) {

@@ -1,7 +1,8 @@
 // Port of src/env/slot.rs: one slot of one environment (MODEL.md §3–5). The state update is written
 // in the same order with the same f32 operations as the CPU kernel.
 
-struct SlotRes {
+// What one slot did (Rust `SlotResult`).
+struct SlotResult {
     reward: f32,
     reward_option: f32,
     rate: f32,
@@ -10,7 +11,7 @@ struct SlotRes {
     crashed: bool,
     option: u32,
     // Actions as applied (SlotTrace.applied).
-    ap0: f32, ap1: f32, ap2: f32, ap3: f32, ap4: f32,
+    applied: array<f32, 5>,
 }
 
 // A UAV's TERM move toward the station.
@@ -58,8 +59,8 @@ fn out_of_area(x: f32, y: f32) -> bool {
 }
 
 // One slot; `s` is updated in place (not reset: the caller resets on `done`).
-fn step_env(p: EnvParams, s: ptr<function, Env>, option_in: u32, action: array<f32, 5>,
-            want_trace: bool) -> SlotRes {
+fn step_env(p: EnvParams, s: ptr<function, EnvState>, option_in: u32, action: array<f32, 5>,
+            want_trace: bool) -> SlotResult {
     let returning = ((*s).flags & FL_RETURNING) != 0u;
     var a = action;
     var bad = false;
@@ -81,7 +82,7 @@ fn step_env(p: EnvParams, s: ptr<function, Env>, option_in: u32, action: array<f
         option = option_in;
     }
 
-    let gn = linked(p.lay_id, (*s).slot);
+    let gn = linked(p.layout_id, (*s).slot);
     let s0 = *s;
     var xm = s0.xm;
     var ym = s0.ym;
@@ -89,7 +90,7 @@ fn step_env(p: EnvParams, s: ptr<function, Env>, option_in: u32, action: array<f
     var ya = s0.ya;
     var em = s0.em;
     var ea = s0.ea;
-    var res = SlotRes(0.0, 0.0, 0.0, false, false, false, option, 0.0, 0.0, 0.0, 0.0, 0.0);
+    var res = SlotResult(0.0, 0.0, 0.0, false, false, false, option, array<f32, 5>());
 
     if (option == COMM) {
         let v_m = clip(a[0], 0.0, sc.v_max);
@@ -122,11 +123,7 @@ fn step_env(p: EnvParams, s: ptr<function, Env>, option_in: u32, action: array<f
             ya = nya;
             em = nem;
             ea = nea;
-            res.ap0 = v_m;
-            res.ap1 = az_m;
-            res.ap2 = p_t;
-            res.ap3 = v_a;
-            res.ap4 = az_a;
+            res.applied = array<f32, 5>(v_m, az_m, p_t, v_a, az_a);
             let r = rate(p_t, vec2<f32>(xm, ym), vec2<f32>(xa, ya), gn);
             let side = (ym - ya) * (gn.y - ya);
             var side_ok = side >= 0.0;
@@ -181,11 +178,7 @@ fn step_env(p: EnvParams, s: ptr<function, Env>, option_in: u32, action: array<f
             ea = s0.ea - sc.e_step_mee;
         }
         if (want_trace) {
-            res.ap0 = speed;
-            res.ap1 = heading(dx, dy);
-            res.ap2 = 0.0;
-            res.ap3 = speed;
-            res.ap4 = heading(-dx, -dy);
+            res.applied = array<f32, 5>(speed, heading(dx, dy), 0.0, speed, heading(-dx, -dy));
         }
     }
 
@@ -210,11 +203,8 @@ fn step_env(p: EnvParams, s: ptr<function, Env>, option_in: u32, action: array<f
         if (want_trace) {
             let hm = heading(sc.station_x - s0.xm, sc.station_y - s0.ym);
             let ha = heading(sc.station_x - s0.xa, sc.station_y - s0.ya);
-            res.ap0 = rm.speed;
-            res.ap1 = select(0.0, hm, rm.speed > 0.0);
-            res.ap2 = 0.0;
-            res.ap3 = ra.speed;
-            res.ap4 = select(0.0, ha, ra.speed > 0.0);
+            res.applied = array<f32, 5>(rm.speed, select(0.0, hm, rm.speed > 0.0), 0.0, ra.speed,
+                                        select(0.0, ha, ra.speed > 0.0));
         }
     }
 
@@ -245,8 +235,8 @@ fn step_env(p: EnvParams, s: ptr<function, Env>, option_in: u32, action: array<f
 }
 
 // The 12-dimensional observation (MODEL.md §4) of state s, written to `o`.
-fn observe(p: EnvParams, s: Env) -> array<f32, 12> {
-    let g = linked(p.lay_id, s.slot);
+fn observe(p: EnvParams, s: EnvState) -> array<f32, 12> {
+    let g = linked(p.layout_id, s.slot);
     return array<f32, 12>(
         s.xm * 0.01, s.ym * 0.01, sc.h_m * 0.01, s.xa * 0.01, s.ya * 0.01, sc.h_a * 0.01,
         g.x * 0.01, g.y * 0.01, s.em / p.e_mmax, s.ea / p.e_amax,
@@ -254,11 +244,19 @@ fn observe(p: EnvParams, s: Env) -> array<f32, 12> {
     );
 }
 
-// EpisodeMetrics (12 words) of the episode that ended in state s.
-fn metrics(p: EnvParams, s: Env, crashed: bool) -> array<u32, 12> {
-    return array<u32, 12>(
-        s.slot, s.charges, u32(crashed), s.cross, s.invalid, s.nonfinite,
-        bitcast<u32>(s.em), bitcast<u32>(s.ea), bitcast<u32>(s.throughput),
-        bitcast<u32>(p.e_mmax), bitcast<u32>(p.e_amax), 0u,
-    );
+// The metrics of the episode that ended in state s (Rust `slot::metrics`).
+fn metrics(p: EnvParams, s: EnvState, crashed: bool) -> EpisodeMetrics {
+    var m: EpisodeMetrics;
+    m.n_tau = s.slot;
+    m.charges = s.charges;
+    m.crashed = u32(crashed);
+    m.cross_border = s.cross;
+    m.invalid = s.invalid;
+    m.nonfinite = s.nonfinite;
+    m.e_m = s.em;
+    m.e_a = s.ea;
+    m.throughput = s.throughput;
+    m.e_mmax = p.e_mmax;
+    m.e_amax = p.e_amax;
+    return m;
 }

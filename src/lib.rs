@@ -13,6 +13,7 @@ pub mod learn;
 pub mod named;
 pub mod physics;
 pub mod policy;
+pub mod record;
 pub mod report;
 pub mod rng;
 pub mod rollout;

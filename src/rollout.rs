@@ -39,7 +39,7 @@ pub fn trajectory_csv(rows: &[TrajectoryRow]) -> String {
             r.gn[0],
             r.gn[1],
             r.rate,
-            r.valid as u32,
+            r.valid,
             r.reward,
             r.reward_option
         );

@@ -9,64 +9,67 @@ use bytemuck::{Pod, Zeroable};
 /// Upper bound on K per layout; defined with the config that checks it.
 pub use crate::config::MAX_GNS;
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
-pub struct Scenario {
-    // Area and geometry.
-    pub x_min: f32,
-    pub x_max: f32,
-    pub y_min: f32,
-    pub y_max: f32,
-    pub station_x: f32,
-    pub station_y: f32,
-    pub h_m: f32,
-    pub h_a: f32,
-    pub dt: f32,
-    pub n_u: u32,
-    /// 1: P2 (charging scenario), 0: P1.
-    pub charging: u32,
-    pub v_max: f32,
-    pub p_tmax: f32,
-    pub l_min: f32,
-    pub e_th: f32,
-    // PLoS path loss in linear form: α(d, ΔH) = fspl_k / d² · 2^(ex_a + Γ ex_b),
-    // Γ = 1 / (1 + 2^(g_a − g_b θ°)), θ° = deg · asin(ΔH / d).
-    pub fspl_k: f32,
-    pub ex_a: f32,
-    pub ex_b: f32,
-    pub g_a: f32,
-    pub g_b: f32,
-    /// S_R² S_M / σ² (closed form); the explicit mode uses s_m_over_sigma2 · |Σ|².
-    pub snr_closed: f32,
-    pub s_m_over_sigma2: f32,
-    /// Energy the AUAV harvests in one transfer slot, α_c p_r δ, p_r at d_MA = H_M − H_A.
-    pub harvest: f32,
-    /// Energy the MUAV spends on one transfer slot, p_c δ.
-    pub charge_cost: f32,
-    // Propulsion P(v) = p0 + c1 v² + pi / sqrt(sqrt(1 + c2 v⁴) + c3 v²) + c4 v³.
-    pub p_p0: f32,
-    pub p_pi: f32,
-    pub p_c1: f32,
-    pub p_c2: f32,
-    pub p_c3: f32,
-    pub p_c4: f32,
-    /// Maximum-endurance speed v_mee = argmax v / P(v), the return step v_mee δ and δ P(v_mee).
-    pub v_mee: f32,
-    pub step_mee: f32,
-    /// Minimum-power speed v_eco = argmin P(v) (≈ 10.21 m/s; the cheapest way to stay aloft).
-    pub v_eco: f32,
-    pub e_step_mee: f32,
-    pub kappa_th: f32,
-    pub kappa_cb: f32,
-    pub kappa_dc: f32,
-    pub kappa_po: f32,
-    /// 0: closed-form gain; 1: explicit element sum.
-    pub irs_explicit: u32,
-    /// Phase-shifter bits b (0 = continuous).
-    pub irs_bits: u32,
-    pub irs_kx: u32,
-    pub irs_kz: u32,
-    pub _pad: [u32; 2],
+crate::wgsl_record! {
+    /// The derived constants, uploaded as the WGSL uniform `Scenario` (`shaders/common.wgsl`).
+    #[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
+    pub struct Scenario {
+        // Area and geometry.
+        pub x_min: f32,
+        pub x_max: f32,
+        pub y_min: f32,
+        pub y_max: f32,
+        pub station_x: f32,
+        pub station_y: f32,
+        pub h_m: f32,
+        pub h_a: f32,
+        pub dt: f32,
+        pub n_u: u32,
+        /// 1: P2 (charging scenario), 0: P1.
+        pub charging: u32,
+        pub v_max: f32,
+        pub p_tmax: f32,
+        pub l_min: f32,
+        pub e_th: f32,
+        // PLoS path loss in linear form: α(d, ΔH) = fspl_k / d² · 2^(ex_a + Γ ex_b),
+        // Γ = 1 / (1 + 2^(g_a − g_b θ°)), θ° = deg · asin(ΔH / d).
+        pub fspl_k: f32,
+        pub ex_a: f32,
+        pub ex_b: f32,
+        pub g_a: f32,
+        pub g_b: f32,
+        /// S_R² S_M / σ² (closed form); the explicit mode uses s_m_over_sigma2 · |Σ|².
+        pub snr_closed: f32,
+        pub s_m_over_sigma2: f32,
+        /// Energy the AUAV harvests in one transfer slot, α_c p_r δ, p_r at d_MA = H_M − H_A.
+        pub harvest: f32,
+        /// Energy the MUAV spends on one transfer slot, p_c δ.
+        pub charge_cost: f32,
+        // Propulsion P(v) = p0 + c1 v² + pi / sqrt(sqrt(1 + c2 v⁴) + c3 v²) + c4 v³.
+        pub p_p0: f32,
+        pub p_pi: f32,
+        pub p_c1: f32,
+        pub p_c2: f32,
+        pub p_c3: f32,
+        pub p_c4: f32,
+        /// Maximum-endurance speed v_mee = argmax v / P(v), the return step v_mee δ and δ P(v_mee).
+        pub v_mee: f32,
+        pub step_mee: f32,
+        /// Minimum-power speed v_eco = argmin P(v) (≈ 10.21 m/s; the cheapest way to stay aloft).
+        pub v_eco: f32,
+        pub e_step_mee: f32,
+        pub kappa_th: f32,
+        pub kappa_cb: f32,
+        pub kappa_dc: f32,
+        pub kappa_po: f32,
+        /// 0: closed-form gain; 1: explicit element sum.
+        pub irs_explicit: u32,
+        /// Phase-shifter bits b (0 = continuous).
+        pub irs_bits: u32,
+        pub irs_kx: u32,
+        pub irs_kz: u32,
+        pub _pad0: u32,
+        pub _pad1: u32,
+    }
 }
 
 /// f64 propulsion power P(v) of MODEL.md §2.4 (the literal formula), used for derived constants.
@@ -194,7 +197,8 @@ impl Scenario {
             irs_bits: cfg.irs.phase_bits,
             irs_kx: cfg.irs.kx,
             irs_kz: cfg.irs.kz,
-            _pad: [0; 2],
+            _pad0: 0,
+            _pad1: 0,
         }
     }
 }

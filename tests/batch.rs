@@ -225,7 +225,7 @@ fn per_env_parameters_match_single_env_runs() {
         *p = EnvParams {
             e_mmax: m,
             e_amax: a,
-            layout: 0,
+            layout_id: 0,
             _pad: 0,
         };
     }

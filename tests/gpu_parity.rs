@@ -79,7 +79,7 @@ fn varied_spec(cfg: &Config, n: usize, seed: u64) -> BatchSpec {
     ];
     for (i, p) in spec.params.iter_mut().enumerate() {
         (p.e_mmax, p.e_amax) = batteries[i % 4];
-        p.layout = ((i / 4) % 4) as u32;
+        p.layout_id = ((i / 4) % 4) as u32;
     }
     spec
 }
@@ -415,7 +415,7 @@ fn compare_rollouts(what: &str, c: &RolloutResult, g: &RolloutResult, min_identi
     for (k, (rc, rg)) in c.trajectory.iter().zip(&g.trajectory).enumerate() {
         diff.u("traj.slot", k, 0, rc.slot, rg.slot);
         diff.u("traj.option", k, 0, rc.option, rg.option);
-        diff.u("traj.valid", k, 0, rc.valid as u32, rg.valid as u32);
+        diff.u("traj.valid", k, 0, rc.valid, rg.valid);
         for j in 0..6 {
             diff.f("traj.end", k, 0, rc.trace.end[j], rg.trace.end[j]);
         }
@@ -643,7 +643,7 @@ fn regression_heuristic_std_sin_cos_split_the_cpu_and_gpu_episodes() {
     let cfg = cfg("configs/paper.toml", &[]);
     let mut spec = varied_spec(&cfg, 64, 42);
     for p in spec.params.iter_mut() {
-        p.layout = 3; // Layout::random(32, 3, …)
+        p.layout_id = 3; // Layout::random(32, 3, …)
     }
     let Some(mut g) = gpu(&spec) else { return };
     let rg = g.run_first_episodes(PolicyKind::Heuristic, true).unwrap();

@@ -76,7 +76,7 @@ fn replay(cfg: &Config, policy: PolicyKind, seed: u64) -> MaxErr {
             .max((out.state.em - e[4]).abs())
             .max((out.state.ea - e[5]).abs());
         err.rate = err.rate.max((out.rate - row.rate as f64).abs());
-        assert_eq!(out.valid, row.valid, "valid, {ctx}");
+        assert_eq!(out.valid, row.valid != 0, "valid, {ctx}");
         err.reward = err
             .reward
             .max((out.reward - row.reward as f64).abs())

@@ -1,43 +1,14 @@
 //! `airis bench --backend gpu`: the fused random rollout (policy and step on the device, one
 //! submission of `steps` dispatches) and the host-loop `step` contract path.
 
-use super::{time_host_steps, BenchResult};
+use crate::bench::host_steps::time_host_steps;
+use crate::bench::result::{BenchResult, GpuBenchInfo};
 use crate::config::Config;
 use crate::env::{BatchSpec, StepBackend, StepInput, StepOutput};
 use crate::gpu::buffers::STATE_FIELDS;
 use crate::gpu::{AdapterChoice, GpuBackend};
 use crate::policy::{PolicyKind, PolicyRunner};
 use anyhow::Result;
-use serde::Serialize;
-
-/// GPU-specific bench numbers.
-#[derive(Clone, Debug, Serialize)]
-pub struct GpuBenchInfo {
-    pub adapter: String,
-    pub device_type: String,
-    /// The driver's name and version string as wgpu reports them (`scripts/gpu-check` records them).
-    pub driver: String,
-    pub driver_info: String,
-    /// The graphics API wgpu chose (Vulkan, Metal, Dx12, Gl).
-    pub api: String,
-    /// Whether the adapter has TIMESTAMP_QUERY (then `fused_gpu_env_steps_per_s` is set).
-    pub timestamp_query: bool,
-    /// Fused random policy + step, wall clock from submit to completion.
-    pub fused_wall_env_steps_per_s: f64,
-    /// Fused random policy + step, GPU time from timestamp queries.
-    pub fused_gpu_env_steps_per_s: Option<f64>,
-    pub fused_steps: usize,
-    /// Host-loop `step` contract with the policy on the host: download the state, draw random
-    /// actions, upload them, one dispatch, read every output back (env-steps/s).
-    pub step_contract_env_steps_per_s: f64,
-    pub step_contract_steps: usize,
-    /// Every buffer the backend allocated (readback included) / N.
-    pub device_bytes_per_env: f64,
-    /// Buffers bound by the kernels (no readback) / N.
-    pub resident_bytes_per_env: f64,
-    /// Workgroups (x, y) of one dispatch (64 invocations each).
-    pub grid: (u32, u32),
-}
 
 /// Host-loop `step` calls timed (each reads back ~170 B/env, so fewer than the fused steps).
 const CONTRACT_STEPS: usize = 10;

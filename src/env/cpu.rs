@@ -3,7 +3,7 @@
 //! changes results (a test checks 1 thread against 2).
 
 use super::lanes::{step_lanes, LANES};
-use super::slot::{observe, step_env};
+use super::slot::{observe, step};
 use super::{
     flags, BatchSpec, BatchState, BatchView, OutputView, StepBackend, StepInput, StepOutput,
     OBS_DIM,
@@ -123,26 +123,27 @@ fn step_one(
     let mut s = st.load(j);
     let (opt, act) = (input.options[i], input.actions[i]);
     let o = if out.trace.is_some() {
-        step_env::<true>(sc, &spec.layouts, p, &mut s, opt, act)
+        step::<true>(sc, &spec.layouts, p, &mut s, opt, act)
     } else {
-        step_env::<false>(sc, &spec.layouts, p, &mut s, opt, act)
+        step::<false>(sc, &spec.layouts, p, &mut s, opt, act)
     };
     st.store(j, &s);
+    let r = &o.result;
     out.obs[j] = o.obs;
     out.prev_option[j] = s.prev_opt;
     out.returning[j] = s.flags & flags::RETURNING != 0;
-    out.reward[j] = o.reward;
-    out.reward_option[j] = o.reward_option;
-    out.rate[j] = o.rate;
-    out.done[j] = o.done as u32;
-    out.valid[j] = o.valid as u32;
-    out.option[j] = o.option;
-    if o.done {
+    out.reward[j] = r.reward;
+    out.reward_option[j] = r.reward_option;
+    out.rate[j] = r.rate;
+    out.done[j] = r.done as u32;
+    out.valid[j] = r.valid as u32;
+    out.option[j] = r.option;
+    if r.done {
         out.terminal_obs[j] = o.terminal_obs;
         out.episode[j] = o.episode;
     }
     if let Some(t) = out.trace.as_deref_mut() {
-        t[j] = o.trace;
+        t[j] = r.trace;
     }
 }
 

@@ -4,18 +4,24 @@
 
 use super::{BatchSpec, EpisodeMetrics, SlotTrace, StepOutput};
 use anyhow::{bail, Result};
+use bytemuck::{Pod, Zeroable};
 
-/// One slot of env 0, as written to `trajectory.csv`.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct TrajectoryRow {
-    pub slot: u32,
-    pub option: u32,
-    pub trace: SlotTrace,
-    pub gn: [f32; 2],
-    pub rate: f32,
-    pub valid: bool,
-    pub reward: f32,
-    pub reward_option: f32,
+crate::wgsl_record! {
+    /// One slot of env 0, as written to `trajectory.csv` (the GPU's fused rollout writes the same
+    /// record).
+    #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+    pub struct TrajectoryRow {
+        pub slot: u32,
+        pub option: u32,
+        pub trace: SlotTrace,
+        /// The linked GN.
+        pub gn: [f32; 2],
+        pub rate: f32,
+        /// 1 where the slot was a valid COMM slot.
+        pub valid: u32,
+        pub reward: f32,
+        pub reward_option: f32,
+    }
 }
 
 impl TrajectoryRow {
@@ -27,9 +33,9 @@ impl TrajectoryRow {
             trace: out.trace.as_ref().expect("step traced")[i],
             gn: spec
                 .layouts
-                .linked(&spec.scenario, spec.params[i].layout, slot),
+                .linked(&spec.scenario, spec.params[i].layout_id, slot),
             rate: out.rate[i],
-            valid: out.valid[i] != 0,
+            valid: out.valid[i],
             reward: out.reward[i],
             reward_option: out.reward_option[i],
         }

@@ -92,8 +92,8 @@ pub fn step_lanes(
         let p = &params[l];
         mmax[l] = p.e_mmax;
         amax[l] = p.e_amax;
-        let row = p.layout as usize * crate::scenario::MAX_GNS;
-        let k = spec.layouts.k[p.layout as usize];
+        let row = p.layout_id as usize * crate::scenario::MAX_GNS;
+        let k = spec.layouts.k[p.layout_id as usize];
         let n = slots[l];
         let g = spec.layouts.tours[row + linked_index(n.min(FAST_SLOT_LIMIT), inv_nu, k) as usize];
         let gn = spec.layouts.tours

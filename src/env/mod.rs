@@ -17,10 +17,13 @@ pub mod episode;
 pub mod lanes;
 pub mod runner;
 pub mod slot;
+pub mod state;
 
 use crate::config::Config;
 use crate::scenario::{Layout, Scenario, MAX_GNS};
 use bytemuck::{Pod, Zeroable};
+
+pub use state::{flags, BatchState, BatchView, EnvState, STATE_BYTES_PER_ENV, STATE_WORDS};
 
 pub const CHARGE: u32 = 0;
 pub const COMM: u32 = 1;
@@ -28,22 +31,16 @@ pub const TERM: u32 = 2;
 pub const OBS_DIM: usize = 12;
 pub const ACT_DIM: usize = 5;
 
-/// Bits of [`BatchState::flags`].
-pub mod flags {
-    pub const RETURNING: u32 = 1;
-    pub const LANDED_M: u32 = 2;
-    pub const LANDED_A: u32 = 4;
-}
-
-/// Per-environment scenario parameters (sweeps give every environment its own).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
-pub struct EnvParams {
-    pub e_mmax: f32,
-    pub e_amax: f32,
-    /// Index into the layout table.
-    pub layout: u32,
-    pub _pad: u32,
+crate::wgsl_record! {
+    /// Per-environment scenario parameters (sweeps give every environment its own).
+    #[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
+    pub struct EnvParams {
+        pub e_mmax: f32,
+        pub e_amax: f32,
+        /// Index into the layout table.
+        pub layout_id: u32,
+        pub _pad: u32,
+    }
 }
 
 /// Ground-node tours, one fixed-size row of [`MAX_GNS`] points per layout.
@@ -105,7 +102,7 @@ impl BatchSpec {
         let p = EnvParams {
             e_mmax: cfg.scenario.e_mmax as f32,
             e_amax: cfg.scenario.e_amax as f32,
-            layout: 0,
+            layout_id: 0,
             _pad: 0,
         };
         BatchSpec {
@@ -121,22 +118,23 @@ impl BatchSpec {
     }
 }
 
-/// Metrics of one finished episode (MODEL.md §5). `#[repr(C)]`: the GPU writes the same struct.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq, Default)]
-pub struct EpisodeMetrics {
-    pub n_tau: u32,
-    pub charges: u32,
-    pub crashed: u32,
-    pub cross_border: u32,
-    pub invalid: u32,
-    pub nonfinite: u32,
-    pub e_m: f32,
-    pub e_a: f32,
-    pub throughput: f32,
-    pub e_mmax: f32,
-    pub e_amax: f32,
-    pub _pad: u32,
+crate::wgsl_record! {
+    /// Metrics of one finished episode (MODEL.md §5); the GPU writes the same struct.
+    #[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq, Default)]
+    pub struct EpisodeMetrics {
+        pub n_tau: u32,
+        pub charges: u32,
+        pub crashed: u32,
+        pub cross_border: u32,
+        pub invalid: u32,
+        pub nonfinite: u32,
+        pub e_m: f32,
+        pub e_a: f32,
+        pub throughput: f32,
+        pub e_mmax: f32,
+        pub e_amax: f32,
+        pub _pad: u32,
+    }
 }
 
 impl EpisodeMetrics {
@@ -152,177 +150,6 @@ impl EpisodeMetrics {
     }
 }
 
-/// Declares the SoA batch state and a borrowed view of it that splits into disjoint chunks
-/// (one per worker thread) without copying.
-macro_rules! soa_state {
-    ($($(#[$m:meta])* $f:ident : $t:ty),* $(,)?) => {
-        /// Struct-of-arrays state of N environments (MODEL.md §3).
-        #[derive(Clone, Debug, PartialEq, Default, serde::Serialize, serde::Deserialize)]
-        pub struct BatchState { $($(#[$m])* pub $f: Vec<$t>,)* }
-
-        /// Mutable borrowed chunk of a [`BatchState`].
-        pub struct BatchView<'a> { $(pub $f: &'a mut [$t],)* }
-
-        impl BatchState {
-            /// Bytes of state per environment.
-            pub const BYTES_PER_ENV: usize = 0 $(+ std::mem::size_of::<$t>())*;
-            pub fn view(&mut self) -> BatchView<'_> {
-                BatchView { $($f: &mut self.$f[..],)* }
-            }
-            fn zeroed(n: usize) -> BatchState {
-                BatchState { $($f: vec![<$t>::default(); n],)* }
-            }
-        }
-
-        impl<'a> BatchView<'a> {
-            /// Splits into [0, mid) and [mid, len).
-            pub fn split_at(self, mid: usize) -> (BatchView<'a>, BatchView<'a>) {
-                $(let $f = self.$f.split_at_mut(mid);)*
-                (BatchView { $($f: $f.0,)* }, BatchView { $($f: $f.1,)* })
-            }
-            pub fn len(&self) -> usize {
-                self.xm.len()
-            }
-            pub fn is_empty(&self) -> bool {
-                self.xm.is_empty()
-            }
-        }
-
-        /// Bytes of state per environment.
-        pub const STATE_BYTES_PER_ENV: usize = 0 $(+ std::mem::size_of::<$t>())*;
-    };
-}
-
-soa_state! {
-    xm: f32,
-    ym: f32,
-    xa: f32,
-    ya: f32,
-    em: f32,
-    ea: f32,
-    /// Slot index n of the next slot.
-    slot: u32,
-    /// Option executed in the previous slot.
-    prev_opt: u32,
-    /// [`flags`] bits.
-    flags: u32,
-    throughput: f32,
-    charges: u32,
-    /// UAV-slots that tried to leave the area.
-    cross: u32,
-    /// COMM slots that were not valid.
-    invalid: u32,
-    /// Decisions whose actions had a non-finite component.
-    nonfinite: u32,
-}
-
-/// One environment's state, loaded from / stored to the SoA arrays around the slot kernel.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct EnvState {
-    pub xm: f32,
-    pub ym: f32,
-    pub xa: f32,
-    pub ya: f32,
-    pub em: f32,
-    pub ea: f32,
-    pub slot: u32,
-    pub prev_opt: u32,
-    pub flags: u32,
-    pub throughput: f32,
-    pub charges: u32,
-    pub cross: u32,
-    pub invalid: u32,
-    pub nonfinite: u32,
-}
-
-impl EnvState {
-    /// Start of an episode: both UAVs at the station with full batteries (MODEL.md §3).
-    pub fn initial(sc: &Scenario, p: &EnvParams) -> EnvState {
-        EnvState {
-            xm: sc.station_x,
-            ym: sc.station_y,
-            xa: sc.station_x,
-            ya: sc.station_y,
-            em: p.e_mmax,
-            ea: p.e_amax,
-            slot: 0,
-            prev_opt: COMM,
-            flags: 0,
-            throughput: 0.0,
-            charges: 0,
-            cross: 0,
-            invalid: 0,
-            nonfinite: 0,
-        }
-    }
-}
-
-/// Loads/stores one environment's [`EnvState`] at index i of an SoA container.
-macro_rules! env_state_access {
-    ($ty:ty) => {
-        impl $ty {
-            #[inline(always)]
-            pub fn load(&self, i: usize) -> EnvState {
-                EnvState {
-                    xm: self.xm[i],
-                    ym: self.ym[i],
-                    xa: self.xa[i],
-                    ya: self.ya[i],
-                    em: self.em[i],
-                    ea: self.ea[i],
-                    slot: self.slot[i],
-                    prev_opt: self.prev_opt[i],
-                    flags: self.flags[i],
-                    throughput: self.throughput[i],
-                    charges: self.charges[i],
-                    cross: self.cross[i],
-                    invalid: self.invalid[i],
-                    nonfinite: self.nonfinite[i],
-                }
-            }
-
-            #[inline(always)]
-            pub fn store(&mut self, i: usize, s: &EnvState) {
-                self.xm[i] = s.xm;
-                self.ym[i] = s.ym;
-                self.xa[i] = s.xa;
-                self.ya[i] = s.ya;
-                self.em[i] = s.em;
-                self.ea[i] = s.ea;
-                self.slot[i] = s.slot;
-                self.prev_opt[i] = s.prev_opt;
-                self.flags[i] = s.flags;
-                self.throughput[i] = s.throughput;
-                self.charges[i] = s.charges;
-                self.cross[i] = s.cross;
-                self.invalid[i] = s.invalid;
-                self.nonfinite[i] = s.nonfinite;
-            }
-        }
-    };
-}
-env_state_access!(BatchState);
-env_state_access!(BatchView<'_>);
-
-impl BatchState {
-    pub fn new(spec: &BatchSpec) -> BatchState {
-        let n = spec.num_envs();
-        let mut s = BatchState::zeroed(n);
-        for i in 0..n {
-            s.store(i, &EnvState::initial(&spec.scenario, &spec.params[i]));
-        }
-        s
-    }
-
-    pub fn len(&self) -> usize {
-        self.xm.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.xm.is_empty()
-    }
-}
-
 /// A lower bound on the host memory that a batch of `n` environments takes: its parameters,
 /// state, one step's input and output (with the trace, if asked for) and one observation.
 pub fn batch_bytes(n: usize, trace: bool) -> u128 {
@@ -333,11 +160,8 @@ pub fn batch_bytes(n: usize, trace: bool) -> u128 {
         + size_of::<bool>()
         + size_of::<EpisodeMetrics>()
         + if trace { size_of::<SlotTrace>() } else { 0 };
-    let per_env = size_of::<EnvParams>()
-        + BatchState::BYTES_PER_ENV
-        + input
-        + output
-        + size_of::<[f32; OBS_DIM]>();
+    let per_env =
+        size_of::<EnvParams>() + STATE_BYTES_PER_ENV + input + output + size_of::<[f32; OBS_DIM]>();
     n as u128 * per_env as u128
 }
 
@@ -379,15 +203,16 @@ pub struct StepOutput {
     pub trace: Option<Vec<SlotTrace>>,
 }
 
-/// What happened in one slot of one environment, for trajectory files and replay tests.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq, Default)]
-pub struct SlotTrace {
-    /// (v_M, az_M, p_t, v_A, az_A) as applied: clipped COMM actions, or the fixed CHARGE/TERM
-    /// policy's speeds and headings (p_t = 0).
-    pub applied: [f32; ACT_DIM],
-    /// x_M, y_M, x_A, y_A, E_M, E_A at the end of the slot (before any auto-reset).
-    pub end: [f32; 6],
+crate::wgsl_record! {
+    /// What happened in one slot of one environment, for trajectory files and replay tests.
+    #[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq, Default)]
+    pub struct SlotTrace {
+        /// (v_M, az_M, p_t, v_A, az_A) as applied: clipped COMM actions, or the fixed
+        /// CHARGE/TERM policy's speeds and headings (p_t = 0).
+        pub applied: [f32; ACT_DIM],
+        /// x_M, y_M, x_A, y_A, E_M, E_A at the end of the slot (before any auto-reset).
+        pub end: [f32; 6],
+    }
 }
 
 impl StepOutput {
@@ -528,7 +353,7 @@ pub fn actions_from_unit(sc: &Scenario, u: [f32; ACT_DIM]) -> [f32; ACT_DIM] {
 /// Both backends refuse a step whose inputs or outputs are not sized for their N environments.
 pub fn check_state_size(n: usize, state: &BatchState) -> anyhow::Result<()> {
     anyhow::ensure!(
-        state.len() == n && state.slot.len() == n && state.nonfinite.len() == n,
+        state.holds(n),
         "a saved state of {} environments does not fit a batch of {n}",
         state.len()
     );

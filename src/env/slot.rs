@@ -1,5 +1,8 @@
 //! One slot of one environment (MODEL.md §3–5): the CPU backend's kernel and the reference that
-//! `shaders/slot.wgsl` mirrors. Pure: state and inputs in, state and outputs out.
+//! `shaders/slot.wgsl` mirrors. [`step_env`] is the pure transition (state and inputs in, the next
+//! state and what happened out; an episode that ends stays in its terminal state); [`step`] wraps
+//! it with the auto-reset of the step contract, as gymnax's `step` wraps `step_env`, and as the
+//! WGSL kernels (`shaders/kernels.wgsl`) wrap theirs.
 
 use super::{
     flags, EnvParams, EnvState, EpisodeMetrics, LayoutTable, SlotTrace, ACT_DIM, CHARGE, COMM,
@@ -9,19 +12,31 @@ use crate::fastmath;
 use crate::physics::{self, LinkGeometry};
 use crate::scenario::Scenario;
 
-/// Per-slot outputs of one environment.
+/// What one slot did (the transition's output besides the next state).
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct SlotOut {
-    pub obs: [f32; OBS_DIM],
-    pub terminal_obs: [f32; OBS_DIM],
+pub struct SlotResult {
     pub reward: f32,
     pub reward_option: f32,
     pub rate: f32,
     pub done: bool,
+    /// The episode ended with a battery at or below 0 (else both UAVs landed).
+    pub crashed: bool,
     pub valid: bool,
+    /// The option executed.
     pub option: u32,
-    pub episode: EpisodeMetrics,
     pub trace: SlotTrace,
+}
+
+/// One slot of the step contract (after any auto-reset).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SlotOut {
+    pub result: SlotResult,
+    /// The next decision's observation (the next episode's first where `result.done`).
+    pub obs: [f32; OBS_DIM],
+    /// Meaningful where `result.done`.
+    pub terminal_obs: [f32; OBS_DIM],
+    /// Meaningful where `result.done`.
+    pub episode: EpisodeMetrics,
 }
 
 /// Conditional leftover energy E_l = E − E_r(‖l − l_C‖).
@@ -39,7 +54,7 @@ pub fn observe(
     p: &EnvParams,
     s: &EnvState,
 ) -> [f32; OBS_DIM] {
-    let g = layouts.linked(sc, p.layout, s.slot);
+    let g = layouts.linked(sc, p.layout_id, s.slot);
     [
         s.xm * 0.01,
         s.ym * 0.01,
@@ -96,16 +111,63 @@ pub fn wrap_angle(az: f32) -> f32 {
     az - tau * (az / tau + 0.5).floor()
 }
 
-/// One slot. `TRACE` additionally fills the headings of the fixed policies in `trace.applied`.
+/// One slot with auto-reset: [`step_env`], then, where the episode ended, its terminal observation
+/// and metrics, and `s` reset to the start of the next one.
+#[inline(always)]
+pub fn step<const TRACE: bool>(
+    sc: &Scenario,
+    layouts: &LayoutTable,
+    p: &EnvParams,
+    s: &mut EnvState,
+    option: u32,
+    action: [f32; ACT_DIM],
+) -> SlotOut {
+    let (next, result) = step_env::<TRACE>(sc, layouts, p, s, option, action);
+    *s = next;
+    let (mut terminal_obs, mut episode) = ([0.0; OBS_DIM], EpisodeMetrics::default());
+    if result.done {
+        terminal_obs = observe(sc, layouts, p, s);
+        episode = metrics(p, s, result.crashed);
+        *s = EnvState::initial(sc, p);
+    }
+    SlotOut {
+        result,
+        obs: observe(sc, layouts, p, s),
+        terminal_obs,
+        episode,
+    }
+}
+
+/// The metrics of the episode that ended in state `s`.
+pub fn metrics(p: &EnvParams, s: &EnvState, crashed: bool) -> EpisodeMetrics {
+    EpisodeMetrics {
+        n_tau: s.slot,
+        charges: s.charges,
+        crashed: crashed as u32,
+        cross_border: s.cross,
+        invalid: s.invalid,
+        nonfinite: s.nonfinite,
+        e_m: s.em,
+        e_a: s.ea,
+        throughput: s.throughput,
+        e_mmax: p.e_mmax,
+        e_amax: p.e_amax,
+        _pad: 0,
+    }
+}
+
+/// One slot, a pure transition: the state after it and what happened. `TRACE` additionally fills
+/// the headings of the fixed policies in `trace.applied`.
 #[inline(always)]
 pub fn step_env<const TRACE: bool>(
     sc: &Scenario,
     layouts: &LayoutTable,
     p: &EnvParams,
-    s: &mut EnvState,
+    state: &EnvState,
     option_in: u32,
     action: [f32; ACT_DIM],
-) -> SlotOut {
+) -> (EnvState, SlotResult) {
+    let mut s = *state;
     let returning = s.flags & flags::RETURNING != 0;
     // Sanitise: a non-finite component becomes 0 and is counted; it never reaches the state.
     let mut a = action;
@@ -129,7 +191,7 @@ pub fn step_env<const TRACE: bool>(
         COMM
     };
 
-    let gn = layouts.linked(sc, p.layout, s.slot);
+    let gn = layouts.linked(sc, p.layout_id, s.slot);
     let (mut xm, mut ym, mut xa, mut ya, mut em, mut ea) = (s.xm, s.ym, s.xa, s.ya, s.em, s.ea);
     let mut applied = [0.0f32; ACT_DIM];
     let (mut reward, mut rate, mut valid) = (0.0f32, 0.0f32, false);
@@ -270,36 +332,15 @@ pub fn step_env<const TRACE: bool>(
         applied,
         end: [xm, ym, xa, ya, em, ea],
     };
-    let mut out = SlotOut {
-        obs: [0.0; OBS_DIM],
-        terminal_obs: [0.0; OBS_DIM],
+    let result = SlotResult {
         reward,
         reward_option,
         rate,
         done,
+        crashed,
         valid,
         option,
-        episode: EpisodeMetrics::default(),
         trace,
     };
-    if done {
-        out.terminal_obs = observe(sc, layouts, p, s);
-        out.episode = EpisodeMetrics {
-            n_tau: s.slot,
-            charges: s.charges,
-            crashed: crashed as u32,
-            cross_border: s.cross,
-            invalid: s.invalid,
-            nonfinite: s.nonfinite,
-            e_m: em,
-            e_a: ea,
-            throughput: s.throughput,
-            e_mmax: p.e_mmax,
-            e_amax: p.e_amax,
-            _pad: 0,
-        };
-        *s = EnvState::initial(sc, p);
-    }
-    out.obs = observe(sc, layouts, p, s);
-    out
+    (s, result)
 }

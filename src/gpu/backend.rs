@@ -4,13 +4,15 @@
 use super::adapter::{
     open_device, pick_adapter, timestamp_buffers, AdapterChoice, TimestampBuffers,
 };
-use super::buffers::{self, Buffers, Control, OUT_WORDS, TERM_WORDS, TRACE_WORDS};
+use super::buffers::{Buffers, Kernel};
 use super::fused::FUSED_INNER;
-use super::{pack, SHADER_SOURCE, WG_SIZE};
+use super::records::{Control, StepOut, TermRecord};
+use super::{pack, shader_source, WG_SIZE};
 use crate::env::episode::max_episode_slots;
 use crate::env::slot::observe;
-use crate::env::{BatchSpec, BatchState, StepBackend, StepInput, StepOutput, OBS_DIM};
+use crate::env::{BatchSpec, BatchState, SlotTrace, StepBackend, StepInput, StepOutput, OBS_DIM};
 use anyhow::{anyhow, ensure, Context, Result};
+use std::mem::size_of;
 
 pub struct GpuBackend {
     pub(super) spec: BatchSpec,
@@ -20,8 +22,10 @@ pub struct GpuBackend {
     pub(super) step_pipe: wgpu::ComputePipeline,
     pub(super) fused_heuristic: wgpu::ComputePipeline,
     pub(super) fused_random: wgpu::ComputePipeline,
-    pub(super) bind: wgpu::BindGroup,
-    pub(super) bind_tail: wgpu::BindGroup,
+    pub(super) bind_step: wgpu::BindGroup,
+    pub(super) bind_fused: wgpu::BindGroup,
+    /// The fused kernel's bind group with the control uniform of a `step_many`'s last dispatch.
+    pub(super) bind_fused_tail: wgpu::BindGroup,
     pub(super) buf: Buffers,
     pub(super) groups: (u32, u32),
     pub(super) timestamps: Option<TimestampBuffers>,
@@ -69,9 +73,9 @@ impl GpuBackend {
         ensure!(!spec.layouts.is_empty(), "the batch has no GN layout");
         for p in &spec.params {
             ensure!(
-                (p.layout as usize) < spec.layouts.len(),
+                (p.layout_id as usize) < spec.layouts.len(),
                 "env layout {} out of range",
-                p.layout
+                p.layout_id
             );
         }
         let info = adapter.get_info();
@@ -81,16 +85,16 @@ impl GpuBackend {
         let buf = Buffers::new(&device, &spec, trace_cap as usize, &limits)?;
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some("airis.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(SHADER_SOURCE.into()),
+            source: wgpu::ShaderSource::Wgsl(shader_source().into()),
         });
-        let bgl = buffers::bind_group_layout(&device);
-        let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("airis"),
-            bind_group_layouts: &[Some(&bgl)],
-            immediate_size: 0,
-        });
-        let pipe = |entry: &str, constants: &[(&str, f64)]| {
-            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+        let pipe = |kernel: Kernel, entry: &str, constants: &[(&str, f64)]| {
+            let bgl = kernel.bind_group_layout(&device);
+            let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                label: Some(entry),
+                bind_group_layouts: &[Some(&bgl)],
+                immediate_size: 0,
+            });
+            let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
                 label: Some(entry),
                 layout: Some(&layout),
                 module: &module,
@@ -100,13 +104,15 @@ impl GpuBackend {
                     ..Default::default()
                 },
                 cache: None,
-            })
+            });
+            (pipeline, bgl)
         };
-        let step_pipe = pipe("step_kernel", &[]);
-        let fused_heuristic = pipe("fused_kernel", &[("POLICY", 0.0)]);
-        let fused_random = pipe("fused_kernel", &[("POLICY", 1.0)]);
-        let bind = buf.bind_group(&device, &bgl, &buf.control);
-        let bind_tail = buf.bind_group(&device, &bgl, &buf.control_tail);
+        let (step_pipe, step_bgl) = pipe(Kernel::Step, "step_kernel", &[]);
+        let (fused_heuristic, fused_bgl) = pipe(Kernel::Fused, "fused_kernel", &[("POLICY", 0.0)]);
+        let (fused_random, _) = pipe(Kernel::Fused, "fused_kernel", &[("POLICY", 1.0)]);
+        let bind_step = buf.bind_group(&device, Kernel::Step, &step_bgl, &buf.control);
+        let bind_fused = buf.bind_group(&device, Kernel::Fused, &fused_bgl, &buf.control);
+        let bind_fused_tail = buf.bind_group(&device, Kernel::Fused, &fused_bgl, &buf.control_tail);
         let groups_total = (n as u64).div_ceil(WG_SIZE as u64);
         let max_dim = limits.max_compute_workgroups_per_dimension as u64;
         let gx = groups_total.min(max_dim).min(max_groups_x.max(1) as u64);
@@ -121,8 +127,9 @@ impl GpuBackend {
             step_pipe,
             fused_heuristic,
             fused_random,
-            bind,
-            bind_tail,
+            bind_step,
+            bind_fused,
+            bind_fused_tail,
             buf,
             groups: (gx as u32, gy as u32),
             timestamps,
@@ -172,7 +179,8 @@ impl GpuBackend {
             policy,
             trace_cap: self.trace_cap,
             inner,
-            _pad: [0; 2],
+            _pad0: 0,
+            _pad1: 0,
         }
     }
 
@@ -215,8 +223,9 @@ impl GpuBackend {
         let w = pack::state_words(&self.spec, st);
         self.queue
             .write_buffer(&self.buf.state, 0, bytemuck::cast_slice(&w));
-        let zeros = vec![0u8; self.buf.acc.size() as usize];
-        self.queue.write_buffer(&self.buf.acc, 0, &zeros);
+        for b in [&self.buf.acc, &self.buf.finished] {
+            self.queue.write_buffer(b, 0, &vec![0u8; b.size() as usize]);
+        }
         self.queue.submit([]);
     }
 
@@ -255,14 +264,14 @@ impl StepBackend for GpuBackend {
         let n = self.num_envs();
         crate::env::check_step_sizes(n, input, out)?;
         let trace = out.trace.is_some();
-        let w = pack::input_words(input, n);
+        let records = pack::step_inputs(input, n);
         self.queue
-            .write_buffer(&self.buf.input, 0, bytemuck::cast_slice(&w));
+            .write_buffer(&self.buf.input, 0, bytemuck::cast_slice(&records));
         self.write_control(&self.buf.control, self.control(trace, 0, 1));
         let (o_sz, t_sz, r_sz) = (
-            (n * OUT_WORDS * 4) as u64,
-            (n * TERM_WORDS * 4) as u64,
-            (n * TRACE_WORDS * 4) as u64,
+            (n * size_of::<StepOut>()) as u64,
+            (n * size_of::<TermRecord>()) as u64,
+            (n * size_of::<SlotTrace>()) as u64,
         );
         let mut enc = self.device.create_command_encoder(&Default::default());
         {
@@ -271,7 +280,7 @@ impl StepBackend for GpuBackend {
                 timestamp_writes: None,
             });
             pass.set_pipeline(&self.step_pipe);
-            pass.set_bind_group(0, &self.bind, &[]);
+            pass.set_bind_group(0, &self.bind_step, &[]);
             pass.dispatch_workgroups(self.groups.0, self.groups.1, 1);
         }
         let rb = &self.buf.readback;
@@ -285,14 +294,20 @@ impl StepBackend for GpuBackend {
         };
         self.queue.submit([enc.finish()]);
         let bytes = self.read_mapped(rb, total)?;
-        pack::unpack_step(bytemuck::cast_slice(&bytes), n, out);
+        let (o_sz, t_sz) = (o_sz as usize, t_sz as usize);
+        pack::unpack_step(
+            bytemuck::cast_slice(&bytes[..o_sz]),
+            bytemuck::cast_slice(&bytes[o_sz..o_sz + t_sz]),
+            bytemuck::cast_slice(&bytes[o_sz + t_sz..]),
+            out,
+        );
         Ok(())
     }
 
     fn state(&mut self) -> Result<BatchState> {
         let n = self.num_envs();
         let b = self
-            .download(&self.buf.state, 0, (14 * n * 4) as u64)
+            .download(&self.buf.state, 0, pack::env_state_bytes(n))
             .context("downloading the GPU state")?;
         Ok(pack::state_from_words(bytemuck::cast_slice(&b), n))
     }

@@ -1,44 +1,21 @@
-//! Device buffers of the wgpu backend and their bind group (bindings as in
-//! `shaders/common.wgsl`).
+//! Device buffers of the wgpu backend, arrays of the [`super::records`], and the bind groups of
+//! its two kernels (bindings as in `shaders/common.wgsl`).
 
-use crate::env::BatchSpec;
+use super::records::{Accumulator, Control, LayoutRow, StepIn, StepOut, TermRecord};
+use crate::env::episode::TrajectoryRow;
+use crate::env::{BatchSpec, SlotTrace, STATE_WORDS};
 use crate::scenario::MAX_GNS;
 use anyhow::{bail, Result};
-use bytemuck::{Pod, Zeroable};
+use bytemuck::Zeroable;
+use std::mem::size_of;
 use wgpu::util::DeviceExt;
 
-/// Words per layout row: K, the tour, the heuristic's exit points (`LAY_ROW` in common.wgsl).
-pub const LAY_ROW: usize = 1 + 4 * MAX_GNS;
-
-/// Words of SoA state per env: the 14 `BatchState` fields, then the policy's PCG32 state and
+/// 32-bit words of SoA state per env: the [`EnvState`](crate::env::EnvState) fields, then the policy's PCG32 state and
 /// increment.
-pub const STATE_FIELDS: usize = 16;
-/// Step inputs per env: option bits and 5 actions.
-pub const INPUT_WORDS: usize = 6;
-/// Step outputs per env: obs\[12\], reward, reward_option, rate, done, valid, option, then the
-/// next decision's previous option and returning flag.
-pub const OUT_WORDS: usize = 20;
-/// Terminal record per env: terminal obs\[12\], `EpisodeMetrics` (12 words).
-pub const TERM_WORDS: usize = 24;
-/// `SlotTrace` per env.
-pub const TRACE_WORDS: usize = 11;
-/// One row of env 0's fused trajectory.
-pub const ROW_WORDS: usize = 20;
-/// Fused accumulators per env: first-episode metrics (12), finished count, throughput sum.
-pub const ACC_WORDS: usize = 14;
+pub const STATE_FIELDS: usize = STATE_WORDS + 2;
 
-/// The per-dispatch control uniform (`Control` in common.wgsl).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable)]
-pub struct Control {
-    pub n_envs: u32,
-    pub row: u32,
-    pub trace: u32,
-    pub policy: u32,
-    pub trace_cap: u32,
-    pub inner: u32,
-    pub _pad: [u32; 2],
-}
+/// Bytes per env of the state buffer.
+const STATE_BYTES: usize = STATE_FIELDS * 4;
 
 pub struct Buffers {
     pub scenario: wgpu::Buffer,
@@ -53,18 +30,30 @@ pub struct Buffers {
     pub term: wgpu::Buffer,
     pub trace: wgpu::Buffer,
     pub acc: wgpu::Buffer,
+    /// Finished-episode count per env (fused kernel).
+    pub finished: wgpu::Buffer,
     /// Host-mappable copy target for every download.
     pub readback: wgpu::Buffer,
 }
 
+/// Bytes per env of one step's readback: output, terminal and trace records.
+pub const STEP_READBACK_BYTES: usize =
+    size_of::<StepOut>() + size_of::<TermRecord>() + size_of::<SlotTrace>();
+
 /// Size of the readback buffer for n environments (one step's outputs, or the whole state).
 pub fn readback_bytes(n: usize) -> u64 {
-    (n * (OUT_WORDS + TERM_WORDS + TRACE_WORDS).max(STATE_FIELDS) * 4) as u64
+    (n * STEP_READBACK_BYTES.max(STATE_BYTES)) as u64
 }
 
 /// Size of the largest storage binding for n environments (the terminal records).
 pub fn largest_binding_bytes(n: usize) -> u64 {
-    (n * TERM_WORDS.max(STATE_FIELDS).max(ACC_WORDS).max(OUT_WORDS) * 4) as u64
+    let per_env = [
+        size_of::<TermRecord>(),
+        STATE_BYTES,
+        size_of::<Accumulator>(),
+        size_of::<StepOut>(),
+    ];
+    (n * per_env.into_iter().max().unwrap_or(0)) as u64
 }
 
 fn storage(
@@ -93,11 +82,12 @@ impl Buffers {
     ) -> Result<Buffers> {
         let n = spec.num_envs();
         check_fits(n, limits)?;
-        if trace_rows * ROW_WORDS * 4 > limits.max_storage_buffer_binding_size as usize {
+        let row_bytes = size_of::<TrajectoryRow>();
+        if trace_rows * row_bytes > limits.max_storage_buffer_binding_size as usize {
             bail!("trajectory buffer of {trace_rows} rows exceeds the adapter's limits");
         }
         let none = wgpu::BufferUsages::empty();
-        let w = |words: usize| (words * 4) as u64;
+        let per_env = |bytes: usize| (n * bytes) as u64;
         let scenario = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("airis.scenario"),
             contents: bytemuck::bytes_of(&spec.scenario),
@@ -106,7 +96,7 @@ impl Buffers {
         let uniform = |label| {
             device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some(label),
-                size: std::mem::size_of::<Control>() as u64,
+                size: size_of::<Control>() as u64,
                 usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
                 mapped_at_creation: false,
             })
@@ -118,53 +108,34 @@ impl Buffers {
             contents: bytemuck::cast_slice(&spec.params),
             usage: wgpu::BufferUsages::STORAGE,
         });
-        // Layout rows (LAY_ROW words in common.wgsl): K, then MAX_GNS tour points as (x, y) f32
-        // bits, then the heuristic's MAX_GNS disc exit points, computed here so that both
-        // backends use the same bits.
-        let mut lay: Vec<u32> = Vec::with_capacity(spec.layouts.len() * LAY_ROW);
-        let sc = &spec.scenario;
-        for id in 0..spec.layouts.len() {
-            lay.push(spec.layouts.k[id]);
-            let row = &spec.layouts.tours[id * MAX_GNS..(id + 1) * MAX_GNS];
-            for p in row {
-                lay.extend_from_slice(&[p[0].to_bits(), p[1].to_bits()]);
-            }
-            let k = spec.layouts.k[id] as usize;
-            for j in 0..MAX_GNS {
-                let e = if j < k {
-                    crate::policy::heuristic::exit_point(sc, row[j], row[(j + 1) % k])
-                } else {
-                    [0.0; 2]
-                };
-                lay.extend_from_slice(&[e[0].to_bits(), e[1].to_bits()]);
-            }
-        }
-        debug_assert_eq!(lay.len(), spec.layouts.len() * LAY_ROW);
         let layouts = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("airis.layouts"),
-            contents: bytemuck::cast_slice(&lay),
+            contents: bytemuck::cast_slice(&layout_rows(spec)),
             usage: wgpu::BufferUsages::STORAGE,
         });
         Ok(Buffers {
             scenario,
             control,
             control_tail,
-            state: storage(device, "airis.state", w(n * STATE_FIELDS), none),
+            state: storage(device, "airis.state", per_env(STATE_BYTES), none),
             params,
             layouts,
-            input: storage(device, "airis.input", w(n * INPUT_WORDS), none),
-            out: storage(device, "airis.out", w(n * OUT_WORDS), none),
-            term: storage(device, "airis.term", w(n * TERM_WORDS), none),
+            input: storage(device, "airis.input", per_env(size_of::<StepIn>()), none),
+            out: storage(device, "airis.out", per_env(size_of::<StepOut>()), none),
+            term: storage(device, "airis.term", per_env(size_of::<TermRecord>()), none),
             trace: storage(
                 device,
                 "airis.trace",
-                w((n * TRACE_WORDS).max(trace_rows * ROW_WORDS)),
+                per_env(size_of::<SlotTrace>()).max((trace_rows * row_bytes) as u64),
                 none,
             ),
-            acc: storage(device, "airis.acc", w(n * ACC_WORDS), none),
+            acc: storage(device, "airis.acc", per_env(size_of::<Accumulator>()), none),
+            finished: storage(device, "airis.finished", per_env(4), none),
             readback: device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some("airis.readback"),
-                size: readback_bytes(n).max(w(trace_rows * ROW_WORDS)).max(16),
+                size: readback_bytes(n)
+                    .max((trace_rows * row_bytes) as u64)
+                    .max(16),
                 usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
                 mapped_at_creation: false,
             }),
@@ -190,82 +161,135 @@ impl Buffers {
             &self.term,
             &self.trace,
             &self.acc,
+            &self.finished,
         ]
         .iter()
         .map(|b| b.size())
         .sum()
     }
 
-    /// The bind group with `control` as the control uniform.
+    /// The bind group of `kernel` with `control` as the control uniform.
     pub fn bind_group(
         &self,
         device: &wgpu::Device,
+        kernel: Kernel,
         layout: &wgpu::BindGroupLayout,
         control: &wgpu::Buffer,
     ) -> wgpu::BindGroup {
-        let bufs = [
-            &self.scenario,
-            control,
-            &self.state,
-            &self.params,
-            &self.layouts,
-            &self.input,
-            &self.out,
-            &self.term,
-            &self.trace,
-            &self.acc,
-        ];
-        let entries: Vec<wgpu::BindGroupEntry> = bufs
-            .iter()
-            .enumerate()
-            .map(|(i, b)| wgpu::BindGroupEntry {
-                binding: i as u32,
-                resource: b.as_entire_binding(),
+        let entries: Vec<wgpu::BindGroupEntry> = kernel
+            .bindings()
+            .into_iter()
+            .map(|(binding, _)| wgpu::BindGroupEntry {
+                binding,
+                resource: match binding {
+                    0 => &self.scenario,
+                    1 => control,
+                    2 => &self.state,
+                    3 => &self.params,
+                    4 => &self.layouts,
+                    5 => &self.input,
+                    6 => &self.out,
+                    7 => &self.term,
+                    8 | 9 => &self.trace,
+                    10 => &self.acc,
+                    11 => &self.finished,
+                    _ => unreachable!("binding {binding} is not in common.wgsl"),
+                }
+                .as_entire_binding(),
             })
             .collect();
         device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("airis"),
+            label: Some(kernel.label()),
             layout,
             entries: &entries,
         })
     }
 }
 
-pub fn bind_group_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
-    // (binding, kind): 0/1 uniform, then storage with read-only flags as in common.wgsl.
-    let kinds = [
-        None,
-        None,
-        Some(false),
-        Some(true),
-        Some(true),
-        Some(true),
-        Some(false),
-        Some(false),
-        Some(false),
-        Some(false),
-    ];
-    let entries: Vec<wgpu::BindGroupLayoutEntry> = kinds
-        .iter()
-        .enumerate()
-        .map(|(i, k)| wgpu::BindGroupLayoutEntry {
-            binding: i as u32,
-            visibility: wgpu::ShaderStages::COMPUTE,
-            ty: wgpu::BindingType::Buffer {
-                ty: match k {
-                    None => wgpu::BufferBindingType::Uniform,
-                    Some(ro) => wgpu::BufferBindingType::Storage { read_only: *ro },
-                },
-                has_dynamic_offset: false,
-                min_binding_size: None,
-            },
-            count: None,
+/// The layout table's rows, with the heuristic's disc exit points computed here so that both
+/// backends use the same bits.
+fn layout_rows(spec: &BatchSpec) -> Vec<LayoutRow> {
+    let sc = &spec.scenario;
+    (0..spec.layouts.len())
+        .map(|id| {
+            let mut row = LayoutRow::zeroed();
+            row.k = spec.layouts.k[id];
+            row.tour
+                .copy_from_slice(&spec.layouts.tours[id * MAX_GNS..(id + 1) * MAX_GNS]);
+            let k = row.k as usize;
+            for j in 0..k {
+                row.exit[j] =
+                    crate::policy::heuristic::exit_point(sc, row.tour[j], row.tour[(j + 1) % k]);
+            }
+            row
         })
-        .collect();
-    device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-        label: Some("airis"),
-        entries: &entries,
-    })
+        .collect()
+}
+
+/// How a kernel sees a binding: a uniform, or storage read-only (`true`) or read-write.
+type Access = Option<bool>;
+
+/// The two entry points of kernels.wgsl. Each binds only the buffers it uses, which keeps both
+/// within the 8 storage buffers per stage that every adapter allows.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kernel {
+    Step,
+    Fused,
+}
+
+impl Kernel {
+    /// (binding, access) as declared in common.wgsl.
+    fn bindings(self) -> Vec<(u32, Access)> {
+        // Every kernel's: scenario, control, state, params, layouts.
+        let shared = [
+            (0, None),
+            (1, None),
+            (2, Some(false)),
+            (3, Some(true)),
+            (4, Some(true)),
+        ];
+        let own: &[(u32, Access)] = match self {
+            Kernel::Step => &[
+                (5, Some(true)),
+                (6, Some(false)),
+                (7, Some(false)),
+                (8, Some(false)),
+            ],
+            Kernel::Fused => &[(9, Some(false)), (10, Some(false)), (11, Some(false))],
+        };
+        shared.iter().chain(own).copied().collect()
+    }
+
+    fn label(self) -> &'static str {
+        match self {
+            Kernel::Step => "airis.step",
+            Kernel::Fused => "airis.fused",
+        }
+    }
+
+    pub fn bind_group_layout(self, device: &wgpu::Device) -> wgpu::BindGroupLayout {
+        let entries: Vec<wgpu::BindGroupLayoutEntry> = self
+            .bindings()
+            .into_iter()
+            .map(|(binding, access)| wgpu::BindGroupLayoutEntry {
+                binding,
+                visibility: wgpu::ShaderStages::COMPUTE,
+                ty: wgpu::BindingType::Buffer {
+                    ty: match access {
+                        None => wgpu::BufferBindingType::Uniform,
+                        Some(read_only) => wgpu::BufferBindingType::Storage { read_only },
+                    },
+                    has_dynamic_offset: false,
+                    min_binding_size: None,
+                },
+                count: None,
+            })
+            .collect();
+        device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some(self.label()),
+            entries: &entries,
+        })
+    }
 }
 
 /// Fails with a clear message when `n` environments cannot fit the adapter's limits.

@@ -2,14 +2,15 @@
 //! policy on the device in one submission; the accumulators, env 0's trajectory and
 //! `run_first_episodes` read the results back.
 
-use super::buffers::{Control, ROW_WORDS};
+use super::records::{Accumulator, Control};
 use super::{pack, GpuBackend};
 use crate::env::episode::{
     ensure_finished_within, max_episode_slots, RolloutResult, TrajectoryRow,
 };
-use crate::env::{EpisodeMetrics, StepBackend};
+use crate::env::{EnvState, EpisodeMetrics, StepBackend};
 use crate::policy::PolicyKind;
 use anyhow::{anyhow, Context, Result};
+use std::mem::{offset_of, size_of};
 use std::time::Instant;
 
 /// Slots one invocation of the fused kernel runs with the env's state in registers; a
@@ -76,12 +77,12 @@ impl GpuBackend {
             } else {
                 &self.fused_random
             });
-            pass.set_bind_group(0, &self.bind, &[]);
+            pass.set_bind_group(0, &self.bind_fused, &[]);
             for _ in 0..full {
                 pass.dispatch_workgroups(self.groups.0, self.groups.1, 1);
             }
             if tail > 0 {
-                pass.set_bind_group(0, &self.bind_tail, &[]);
+                pass.set_bind_group(0, &self.bind_fused_tail, &[]);
                 pass.dispatch_workgroups(self.groups.0, self.groups.1, 1);
             }
         }
@@ -113,39 +114,42 @@ impl GpuBackend {
 
     /// Finished-episode counts per environment (a 4 B/env download).
     pub fn read_finished(&self) -> Result<Vec<u32>> {
-        let n = self.num_envs() as u64;
-        let b = self.download(&self.buf.acc, n * 48, n * 4)?;
-        Ok(bytemuck::cast_slice(&b).to_vec())
+        let b = self.download(&self.buf.finished, 0, self.buf.finished.size())?;
+        Ok(bytemuck::cast_slice(&b[..self.num_envs() * 4]).to_vec())
     }
 
-    /// The fused rollout's accumulators since the last reset (one download; `step` does not
-    /// update them).
+    /// The fused rollout's accumulators since the last reset (`step` does not update them).
     pub fn read_accumulators(&self) -> Result<Vec<EnvAccumulator>> {
         let n = self.num_envs();
-        let b = self.download(&self.buf.acc, 0, self.buf.acc.size())?;
-        Ok(pack::accumulators(bytemuck::cast_slice(&b), n))
+        let acc = self.download(&self.buf.acc, 0, (n * size_of::<Accumulator>()) as u64)?;
+        let finished = self.read_finished()?;
+        Ok(pack::accumulators(bytemuck::cast_slice(&acc), &finished))
     }
 
     /// Env 0's first-episode trajectory recorded by `step_many(.., trace_env0 = true)` since the
     /// last reset (up to its end, or as far as it got).
     pub fn read_trajectory(&self) -> Result<Vec<TrajectoryRow>> {
-        let word = |b: Vec<u8>| u32::from_le_bytes([b[0], b[1], b[2], b[3]]);
-        let n = self.num_envs() as u64;
-        let acc = self.download(&self.buf.acc, 0, 48)?;
-        let m: EpisodeMetrics = bytemuck::pod_read_unaligned(&acc);
-        let done = word(self.download(&self.buf.acc, n * 48, 4)?) > 0;
-        // Unfinished: as many rows as env 0's slot index (field 6 of the SoA state).
+        let acc: Accumulator = bytemuck::pod_read_unaligned(&self.download(
+            &self.buf.acc,
+            0,
+            size_of::<Accumulator>() as u64,
+        )?);
+        let done = self.download(&self.buf.finished, 0, 4)? != [0; 4];
+        // Unfinished: as many rows as env 0's slot index (its word of the SoA state).
         let rows = if done {
-            m.n_tau
+            acc.first.n_tau
         } else {
-            word(self.download(&self.buf.state, 6 * n * 4, 4)?)
+            let slot = EnvState::word_index(offset_of!(EnvState, slot));
+            let at = (slot * self.num_envs() * 4) as u64;
+            bytemuck::pod_read_unaligned(&self.download(&self.buf.state, at, 4)?)
         };
-        let rows = rows.min(self.trace_cap) as u64;
+        let rows = rows.min(self.trace_cap) as usize;
         if rows == 0 {
             return Ok(Vec::new());
         }
-        let b = self.download(&self.buf.trace, 0, rows * ROW_WORDS as u64 * 4)?;
-        Ok(pack::trajectory_rows(bytemuck::cast_slice(&b)))
+        let row_bytes = size_of::<TrajectoryRow>();
+        let b = self.download(&self.buf.trace, 0, (rows * row_bytes) as u64)?;
+        Ok(bytemuck::pod_collect_to_vec(&b))
     }
 
     /// Runs every environment to the end of its first episode with `policy` on the GPU (fused

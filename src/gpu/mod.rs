@@ -4,8 +4,8 @@
 //! * **Layout.** One invocation per environment (workgroups of 64 on a 2-D grid, so more than
 //!   65535 · 64 environments fit). The state is struct-of-arrays in one storage buffer (field f of
 //!   env i at word f·n + i, so neighbouring invocations touch neighbouring words); per-env
-//!   parameters, the layout table, step inputs and outputs are further storage buffers
-//!   ([`buffers`]). The explicit b-bit IRS gain sums its 8 × 16 phasors inside the env's own
+//!   parameters, the layout table, step inputs and outputs are arrays of [`records`] in further
+//!   storage buffers ([`buffers`]), read and written whole on both sides. The explicit b-bit IRS gain sums its 8 × 16 phasors inside the env's own
 //!   invocation, in the CPU's order: deterministic, no atomics, no cross-lane reduction (see
 //!   docs/PERFORMANCE.md for the measurement and why this is the layout for N ≳ 3e5).
 //! * **[`StepBackend::step`](crate::env::StepBackend::step)** uploads options/actions, runs one dispatch and reads back the
@@ -19,8 +19,9 @@
 //!   first-episode trajectory can be recorded too ([`GpuBackend::read_trajectory`]).
 //!
 //! Files: `adapter` (instance, adapter, device), `backend` ([`GpuBackend`] and its step
-//! contract), `fused` (the fused rollouts), [`buffers`] with `pack` (the buffers and the word
-//! layouts packed into them), [`irs_layouts`] (a measurement). The GPU bench is in `src/bench/gpu.rs`.
+//! contract), `fused` (the fused rollouts), [`buffers`] with [`records`] and `pack` (the
+//! buffers, their records and the conversions to the host's types), [`shader`] (the WGSL
+//! program), [`irs_layouts`] (a measurement). The GPU bench is in `src/bench/gpu.rs`.
 
 mod adapter;
 mod backend;
@@ -28,33 +29,24 @@ pub mod buffers;
 mod fused;
 pub mod irs_layouts;
 mod pack;
+pub mod records;
+pub mod shader;
 
 pub use adapter::{pick_adapter, AdapterChoice};
 pub use backend::GpuBackend;
 pub use buffers::check_fits;
 pub use fused::{EnvAccumulator, FusedTiming, FUSED_INNER, ROLLOUT_CHUNK};
-
-/// The WGSL program: the shader files concatenated (WGSL has no `#include`).
-pub const SHADER_SOURCE: &str = concat!(
-    include_str!("../../shaders/common.wgsl"),
-    include_str!("../../shaders/fastmath.wgsl"),
-    include_str!("../../shaders/physics.wgsl"),
-    include_str!("../../shaders/rng.wgsl"),
-    include_str!("../../shaders/slot.wgsl"),
-    include_str!("../../shaders/policy.wgsl"),
-    include_str!("../../shaders/kernels.wgsl"),
-);
+pub use shader::shader_source;
 
 /// Invocations per workgroup (`@workgroup_size` in kernels.wgsl).
 pub const WG_SIZE: u32 = 64;
 
 #[cfg(test)]
 mod tests {
-    use super::buffers::Control;
     use super::*;
     use wgpu::naga;
 
-    fn module(src: &str) -> naga::Module {
+    fn validate(src: &str) -> naga::Module {
         let m = naga::front::wgsl::parse_str(src)
             .unwrap_or_else(|e| panic!("{}", e.emit_to_string(src)));
         naga::valid::Validator::new(
@@ -66,36 +58,14 @@ mod tests {
         m
     }
 
-    fn struct_span(m: &naga::Module, name: &str) -> u32 {
-        m.types
-            .iter()
-            .find_map(|(_, t)| match (&t.name, &t.inner) {
-                (Some(n), naga::TypeInner::Struct { span, .. }) if n == name => Some(*span),
-                _ => None,
-            })
-            .unwrap_or_else(|| panic!("no struct {name}"))
-    }
-
-    /// The shaders parse and validate without any adapter (naga, as wgpu does), and the WGSL
-    /// structs have the byte sizes of the Rust structs uploaded into them.
+    /// The shaders parse and validate without any adapter (naga, as wgpu does); the records'
+    /// layouts are compared in tests/wgsl_records.rs.
     #[test]
-    fn shaders_validate_and_match_the_rust_layouts() {
-        let m = module(SHADER_SOURCE);
-        assert_eq!(
-            struct_span(&m, "Scenario") as usize,
-            std::mem::size_of::<crate::scenario::Scenario>()
-        );
-        assert_eq!(
-            struct_span(&m, "Control") as usize,
-            std::mem::size_of::<Control>()
-        );
-        assert_eq!(
-            struct_span(&m, "EnvParams") as usize,
-            std::mem::size_of::<crate::env::EnvParams>()
-        );
+    fn shaders_validate() {
+        let m = validate(&shader_source());
         for entry in ["step_kernel", "fused_kernel"] {
             assert!(m.entry_points.iter().any(|e| e.name == entry), "{entry}");
         }
-        module(irs_layouts::SOURCE);
+        validate(irs_layouts::SOURCE);
     }
 }

@@ -72,8 +72,8 @@ pub fn exit_point(sc: &Scenario, g: [f32; 2], g_next: [f32; 2]) -> [f32; 2] {
 /// Where the MUAV wants to be at the end of this slot.
 #[inline(always)]
 fn muav_target(sc: &Scenario, layouts: &LayoutTable, p: &EnvParams, s: &EnvState) -> [f32; 2] {
-    let g = layouts.linked(sc, p.layout, s.slot);
-    let g_next = layouts.linked(sc, p.layout, s.slot + sc.n_u - s.slot % sc.n_u);
+    let g = layouts.linked(sc, p.layout_id, s.slot);
+    let g_next = layouts.linked(sc, p.layout_id, s.slot + sc.n_u - s.slot % sc.n_u);
     let exit = exit_point(sc, g, g_next);
     let r_in = (sc.l_min - DISC_MARGIN).max(0.0);
     let m = [s.xm, s.ym];
@@ -128,7 +128,7 @@ pub fn act(
     let tm = muav_target(sc, layouts, p, s);
     let (v_m, az_m) = steer(sc, m, tm, sc.v_max);
     let nm = advance(sc, m, v_m, az_m);
-    let g = layouts.linked(sc, p.layout, s.slot);
+    let g = layouts.linked(sc, p.layout_id, s.slot);
     let ta = if sc.charging == 0 {
         let away = if g[1] >= nm[1] { -1.0 } else { 1.0 };
         [nm[0], nm[1] + away * P1_SIDE_OFFSET]

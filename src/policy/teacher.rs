@@ -105,8 +105,8 @@ pub fn act(
     p: &EnvParams,
     s: &EnvState,
 ) -> (u32, [f32; ACT_DIM]) {
-    let gn = layouts.linked(sc, p.layout, s.slot);
-    let next = layouts.linked(sc, p.layout, s.slot + sc.n_u - s.slot % sc.n_u);
+    let gn = layouts.linked(sc, p.layout_id, s.slot);
+    let next = layouts.linked(sc, p.layout_id, s.slot + sc.n_u - s.slot % sc.n_u);
     let (action, nm, na) = comm_action(sc, gn, next, [s.xm, s.ym], [s.xa, s.ya]);
     if sc.charging == 0 {
         return (COMM, action);

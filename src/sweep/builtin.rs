@@ -71,7 +71,7 @@ pub(super) fn run_builtin(spec: &SweepSpec, jobs: &[&Job], out: &Path) -> Result
             params.push(EnvParams {
                 e_mmax: job.e_mmax as f32,
                 e_amax: job.e_amax as f32,
-                layout: li as u32,
+                layout_id: li as u32,
                 _pad: 0,
             });
             owner.push((ji, r));
@@ -105,7 +105,7 @@ pub(super) fn run_builtin(spec: &SweepSpec, jobs: &[&Job], out: &Path) -> Result
             .filter(|&i| owner[i].0 == ji)
             .map(|i| done.episodes[i])
             .collect();
-        let li = batch.params[owner.iter().position(|o| o.0 == ji).expect("env")].layout;
+        let li = batch.params[owner.iter().position(|o| o.0 == ji).expect("env")].layout_id;
         let k = batch.layouts.k[li as usize];
         let rets: Vec<f64> = (0..n)
             .filter(|&i| owner[i].0 == ji)
