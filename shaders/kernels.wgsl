@@ -41,6 +41,52 @@ fn step_kernel(@builtin(global_invocation_id) gid: vec3<u32>) {
 // contains only its own policy's code.
 override POLICY: u32 = 0u;
 
+// What a fused invocation accumulates for its env across its slots.
+struct FusedAcc {
+    n_fin: u32,
+    thr_sum: f32,
+}
+
+fn fused_acc_load(i: u32) -> FusedAcc {
+    return FusedAcc(finished[i], acc[i].throughput_sum);
+}
+
+fn fused_acc_store(i: u32, a: FusedAcc) {
+    finished[i] = a.n_fin;
+    acc[i].throughput_sum = a.thr_sum;
+}
+
+// One fused slot of env i with decision d: the step, env 0's trajectory row, the first-episode
+// metrics and the auto-reset. Shared by `fused_kernel` and the learned policy's kernel
+// (shaders/learned_policy.wgsl).
+fn fused_slot(i: u32, p: EnvParams, s: ptr<function, EnvState>, d: Decision, a: ptr<function, FusedAcc>) {
+    let slot0 = (*s).slot;
+    // Env 0's first-episode trajectory (the rollout's trajectory.csv), one row per slot.
+    let row = i == 0u && ctl.trace != 0u && (*a).n_fin == 0u && slot0 < ctl.trace_cap;
+    let r = step_env(p, s, d.option, d.a, row);
+    if (row) {
+        let g = linked(p.layout_id, slot0);
+        var w: TrajectoryRow;
+        w.slot = slot0;
+        w.option = r.option;
+        w.trace = SlotTrace(r.applied, array<f32, 6>((*s).xm, (*s).ym, (*s).xa, (*s).ya, (*s).em, (*s).ea));
+        w.gn = array<f32, 2>(g.x, g.y);
+        w.rate = r.rate;
+        w.valid = u32(r.valid);
+        w.reward = r.reward;
+        w.reward_option = r.reward_option;
+        rows[slot0] = w;
+    }
+    if (r.done) {
+        if ((*a).n_fin == 0u) {
+            acc[i].first = metrics(p, *s, r.crashed);
+        }
+        (*a).n_fin = (*a).n_fin + 1u;
+        (*a).thr_sum = (*a).thr_sum + (*s).throughput;
+        *s = initial_env(p);
+    }
+}
+
 // `ctl.inner` slots of one env per invocation: the state is loaded once, kept in registers
 // across the slots and stored once (the envs are independent, so this is the same sequence as
 // `inner` single-slot dispatches).
@@ -53,8 +99,7 @@ fn fused_kernel(@builtin(global_invocation_id) gid: vec3<u32>) {
     let p = params[i];
     var s = load_env(i);
     var rng = Pcg(ld(F_RNG_STATE, i), ld(F_RNG_INC, i));
-    var n_fin = finished[i];
-    var thr_sum = acc[i].throughput_sum;
+    var a = fused_acc_load(i);
     for (var t = 0u; t < ctl.inner; t = t + 1u) {
         var d: Decision;
         if (POLICY == 0u) {
@@ -62,34 +107,9 @@ fn fused_kernel(@builtin(global_invocation_id) gid: vec3<u32>) {
         } else {
             d = random_act(s, &rng);
         }
-        let slot0 = s.slot;
-        // Env 0's first-episode trajectory (the rollout's trajectory.csv), one row per slot.
-        let row = i == 0u && ctl.trace != 0u && n_fin == 0u && slot0 < ctl.trace_cap;
-        let r = step_env(p, &s, d.option, d.a, row);
-        if (row) {
-            let g = linked(p.layout_id, slot0);
-            var w: TrajectoryRow;
-            w.slot = slot0;
-            w.option = r.option;
-            w.trace = SlotTrace(r.applied, array<f32, 6>(s.xm, s.ym, s.xa, s.ya, s.em, s.ea));
-            w.gn = array<f32, 2>(g.x, g.y);
-            w.rate = r.rate;
-            w.valid = u32(r.valid);
-            w.reward = r.reward;
-            w.reward_option = r.reward_option;
-            rows[slot0] = w;
-        }
-        if (r.done) {
-            if (n_fin == 0u) {
-                acc[i].first = metrics(p, s, r.crashed);
-            }
-            n_fin = n_fin + 1u;
-            thr_sum = thr_sum + s.throughput;
-            s = initial_env(p);
-        }
+        fused_slot(i, p, &s, d, &a);
     }
-    finished[i] = n_fin;
-    acc[i].throughput_sum = thr_sum;
+    fused_acc_store(i, a);
     if (POLICY != 0u) {
         sto(F_RNG_STATE, i, rng.state);
     }

@@ -2,6 +2,7 @@
 
 pub mod gpu;
 mod host_steps;
+pub mod learned;
 mod result;
 
 pub use result::{BenchResult, GpuBenchInfo};

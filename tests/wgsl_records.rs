@@ -6,6 +6,7 @@
 use airis::env::episode::TrajectoryRow;
 use airis::env::{EnvParams, EnvState, EpisodeMetrics, SlotTrace};
 use airis::gpu::records::{Accumulator, Control, LayoutRow, StepIn, StepOut, TermRecord};
+use airis::gpu::{LearnedCfg, LearnedNets};
 use airis::record::WgslRecord;
 use airis::scenario::Scenario;
 use bytemuck::{Pod, Zeroable};
@@ -76,6 +77,21 @@ fn all_differences(m: &naga::Module) -> Vec<String> {
 #[test]
 fn every_record_matches_its_wgsl_struct() {
     let d = all_differences(&parse(&airis::gpu::shader_source()));
+    assert!(d.is_empty(), "{}", d.join("\n"));
+}
+
+/// The learned policy's program (the simulator's shaders and learned_policy.wgsl) keeps every
+/// record, and its own uniform `LearnedCfg` matches too.
+#[test]
+fn the_learned_policy_records_match() {
+    let nets = LearnedNets {
+        algo: airis::learn::Algo::Maddpoc,
+        hidden: 128,
+        cfg: LearnedCfg::default(),
+        words: Vec::new(),
+    };
+    let m = parse(&nets.source());
+    let d = [all_differences(&m), differences::<LearnedCfg>(&m)].concat();
     assert!(d.is_empty(), "{}", d.join("\n"));
 }
 

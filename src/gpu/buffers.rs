@@ -206,6 +206,28 @@ impl Buffers {
     }
 }
 
+/// A bind group of whole buffers at bindings 0, 1, … (the learned policy's group 1).
+pub fn bind_buffers(
+    device: &wgpu::Device,
+    layout: &wgpu::BindGroupLayout,
+    label: &str,
+    bufs: &[&wgpu::Buffer],
+) -> wgpu::BindGroup {
+    let entries: Vec<wgpu::BindGroupEntry> = bufs
+        .iter()
+        .enumerate()
+        .map(|(i, b)| wgpu::BindGroupEntry {
+            binding: i as u32,
+            resource: b.as_entire_binding(),
+        })
+        .collect();
+    device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: Some(label),
+        layout,
+        entries: &entries,
+    })
+}
+
 /// The layout table's rows, with the heuristic's disc exit points computed here so that both
 /// backends use the same bits.
 fn layout_rows(spec: &BatchSpec) -> Vec<LayoutRow> {

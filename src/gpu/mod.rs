@@ -19,15 +19,17 @@
 //!   first-episode trajectory can be recorded too ([`GpuBackend::read_trajectory`]).
 //!
 //! Files: `adapter` (instance, adapter, device), `backend` ([`GpuBackend`] and its step
-//! contract), `fused` (the fused rollouts), [`buffers`] with [`records`] and `pack` (the
-//! buffers, their records and the conversions to the host's types), [`shader`] (the WGSL
-//! program), [`irs_layouts`] (a measurement). The GPU bench is in `src/bench/gpu.rs`.
+//! contract), `fused` (the fused rollouts), `learned` (a trained policy in the fused
+//! rollout, [`LearnedPolicy`]), [`buffers`] with [`records`] and `pack` (the buffers, their
+//! records and the conversions to the host's types), [`shader`] (the WGSL program),
+//! [`irs_layouts`] (a measurement). The GPU bench is in `src/bench/gpu.rs`.
 
 mod adapter;
 mod backend;
 pub mod buffers;
 mod fused;
 pub mod irs_layouts;
+mod learned;
 mod pack;
 pub mod records;
 pub mod shader;
@@ -36,6 +38,7 @@ pub use adapter::{pick_adapter, AdapterChoice};
 pub use backend::GpuBackend;
 pub use buffers::check_fits;
 pub use fused::{EnvAccumulator, FusedTiming, FUSED_INNER, ROLLOUT_CHUNK};
+pub use learned::{LearnedCfg, LearnedNets, LearnedPolicy, Probe};
 pub use shader::shader_source;
 
 /// Invocations per workgroup (`@workgroup_size` in kernels.wgsl).
@@ -46,7 +49,7 @@ mod tests {
     use super::*;
     use wgpu::naga;
 
-    fn validate(src: &str) -> naga::Module {
+    pub(super) fn module(src: &str) -> naga::Module {
         let m = naga::front::wgsl::parse_str(src)
             .unwrap_or_else(|e| panic!("{}", e.emit_to_string(src)));
         naga::valid::Validator::new(
@@ -58,14 +61,24 @@ mod tests {
         m
     }
 
+    pub(super) fn struct_span(m: &naga::Module, name: &str) -> u32 {
+        m.types
+            .iter()
+            .find_map(|(_, t)| match (&t.name, &t.inner) {
+                (Some(n), naga::TypeInner::Struct { span, .. }) if n == name => Some(*span),
+                _ => None,
+            })
+            .unwrap_or_else(|| panic!("no struct {name}"))
+    }
+
     /// The shaders parse and validate without any adapter (naga, as wgpu does); the records'
     /// layouts are compared in tests/wgsl_records.rs.
     #[test]
     fn shaders_validate() {
-        let m = validate(&shader_source());
+        let m = module(&shader_source());
         for entry in ["step_kernel", "fused_kernel"] {
             assert!(m.entry_points.iter().any(|e| e.name == entry), "{entry}");
         }
-        validate(irs_layouts::SOURCE);
+        module(irs_layouts::SOURCE);
     }
 }
