@@ -248,7 +248,7 @@ fn lp_decide(raw: array<f32, 12>, prev: u32, returning: bool, all: bool) -> Lear
     return out;
 }
 
-fn learned_act(p: EnvParams, s: Env) -> Decision {
+fn learned_act(p: EnvParams, s: EnvState) -> Decision {
     let d = lp_decide(observe(p, s), s.prev_opt, (s.flags & FL_RETURNING) != 0u, false);
     return Decision(d.option, d.a);
 }

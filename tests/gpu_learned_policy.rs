@@ -56,7 +56,7 @@ fn varied_spec(cfg: &Config, n: usize, seed: u64) -> BatchSpec {
     for (i, p) in spec.params.iter_mut().enumerate().skip(1) {
         let k = 5 + (rng.draw() % 28) as usize;
         layouts.push(Layout::random(k, seed * 1000 + i as u64, st));
-        p.layout = i as u32;
+        p.layout_id = i as u32;
         p.e_mmax = 25000.0 + 5000.0 * (rng.draw() % 5) as f32;
         p.e_amax = 7500.0 + 2500.0 * (rng.draw() % 4) as f32;
     }

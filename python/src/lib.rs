@@ -239,7 +239,7 @@ impl Batch {
             .map(|i| EnvParams {
                 e_mmax: em[i] as f32,
                 e_amax: ea[i] as f32,
-                layout: index[i],
+                layout_id: index[i],
                 _pad: 0,
             })
             .collect();

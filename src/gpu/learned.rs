@@ -7,8 +7,9 @@
 //! test against the dfdx forward).
 
 use super::buffers;
+use super::buffers::Kernel;
 use super::fused::{FusedPass, FusedTiming, ROLLOUT_CHUNK};
-use super::{GpuBackend, SHADER_SOURCE, WG_SIZE};
+use super::{shader_source, GpuBackend, WG_SIZE};
 use crate::config::Config;
 use crate::env::episode::RolloutResult;
 use crate::env::{ACT_DIM, OBS_DIM};
@@ -23,7 +24,7 @@ use std::collections::HashMap;
 use std::path::Path;
 use wgpu::util::DeviceExt;
 
-/// The WGSL of the learned policy (appended to [`SHADER_SOURCE`] with its width set).
+/// The WGSL of the learned policy (appended to [`shader_source`]'s with its width set).
 pub const LEARNED_SOURCE: &str = include_str!("../../shaders/learned_policy.wgsl");
 const WIDTH_LINE: &str = "const LP_H: u32 = 128u;";
 
@@ -31,21 +32,23 @@ const WIDTH_LINE: &str = "const LP_H: u32 = 128u;";
 const PROBE_IN: usize = 14;
 const PROBE_OUT: usize = 19;
 
-/// `LearnedCfg` in learned_policy.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
-pub struct LearnedCfg {
-    pub options: u32,
-    pub joint: u32,
-    pub mask_on: u32,
-    pub mask_frac: f32,
-    pub features: u32,
-    pub head: u32,
-    pub off_q: u32,
-    pub off_beta: u32,
-    pub off_m: u32,
-    pub off_a: u32,
-    pub _pad: [u32; 2],
+crate::wgsl_record! {
+    /// `LearnedCfg` in learned_policy.wgsl (its group-1 uniform).
+    #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+    pub struct LearnedCfg {
+        pub options: u32,
+        pub joint: u32,
+        pub mask_on: u32,
+        pub mask_frac: f32,
+        pub features: u32,
+        pub head: u32,
+        pub off_q: u32,
+        pub off_beta: u32,
+        pub off_m: u32,
+        pub off_a: u32,
+        pub _pad0: u32,
+        pub _pad1: u32,
+    }
 }
 
 /// A checkpoint's acting networks, packed for [`LearnedPolicy`].
@@ -223,7 +226,8 @@ impl LearnedNets {
             off_beta,
             off_m: actors[0],
             off_a: *actors.get(1).unwrap_or(&actors[0]),
-            _pad: [0; 2],
+            _pad0: 0,
+            _pad1: 0,
         };
         Ok(LearnedNets {
             algo,
@@ -246,7 +250,7 @@ impl LearnedNets {
         debug_assert!(LEARNED_SOURCE.contains(WIDTH_LINE));
         let lp =
             LEARNED_SOURCE.replace(WIDTH_LINE, &format!("const LP_H: u32 = {}u;", self.hidden));
-        format!("{SHADER_SOURCE}{lp}")
+        format!("{}{lp}", shader_source())
     }
 }
 
@@ -290,7 +294,7 @@ impl LearnedPolicy {
             label: Some("airis.learned.wgsl"),
             source: wgpu::ShaderSource::Wgsl(nets.source().into()),
         });
-        let bgl0 = buffers::bind_group_layout(dev);
+        let bgl0 = Kernel::Fused.bind_group_layout(dev);
         let entry = |binding, ty| wgpu::BindGroupLayoutEntry {
             binding,
             visibility: wgpu::ShaderStages::COMPUTE,
@@ -325,8 +329,10 @@ impl LearnedPolicy {
         Ok(LearnedPolicy {
             nets_cfg: nets.cfg,
             hidden: nets.hidden,
-            bind: g.buf.bind_group(dev, &bgl0, &g.buf.control),
-            bind_tail: g.buf.bind_group(dev, &bgl0, &g.buf.control_tail),
+            bind: g.buf.bind_group(dev, Kernel::Fused, &bgl0, &g.buf.control),
+            bind_tail: g
+                .buf
+                .bind_group(dev, Kernel::Fused, &bgl0, &g.buf.control_tail),
             bind1,
             bgl1,
             module,
