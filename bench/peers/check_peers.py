@@ -100,8 +100,6 @@ def check(scenario: str = "P2", envs: int = 256, slots: int = 200, ports=("numpy
     for name, ad in adapters.items():  # the initial observations agree
         o0 = ad.env.obs if name == "numpy" else np.asarray(ad.out.obs)
         assert np.allclose(o0, obs_a, rtol=1e-6, atol=1e-7), f"{name}: initial observation"
-    e_th_frac = float(model.c["e_th"]) / model.e_mmax
-    n_opt = 0
     options_seen = np.zeros(3, np.int64)
     for t in range(slots):
         u = rng.random((envs, 6), dtype=np.float32)

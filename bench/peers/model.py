@@ -158,3 +158,78 @@ class Model:
         """The same model with b-bit explicit IRS phases (airis `--irs-bits b`)."""
         c = dict(self.c, irs_bits=int(bits), irs_explicit=bool(bits > 0 or self.c["irs_explicit"]))
         return Model(c=c, tour=self.tour, e_mmax=self.e_mmax, e_amax=self.e_amax)
+
+
+# -- the slot's pure physics, written once for both ports ----------------------------------------
+f32 = np.float32
+DEG_PER_RAD = f32(180.0) / f32(math.pi)  # f32 arithmetic, as physics.rs
+TAU = f32(2.0 * math.pi)
+
+
+def sin_cos_small(r):
+    """(sin r, cos r) for |r| <= π/2: the polynomials of fastmath.rs `sin_cos_small`."""
+    z = r * r
+    s = f32(2.601939e-6)
+    s = s * z - f32(1.9807437e-4)
+    s = s * z + f32(8.3330254e-3)
+    s = s * z - f32(1.6666657e-1)
+    s = (s * z) * r + r
+    c = f32(-2.6051752e-7)
+    c = c * z + f32(2.4760177e-5)
+    c = c * z - f32(1.3888362e-3)
+    c = c * z + f32(4.1666636e-2)
+    c = c * z - f32(0.5)
+    c = c * z + f32(1.0)
+    return s, c
+
+
+class SlotPhysics:
+    """The pure functions of src/physics.rs on float32 arrays, over an array module `xp`
+    (numpy for the NumPy port, jax.numpy for the JAX port). `c` is the Model's constants; a
+    subclass supplies `irs_power`, the explicit IRS sum, vectorised the way its library wants."""
+
+    xp = np
+
+    def power(self, v):
+        # P(v) = p0 + c1 v² + pi / sqrt(sqrt(1 + c2 v⁴) + c3 v²) + c4 v³ (cancellation-free form)
+        c = self.c
+        v2 = v * v
+        induced = f32(1.0) / (self.xp.sqrt(f32(1.0) + c["p_c2"] * v2 * v2) + c["p_c3"] * v2)
+        return c["p_p0"] + c["p_c1"] * v2 + c["p_pi"] * self.xp.sqrt(induced) + c["p_c4"] * v2 * v
+
+    def return_energy(self, d):
+        c = self.c
+        full = self.xp.floor(d / c["step_mee"])
+        rem = d - full * c["step_mee"]
+        last = self.xp.where(rem > 0, c["dt"] * self.power(rem / c["dt"]), f32(0))
+        return full * c["e_step_mee"] + last
+
+    def leftover(self, x, y, e):
+        c = self.c
+        dx, dy = x - c["station_x"], y - c["station_y"]
+        return e - self.return_energy(self.xp.sqrt(dx * dx + dy * dy))
+
+    def path_gain(self, d, dh):
+        c = self.c
+        theta = DEG_PER_RAD * self.xp.arcsin(dh / d)
+        gamma = f32(1.0) / (f32(1.0) + self.xp.exp2(c["g_a"] - c["g_b"] * theta))
+        return c["fspl_k"] / (d * d) * self.xp.exp2(c["ex_a"] + gamma * c["ex_b"])
+
+    def rate(self, p_t, xm, ym, xa, ya, gx, gy):
+        xp, c = self.xp, self.c
+        dh = c["h_m"] - c["h_a"]
+        mx, my = xm - xa, ym - ya
+        gxr, gyr = gx - xa, gy - ya
+        d_ma = xp.sqrt(mx * mx + my * my + dh * dh)
+        d_ag = xp.sqrt(gxr * gxr + gyr * gyr + c["h_a"] * c["h_a"])
+        gain = self.path_gain(d_ma, dh) * self.path_gain(d_ag, c["h_a"])
+        if not c["irs_explicit"]:
+            return xp.log2(f32(1.0) + p_t * gain * c["snr_closed"])
+        if c["irs_bits"] == 0:  # explicit with continuous phases: |Σ|² = S_R² without summing
+            sr = f32(c["irs_kx"] * c["irs_kz"])
+            arr = xp.full_like(p_t, sr * sr)
+        else:
+            a = gxr / d_ag - mx / d_ma
+            cz = -c["h_a"] / d_ag - dh / d_ma
+            arr = self.irs_power(a, cz)
+        return xp.log2(f32(1.0) + p_t * gain * (c["s_m_over_sigma2"] * arr))

@@ -27,13 +27,10 @@ import jax
 import jax.numpy as jnp
 
 try:
-    from .model import CHARGE, COMM, TERM, OBS_DIM, EPISODE_FIELDS, Model
+    from .model import CHARGE, COMM, TERM, OBS_DIM, EPISODE_FIELDS, Model, SlotPhysics, f32, TAU, sin_cos_small
 except ImportError:  # pragma: no cover
-    from model import CHARGE, COMM, TERM, OBS_DIM, EPISODE_FIELDS, Model
+    from model import CHARGE, COMM, TERM, OBS_DIM, EPISODE_FIELDS, Model, SlotPhysics, f32, TAU, sin_cos_small
 
-f32 = np.float32
-DEG_PER_RAD = f32(180.0) / f32(math.pi)
-TAU = f32(2.0 * math.pi)
 _INT_FIELDS = ("n_tau", "charges", "crashed", "cross_border", "invalid", "nonfinite")
 
 
@@ -75,24 +72,10 @@ class Params(NamedTuple):
     obs0: jax.Array      # (N, 12): observe(initial state), a function of the capacities only
 
 
-def sin_cos_small(r):
-    z = r * r
-    s = f32(2.601939e-6)
-    s = s * z - f32(1.9807437e-4)
-    s = s * z + f32(8.3330254e-3)
-    s = s * z - f32(1.6666657e-1)
-    s = (s * z) * r + r
-    c = f32(-2.6051752e-7)
-    c = c * z + f32(2.4760177e-5)
-    c = c * z - f32(1.3888362e-3)
-    c = c * z + f32(4.1666636e-2)
-    c = c * z - f32(0.5)
-    c = c * z + f32(1.0)
-    return s, c
-
-
-class JaxPort:
+class JaxPort(SlotPhysics):
     """Pure functions of the slot for a Model; `step(params, state, out, option, action)`."""
+
+    xp = jnp
 
     def __init__(self, model: Model):
         self.m = model
@@ -101,30 +84,6 @@ class JaxPort:
         self.k = model.tour.shape[0]
 
     # -- physics (src/physics.rs) --------------------------------------------------------------
-    def power(self, v):
-        c = self.c
-        v2 = v * v
-        induced = f32(1.0) / (jnp.sqrt(f32(1.0) + c["p_c2"] * v2 * v2) + c["p_c3"] * v2)
-        return c["p_p0"] + c["p_c1"] * v2 + c["p_pi"] * jnp.sqrt(induced) + c["p_c4"] * v2 * v
-
-    def return_energy(self, d):
-        c = self.c
-        full = jnp.floor(d / c["step_mee"])
-        rem = d - full * c["step_mee"]
-        last = jnp.where(rem > 0, c["dt"] * self.power(rem / c["dt"]), f32(0))
-        return full * c["e_step_mee"] + last
-
-    def leftover(self, x, y, e):
-        c = self.c
-        dx, dy = x - c["station_x"], y - c["station_y"]
-        return e - self.return_energy(jnp.sqrt(dx * dx + dy * dy))
-
-    def path_gain(self, d, dh):
-        c = self.c
-        theta = DEG_PER_RAD * jnp.arcsin(dh / d)
-        gamma = f32(1.0) / (f32(1.0) + jnp.exp2(c["g_a"] - c["g_b"] * theta))
-        return c["fspl_k"] / (d * d) * jnp.exp2(c["ex_a"] + gamma * c["ex_b"])
-
     def irs_power(self, a, cz):
         c = self.c
         kx, kz = c["irs_kx"], c["irs_kz"]
@@ -143,25 +102,6 @@ class JaxPort:
         pw = lambda v: ((v[0] + v[1]) + (v[2] + v[3])) + ((v[4] + v[5]) + (v[6] + v[7]))
         re, im = pw(acc(co)), pw(acc(s))
         return re * re + im * im
-
-    def rate(self, p_t, xm, ym, xa, ya, gx, gy):
-        c = self.c
-        dh = c["h_m"] - c["h_a"]
-        mx, my = xm - xa, ym - ya
-        gxr, gyr = gx - xa, gy - ya
-        d_ma = jnp.sqrt(mx * mx + my * my + dh * dh)
-        d_ag = jnp.sqrt(gxr * gxr + gyr * gyr + c["h_a"] * c["h_a"])
-        gain = self.path_gain(d_ma, dh) * self.path_gain(d_ag, c["h_a"])
-        if not c["irs_explicit"]:
-            return jnp.log2(f32(1.0) + p_t * gain * c["snr_closed"])
-        if c["irs_bits"] == 0:
-            sr = f32(c["irs_kx"] * c["irs_kz"])
-            arr = jnp.full_like(p_t, sr * sr)
-        else:
-            a = gxr / d_ag - mx / d_ma
-            cz = -c["h_a"] / d_ag - dh / d_ma
-            arr = self.irs_power(a, cz)
-        return jnp.log2(f32(1.0) + p_t * gain * (c["s_m_over_sigma2"] * arr))
 
     # -- state, observation ---------------------------------------------------------------------
     def params(self, n, e_mmax=None, e_amax=None) -> Params:

@@ -20,39 +20,18 @@ IRS sum only for envs that execute COMM, as airis skips it for the others).
 from __future__ import annotations
 
 import math
-from typing import Optional
 
 import numpy as np
 
 try:  # run as a script from bench/peers or imported as a package module
-    from .model import CHARGE, COMM, TERM, OBS_DIM, EPISODE_FIELDS, Model
+    from .model import CHARGE, COMM, TERM, OBS_DIM, EPISODE_FIELDS, Model, SlotPhysics, f32, TAU, sin_cos_small
 except ImportError:  # pragma: no cover
-    from model import CHARGE, COMM, TERM, OBS_DIM, EPISODE_FIELDS, Model
+    from model import CHARGE, COMM, TERM, OBS_DIM, EPISODE_FIELDS, Model, SlotPhysics, f32, TAU, sin_cos_small
 
-f32 = np.float32
-DEG_PER_RAD = f32(180.0) / f32(math.pi)  # f32 arithmetic, as physics.rs
-TAU = f32(2.0 * math.pi)
+class Physics(SlotPhysics):
+    """SlotPhysics over NumPy, with the explicit IRS sum in env chunks."""
 
-
-def sin_cos_small(r):
-    """(sin r, cos r) for |r| <= π/2: the polynomials of fastmath.rs `sin_cos_small`."""
-    z = r * r
-    s = f32(2.601939e-6)
-    s = s * z - f32(1.9807437e-4)
-    s = s * z + f32(8.3330254e-3)
-    s = s * z - f32(1.6666657e-1)
-    s = (s * z) * r + r
-    c = f32(-2.6051752e-7)
-    c = c * z + f32(2.4760177e-5)
-    c = c * z - f32(1.3888362e-3)
-    c = c * z + f32(4.1666636e-2)
-    c = c * z - f32(0.5)
-    c = c * z + f32(1.0)
-    return s, c
-
-
-class Physics:
-    """The pure functions of src/physics.rs on float32 arrays."""
+    xp = np
 
     def __init__(self, model: Model, irs_chunk: int = 1024):
         self.c = model.c
@@ -65,31 +44,6 @@ class Physics:
         if c["irs_bits"] > 0:
             self.levels = f32(1 << c["irs_bits"])
             self.delta = TAU / self.levels
-
-    def power(self, v):
-        # P(v) = p0 + c1 v² + pi / sqrt(sqrt(1 + c2 v⁴) + c3 v²) + c4 v³ (cancellation-free form)
-        c = self.c
-        v2 = v * v
-        induced = f32(1.0) / (np.sqrt(f32(1.0) + c["p_c2"] * v2 * v2) + c["p_c3"] * v2)
-        return c["p_p0"] + c["p_c1"] * v2 + c["p_pi"] * np.sqrt(induced) + c["p_c4"] * v2 * v
-
-    def return_energy(self, d):
-        c = self.c
-        full = np.floor(d / c["step_mee"])
-        rem = d - full * c["step_mee"]
-        last = np.where(rem > 0, c["dt"] * self.power(rem / c["dt"]), f32(0))
-        return full * c["e_step_mee"] + last
-
-    def leftover(self, x, y, e):
-        c = self.c
-        dx, dy = x - c["station_x"], y - c["station_y"]
-        return e - self.return_energy(np.sqrt(dx * dx + dy * dy))
-
-    def path_gain(self, d, dh):
-        c = self.c
-        theta = DEG_PER_RAD * np.arcsin(dh / d)
-        gamma = f32(1.0) / (f32(1.0) + np.exp2(c["g_a"] - c["g_b"] * theta))
-        return c["fspl_k"] / (d * d) * np.exp2(c["ex_a"] + gamma * c["ex_b"])
 
     def irs_power(self, a, cz):
         """|Σ exp(j(β + φ_q))|² over the K_x × K_z IRS, per env (physics.rs `irs_array_power`):
@@ -118,25 +72,6 @@ class Physics:
             re, im = pw(re), pw(im)
             out[lo:lo + self.irs_chunk] = re * re + im * im
         return out
-
-    def rate(self, p_t, xm, ym, xa, ya, gx, gy):
-        c = self.c
-        dh = self.dh_ma
-        mx, my = xm - xa, ym - ya
-        gxr, gyr = gx - xa, gy - ya
-        d_ma = np.sqrt(mx * mx + my * my + dh * dh)
-        d_ag = np.sqrt(gxr * gxr + gyr * gyr + c["h_a"] * c["h_a"])
-        gain = self.path_gain(d_ma, dh) * self.path_gain(d_ag, c["h_a"])
-        if not c["irs_explicit"]:
-            return np.log2(f32(1.0) + p_t * gain * c["snr_closed"])
-        a = gxr / d_ag - mx / d_ma
-        cz = -c["h_a"] / d_ag - dh / d_ma
-        if c["irs_bits"] == 0:  # explicit with continuous phases: |Σ|² = S_R² without summing
-            sr = f32(c["irs_kx"] * c["irs_kz"])
-            arr = np.full_like(a, sr * sr)
-        else:
-            arr = self.irs_power(a, cz)
-        return np.log2(f32(1.0) + p_t * gain * (c["s_m_over_sigma2"] * arr))
 
 
 class NumpyEnv:

@@ -55,20 +55,15 @@ fn check_with_config(
     all.extend_from_slice(extra);
     Config::load(file.map(|p| p.as_path()), &all)
         .map(|_| ())
-        .map_err(|e| value_err(format!("{what}: {}", e.reason_with_key())))
+        .map_err(|e| value_err(format!("{what}: {}", reason_with_key(&e))))
 }
 
-trait ReasonWithKey {
-    fn reason_with_key(&self) -> String;
-}
-
-impl ReasonWithKey for airis::config::ConfigError {
-    fn reason_with_key(&self) -> String {
-        if self.key.is_empty() {
-            self.reason.clone()
-        } else {
-            format!("{} = {}: {}", self.key, self.value, self.reason)
-        }
+/// A config error without its source (the per-env argument names it instead).
+fn reason_with_key(e: &airis::config::ConfigError) -> String {
+    if e.key.is_empty() {
+        e.reason.clone()
+    } else {
+        format!("{} = {}: {}", e.key, e.value, e.reason)
     }
 }
 
