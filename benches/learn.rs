@@ -4,21 +4,12 @@
 use airis::config::Config;
 use airis::learn::nets::Dev;
 use airis::learn::replay::{da, dw, Replay};
-use airis::learn::{build_agent, Algo};
+use airis::learn::{build_agent, update_bench, Algo};
 use airis::rng::Pcg32;
 use criterion::{criterion_group, criterion_main, Criterion};
 
 fn filled(width: usize, opt_col: Option<usize>) -> Replay {
-    let mut r = Replay::new(width, 4096);
-    let mut rng = Pcg32::for_env(0, 0);
-    for _ in 0..4096 {
-        let mut row: Vec<f32> = (0..width).map(|_| rng.symmetric()).collect();
-        if let Some(c) = opt_col {
-            row[c] = (rng.draw() % 3) as f32;
-        }
-        r.push(&row);
-    }
-    r
+    update_bench::filled(width, 4096, opt_col, 0)
 }
 
 fn bench(c: &mut Criterion) {

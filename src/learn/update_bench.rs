@@ -51,7 +51,9 @@ pub fn ct_maddpg_flops(b: usize, h: usize) -> f64 {
     2.0 * b as f64 * (critic_step + actor_step)
 }
 
-fn filled(width: usize, rows: usize, opt_col: Option<usize>, seed: u64) -> Replay {
+/// A replay of `rows` random rows of `width` (column `opt_col`, if any, an option in 0..3);
+/// shared with the criterion bench (benches/learn.rs).
+pub fn filled(width: usize, rows: usize, opt_col: Option<usize>, seed: u64) -> Replay {
     let mut r = Replay::new(width, rows);
     let mut rng = Pcg32::for_env(seed, 0);
     for _ in 0..rows {
