@@ -2,8 +2,9 @@
 //! actors, one centralised critic Q(o, a_M, a_A), target copies, soft updates (MODEL.md §6).
 //! The actor set is pluggable: one actor per UAV ([`PairActors`]) or one 12 → 5 actor ([`JointActor`]).
 
+use super::dense::Run;
 use super::nets::{
-    adam, batch, rows, soft_update, split_matrices, step, ActorNet, Adam, AdamState, Batch,
+    adam, batch, host, rows, soft_update, split_matrices, step, ActorNet, Adam, AdamState, Batch,
     CriticNet, Dev,
 };
 use super::replay::{da, Replay};
@@ -57,8 +58,8 @@ impl<const H: usize> ActorSet for PairActors<H> {
     }
 
     fn act(&self, o: Batch<OBS_DIM>) -> Vec<[f32; ACT_DIM]> {
-        let um = rows(&self.m.forward(o.clone()));
-        let ua = rows(&self.a.forward(o));
+        let um = rows(&self.m.run(o.clone()));
+        let ua = rows(&self.a.run(o));
         um.iter()
             .zip(&ua)
             .map(|(m, a)| [m[0], m[1], m[2], a[0], a[1]])
@@ -66,12 +67,12 @@ impl<const H: usize> ActorSet for PairActors<H> {
     }
 
     fn act_target(&self, o: Batch<OBS_DIM>) -> (Batch<3>, Batch<2>) {
-        (self.m_t.forward(o.clone()), self.a_t.forward(o))
+        (self.m_t.run(o.clone()), self.a_t.run(o))
     }
 
     fn logits_taped(&self, o: Batch<OBS_DIM>) -> (Taped<3>, Taped<2>) {
-        let zm = self.m.0.forward(o.clone().traced(self.m.alloc_grads()));
-        let za = self.a.0.forward(o.traced(self.a.alloc_grads()));
+        let zm = self.m.0.run(o.clone().traced(self.m.alloc_grads()));
+        let za = self.a.0.run(o.traced(self.a.alloc_grads()));
         (zm, za)
     }
 
@@ -132,16 +133,16 @@ impl<const H: usize> ActorSet for JointActor<H> {
     }
 
     fn act(&self, o: Batch<OBS_DIM>) -> Vec<[f32; ACT_DIM]> {
-        rows(&self.mu.forward(o))
+        rows(&self.mu.run(o))
     }
 
     fn act_target(&self, o: Batch<OBS_DIM>) -> (Batch<3>, Batch<2>) {
-        let u = self.mu_t.forward(o);
+        let u = self.mu_t.run(o);
         (u.clone().matmul(self.sm.clone()), u.matmul(self.sa.clone()))
     }
 
     fn logits_taped(&self, o: Batch<OBS_DIM>) -> (Taped<3>, Taped<2>) {
-        let u = self.mu.0.forward(o.traced(self.mu.alloc_grads()));
+        let u = self.mu.0.run(o.traced(self.mu.alloc_grads()));
         let (uv, tape) = u.split_tape();
         let am = uv.clone().put_tape(tape).matmul(self.sm.clone());
         let aa = uv.retaped::<OwnedTape<f32, Dev>>().matmul(self.sa.clone());
@@ -234,7 +235,7 @@ impl<const H: usize, A: ActorSet> Intra<H, A> {
     /// Critic step on a sampled D_A batch (rows of [`da::WIDTH`]); returns (loss, finite).
     pub fn critic_step(&mut self, b: &DaBatch) -> (f32, bool) {
         let (tm, ta) = self.actors.act_target(b.o2.clone());
-        let q_next = self.critic_t.q(b.o2.clone(), tm, ta).as_vec();
+        let q_next = host(&self.critic_t.q(b.o2.clone(), tm, ta));
         let y = td_target(&b.r, &b.done, &q_next, &b.disc, self.reward_scale);
         let y = self.dev.tensor_from_vec(y, (b.n, Const::<1>));
         let q = self.critic.q(

@@ -16,6 +16,7 @@ pub mod aids;
 pub mod ct_maddpg;
 pub mod ddpg;
 pub mod ddpoc;
+pub mod dense;
 pub mod eval;
 pub mod features;
 pub mod maddpoc;

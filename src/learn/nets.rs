@@ -67,17 +67,16 @@ impl<const H: usize> CriticNet<H, f32, Dev> {
             tail: dev.build_module::<(ReLU, Linear<H, H>, ReLU, Linear<H, 1>), f32>(),
         }
     }
+}
 
-    /// Q-values, one per row. The tape (if any) of `o` is merged with those of the actions.
-    pub fn q<T: Tape<f32, Dev> + Merge<T>>(
-        &self,
-        o: Batch<OBS_DIM, T>,
-        a_m: Batch<3, T>,
-        a_a: Batch<2, T>,
-    ) -> Batch<1, T> {
-        let h = self.lo.forward(o) + self.lm.forward(a_m) + self.la.forward(a_a);
-        self.tail.forward(h)
-    }
+/// A contiguous tensor's values on the host, copied as one block. dfdx's `as_vec` walks a
+/// strided index per element, which `perf` put at a fifth of an update. Every tensor the learners
+/// read is contiguous (parameters, gradients and op outputs); a broadcast view would panic on the
+/// length instead of being misread.
+pub fn host<S: Shape, T>(t: &Tensor<S, f32, Dev, T>) -> Vec<f32> {
+    let mut v = vec![0.0; t.shape().num_elements()];
+    t.copy_into(&mut v);
+    v
 }
 
 /// A tensor of `rows` rows of width W from a flat row-major slice.
@@ -190,8 +189,8 @@ impl TensorVisitor<f32, Dev> for AdamVisit<'_> {
         }
         let k = self.k;
         self.k += 1;
-        let g = self.grads.get(p).as_vec();
-        let mut w = p.as_vec();
+        let g = host(&self.grads.get(p));
+        let mut w = host(p);
         let s = &mut *self.state;
         if s.m.len() <= k {
             s.m.resize(k + 1, Vec::new());
@@ -262,7 +261,7 @@ pub fn step<M: TensorCollection<f32, Dev>>(
 
 /// Rows of a [`Batch`] back on the host.
 pub fn rows<const W: usize, T: Tape<f32, Dev>>(t: &Batch<W, T>) -> Vec<[f32; W]> {
-    let v = t.as_vec();
+    let v = host(t);
     v.chunks_exact(W)
         .map(|c| {
             let mut r = [0.0; W];

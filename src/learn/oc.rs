@@ -4,6 +4,7 @@
 //! advantage `s·r + γ^k(1 − done) Q_Ω(o', COMM) − Q_Ω(o, COMM)` from the current Q_Ω (no
 //! importance weights for replayed actions). No noise schedule: exploration is π's own σ.
 
+use super::dense::Run;
 use super::maddpoc::mask_of;
 use super::nets::{adam, batch, rows, step, Adam, AdamState, Batch, Dev, Mlp};
 use super::options::OptionLearner;
@@ -101,14 +102,14 @@ impl<const H: usize> Oc<H> {
         let disc = column(rows_, w, da::DISC, da::DISC + 1);
         let o: Batch<OBS_DIM> = batch(&self.dev, &o_flat);
         let o2: Batch<OBS_DIM> = batch(&self.dev, &o2_flat);
-        let q = rows(&self.options.q.forward(o.clone()));
-        let q2 = rows(&self.options.q.forward(o2));
+        let q = rows(&self.options.q.run(o.clone()));
+        let q2 = rows(&self.options.q.run(o2));
         let c = COMM as usize;
         let adv: Vec<f32> = (0..n)
             .map(|i| self.reward_scale * r[i] + disc[i] * (1.0 - done[i]) * q2[i][c] - q[i][c])
             .collect();
         // log π(a|o) = Σ_j −(a_j − μ_j)² / (2σ_j²) − log σ_j  (+ const).
-        let mu = self.pi.mu.forward(o.traced(self.pi.alloc_grads()));
+        let mu = self.pi.mu.run(o.traced(self.pi.alloc_grads()));
         let ls = self
             .pi
             .log_std
@@ -139,7 +140,7 @@ impl<const H: usize> Agent for Oc<H> {
             &self
                 .pi
                 .mu
-                .forward(batch::<OBS_DIM>(&self.dev, obs.as_flattened())),
+                .run(batch::<OBS_DIM>(&self.dev, obs.as_flattened())),
         );
         // Sample from π while exploring (σ = 0 requests the mean, as in greedy evaluation).
         if let Some(e) = explore {

@@ -2,6 +2,7 @@
 //! β(o) = sigmoid(·) ∈ [0, 1]³ with target copies; the double-Q option target; the β loss with
 //! the advantage held constant; option selection with the TERM mask.
 
+use super::dense::Run;
 use super::nets::{
     adam, batch, rows, soft_update, step, Adam, AdamState, Batch, Dev, Mlp, OptionNet,
 };
@@ -182,8 +183,8 @@ impl<const H: usize> OptionLearner<H> {
     /// (Q_Ω, β) for every row (online networks).
     pub fn values(&self, o: &[[f32; OBS_DIM]]) -> (Vec<[f32; 3]>, Vec<[f32; 3]>) {
         let o = batch::<OBS_DIM>(&self.dev, o.as_flattened());
-        let q = rows(&self.q.forward(o.clone()));
-        let b = rows(&self.beta.forward(o).sigmoid());
+        let q = rows(&self.q.run(o.clone()));
+        let b = rows(&self.beta.run(o).sigmoid());
         (q, b)
     }
 
@@ -244,9 +245,9 @@ impl<const H: usize> OptionLearner<H> {
             .map(|c| c.try_into().expect("row"))
             .collect();
 
-        let q_t2 = rows(&self.q_t.forward(o2.clone()));
-        let b_t2 = rows(&self.beta_t.forward(o2.clone()).sigmoid());
-        let q_on2 = rows(&self.q.forward(o2.clone()));
+        let q_t2 = rows(&self.q_t.run(o2.clone()));
+        let b_t2 = rows(&self.beta_t.run(o2.clone()).sigmoid());
+        let q_on2 = rows(&self.q.run(o2.clone()));
         let y: Vec<f32> = (0..n)
             .map(|i| {
                 option_target(
@@ -265,7 +266,7 @@ impl<const H: usize> OptionLearner<H> {
 
         // Q_Ω: squared TD error on the taken option (+ the labelled aid's DQfD margin toward the
         // teacher's option on taught rows, `aids::margin_coefficients`).
-        let q_all = self.q.forward(o.traced(self.q.alloc_grads()));
+        let q_all = self.q.run(o.traced(self.q.alloc_grads()));
         let q_host = rows(&q_all);
         let (qv, tape) = q_all.split_tape();
         let oh: Batch<3> = batch(&self.dev, &one_hot(&opt));
@@ -291,10 +292,7 @@ impl<const H: usize> OptionLearner<H> {
             })
             .collect();
         let wt: Batch<3> = batch(&self.dev, &wts);
-        let b = self
-            .beta
-            .forward(o2.traced(self.beta.alloc_grads()))
-            .sigmoid();
+        let b = self.beta.run(o2.traced(self.beta.alloc_grads())).sigmoid();
         let lb_t = (b * wt).sum::<Rank0, _>();
         let (lb, ok_b) = step(&mut self.opt_b, &mut self.beta, lb_t);
 

@@ -841,3 +841,111 @@ fn learners_read_the_state_only_at_the_start() {
         assert_eq!(plain.trajectory, res.trajectory, "{algo:?}");
     }
 }
+
+/// Every output and parameter gradient of `w · net(x)` as host vectors, for comparing two forward
+/// passes of the same parameters.
+fn outputs_and_grads<M: TensorCollection<f32, Dev>, const O: usize>(
+    m: &M,
+    out: Tensor<(usize, Const<O>), f32, Dev, OwnedTape<f32, Dev>>,
+    w: &Tensor<(usize, Const<O>), f32, Dev>,
+) -> Vec<Vec<f32>> {
+    use super::nets::host;
+    struct Collect<'a>(&'a Gradients<f32, Dev>, Vec<Vec<f32>>);
+    impl TensorVisitor<f32, Dev> for Collect<'_> {
+        type Viewer = ViewTensorRef;
+        type Err = <Dev as HasErr>::Err;
+        type E2 = f32;
+        type D2 = Dev;
+        fn visit<S: Shape>(
+            &mut self,
+            _: TensorOptions<S, f32, Dev>,
+            p: &Tensor<S, f32, Dev>,
+        ) -> Result<Option<Tensor<S, f32, Dev>>, Self::Err> {
+            self.1.push(host(&self.0.get(p)));
+            Ok(None)
+        }
+    }
+    let mut v = vec![host(&out)];
+    let grads = (out * w.clone()).sum().backward();
+    let mut c = Collect(&grads, Vec::new());
+    let _ = M::iter_tensors(&mut RecursiveWalker { m, f: &mut c });
+    v.extend(c.1);
+    v
+}
+
+/// The learners' fused dense layers (bias, sums and ReLU in one pass) against dfdx's own module
+/// graph: outputs and every parameter gradient identical to the bit, so the fusion changed no
+/// committed result. Inputs include exact zeros so that ReLU's boundary is crossed.
+#[test]
+fn fused_dense_layers_match_dfdx_bit_for_bit() {
+    use super::dense::Run;
+    use super::nets::{ActorNet, CriticNet};
+    let dev = Dev::seed_from_u64(11);
+    let n = 37;
+    let mut x: Tensor<(usize, Const<OBS_DIM>), f32, Dev> = dev.sample_normal_like(&(n, Const));
+    x.copy_from(
+        &super::nets::host(&x)
+            .iter()
+            .enumerate()
+            .map(|(i, v)| if i % 7 == 0 { 0.0 } else { *v })
+            .collect::<Vec<_>>(),
+    );
+    // An actor (MLP + tanh) and the bare MLP under it.
+    let actor = dev.build_module::<(super::nets::Mlp<OBS_DIM, 64, 3>, Tanh), f32>();
+    let _: &ActorNet<3, 64> = &actor;
+    let w3: Tensor<(usize, Const<3>), f32, Dev> = dev.sample_normal_like(&(n, Const));
+    let fused = outputs_and_grads(
+        &actor,
+        actor.run(x.clone().traced(actor.alloc_grads())),
+        &w3,
+    );
+    let plain = outputs_and_grads(
+        &actor,
+        actor.forward(x.clone().traced(actor.alloc_grads())),
+        &w3,
+    );
+    assert_eq!(fused.len(), 7, "output and six parameter gradients");
+    for (f, p) in fused.iter().zip(&plain) {
+        let (fb, pb): (Vec<u32>, Vec<u32>) = (
+            f.iter().map(|v| v.to_bits()).collect(),
+            p.iter().map(|v| v.to_bits()).collect(),
+        );
+        assert_eq!(fb, pb);
+    }
+    // Untaped forward of the bare MLP.
+    let a = super::nets::host(&actor.0.run(x.clone()));
+    let b = super::nets::host(&actor.0.forward(x.clone()));
+    assert_eq!(a, b);
+    // The critic with its split first layer, gradients to the parameters.
+    let critic = CriticNet::<64>::new(&dev);
+    let a_m: Tensor<(usize, Const<3>), f32, Dev> = dev.sample_normal_like(&(n, Const));
+    let a_a: Tensor<(usize, Const<2>), f32, Dev> = dev.sample_normal_like(&(n, Const));
+    let w1: Tensor<(usize, Const<1>), f32, Dev> = dev.sample_normal_like(&(n, Const));
+    let fused = outputs_and_grads(
+        &critic,
+        critic.q(
+            x.clone().traced(critic.alloc_grads()),
+            a_m.clone().retaped(),
+            a_a.clone().retaped(),
+        ),
+        &w1,
+    );
+    let dfdx_q = |o: Tensor<(usize, Const<OBS_DIM>), f32, Dev, OwnedTape<f32, Dev>>| {
+        let h = critic.lo.forward(o)
+            + critic
+                .lm
+                .forward(a_m.clone().retaped::<OwnedTape<f32, Dev>>())
+            + critic
+                .la
+                .forward(a_a.clone().retaped::<OwnedTape<f32, Dev>>());
+        critic.tail.forward(h)
+    };
+    let plain = outputs_and_grads(&critic, dfdx_q(x.clone().traced(critic.alloc_grads())), &w1);
+    assert_eq!(fused.len(), 1 + 8, "output and eight parameter gradients");
+    for (f, p) in fused.iter().zip(&plain) {
+        assert_eq!(
+            f.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            p.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+        );
+    }
+}

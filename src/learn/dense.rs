@@ -1,0 +1,133 @@
+//! The learners' forward pass: dense layers `act(x·Wᵀ + b)` whose bias add, sums and ReLU run as
+//! one pass over the batch, forward and backward, around dfdx's own matmuls.
+//!
+//! Why: dfdx 0.13 runs a broadcast bias add, each `+` of two layers and a ReLU as separate
+//! element-wise kernels that compute a strided index per element and allocate zeroed buffers;
+//! `perf` put about a quarter of a MADDPOC update (width 128, batch 256) there. The fused pass does
+//! the same additions in the same order (`((x·W_oᵀ + b) + x_1·W_1ᵀ) + …`, then `max(·, 0)`), and its
+//! backward the same products and sums (bias gradients summed over rows in row order), so every
+//! output and gradient is bit-identical to the dfdx module graph (`tests::fused_dense_*`). The
+//! modules, their parameters and checkpoints stay dfdx's; only `forward` is replaced by [`Run`].
+
+use super::nets::{host, Batch, CriticNet, Dev};
+use crate::env::OBS_DIM;
+use dfdx::prelude::*;
+
+type Lin<const I: usize, const O: usize> = modules::Linear<I, O, f32, Dev>;
+
+/// A built `Mlp<I, H, O>` (two ReLU hidden layers, linear output).
+pub type MlpNet<const I: usize, const H: usize, const O: usize> =
+    ((Lin<I, H>, ReLU), (Lin<H, H>, ReLU), Lin<H, O>);
+
+/// The forward pass of a learner's network, taped or not.
+pub trait Run<const I: usize, const O: usize> {
+    fn run<T: Tape<f32, Dev> + Merge<T>>(&self, x: Batch<I, T>) -> Batch<O, T>;
+}
+
+impl<const I: usize, const H: usize, const O: usize> Run<I, O> for MlpNet<I, H, O> {
+    fn run<T: Tape<f32, Dev> + Merge<T>>(&self, x: Batch<I, T>) -> Batch<O, T> {
+        let h = dense(&self.0 .0, x, true);
+        let h = dense(&self.1 .0, h, true);
+        dense(&self.2, h, false)
+    }
+}
+
+/// An actor: the MLP, then tanh (dfdx's, already a single contiguous pass).
+impl<const I: usize, const H: usize, const O: usize> Run<I, O> for (MlpNet<I, H, O>, Tanh) {
+    fn run<T: Tape<f32, Dev> + Merge<T>>(&self, x: Batch<I, T>) -> Batch<O, T> {
+        self.0.run(x).tanh()
+    }
+}
+
+impl<const H: usize> CriticNet<H> {
+    /// Q-values, one per row: `ReLU(W_o·o + b + W_M·a_M + W_A·a_A)`, then the tail. The tape (if
+    /// any) of `o` is merged with those of the actions.
+    pub fn q<T: Tape<f32, Dev> + Merge<T>>(
+        &self,
+        o: Batch<OBS_DIM, T>,
+        a_m: Batch<3, T>,
+        a_a: Batch<2, T>,
+    ) -> Batch<1, T> {
+        let zo = o.matmul(self.lo.weight.retaped::<T>().permute());
+        let zm = a_m.matmul(self.lm.weight.retaped::<T>().permute());
+        let za = a_a.matmul(self.la.weight.retaped::<T>().permute());
+        let h = sum_bias_act([zo, zm, za], &self.lo.bias, true);
+        let h = dense(&self.tail.1, h, true);
+        dense(&self.tail.3, h, false)
+    }
+}
+
+/// `act(x·Wᵀ + b)` for a dfdx `Linear`: dfdx's matmul, then the fused bias (and ReLU).
+pub fn dense<const I: usize, const O: usize, T: Tape<f32, Dev> + Merge<T>>(
+    l: &Lin<I, O>,
+    x: Batch<I, T>,
+    relu: bool,
+) -> Batch<O, T> {
+    let z = x.matmul(l.weight.retaped::<T>().permute());
+    sum_bias_act([z], &l.bias, relu)
+}
+
+/// `act(((p_0 + b) + p_1) + …)` row by row; `relu` false is the identity.
+pub fn sum_bias_act<const O: usize, const N: usize, T: Tape<f32, Dev> + Merge<T>>(
+    parts: [Batch<O, T>; N],
+    bias: &Tensor<Rank1<O>, f32, Dev>,
+    relu: bool,
+) -> Batch<O, T> {
+    let mut tape = T::default();
+    let parts = parts.map(|p| {
+        let (p, t) = p.split_tape();
+        tape = std::mem::take(&mut tape).merge(t);
+        p
+    });
+    let rows = parts[0].shape().0;
+    let b = host(bias);
+    // dfdx's public API reads a tensor only by copying it; the first copy becomes the output.
+    let mut out = host(&parts[0]);
+    let rest: Vec<Vec<f32>> = parts[1..].iter().map(host).collect();
+    for (i, row) in out.chunks_exact_mut(O).enumerate() {
+        for (j, (y, b)) in row.iter_mut().zip(&b).enumerate() {
+            let mut s = *y + b;
+            for p in &rest {
+                s += p[i * O + j];
+            }
+            *y = if relu { s.max(0.0) } else { s };
+        }
+    }
+    let dev = parts[0].device().clone();
+    if !T::OWNS_TAPE {
+        return dev.tensor_from_vec(out, (rows, Const::<O>)).put_tape(tape);
+    }
+    let mask = relu.then(|| out.clone());
+    let y = dev.tensor_from_vec(out, (rows, Const::<O>));
+    let (y_id, bias) = (y.clone(), bias.clone());
+    tape.add_backward_op(move |grads| {
+        // Borrow the output's gradient by taking it out of the map (public API allows one
+        // mutable borrow at a time) and put it back afterwards.
+        let go = std::mem::take(&mut **grads.get_or_alloc_mut(&y_id)?);
+        // dfdx: ReLU's input gradient is 0 + df·g with df ∈ {0, 1} (so NaN · 0 stays NaN), and
+        // each `+` passes 1·g on; the same products in the same order.
+        let g: Vec<f32> = match &mask {
+            Some(y) => go
+                .iter()
+                .zip(y)
+                .map(|(g, y)| 0.0 + if *y > 0.0 { 1.0f32 } else { 0.0 } * g)
+                .collect(),
+            None => go.iter().map(|g| 0.0 + g).collect(),
+        };
+        for p in &parts {
+            let gp = grads.get_or_alloc_mut(p)?;
+            for (gp, g) in gp.iter_mut().zip(&g) {
+                *gp += g;
+            }
+        }
+        let gb = grads.get_or_alloc_mut(&bias)?;
+        for row in g.chunks_exact(O) {
+            for (gb, g) in gb.iter_mut().zip(row) {
+                *gb += g;
+            }
+        }
+        **grads.get_or_alloc_mut(&y_id)? = go;
+        Ok(())
+    });
+    y.put_tape(tape)
+}
