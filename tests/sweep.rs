@@ -531,7 +531,12 @@ fn shipped_sweep_configs_are_valid() {
                 );
             }
             _ => {
-                assert_eq!(spec.algorithms, vec!["maddpoc".to_string()]);
+                assert_eq!(
+                    spec.algorithms,
+                    vec![airis::sweep::SweepAlgo::Learned(
+                        airis::learn::Algo::Maddpoc
+                    )]
+                );
                 assert_eq!(jobs.len(), 11);
                 // The recipe comes from the base config (configs/taught.toml).
                 let c = airis::sweep::point_config(&spec, &jobs[0]).unwrap();

@@ -6,7 +6,8 @@ use super::rows::{moving_average, read_returns, Located, Recipe};
 use super::table4::{PaperRow, PAPER_TABLE4};
 use super::traj;
 use super::ReportOutput;
-use crate::sweep::{ResultRow, TrajectoryMeta};
+use crate::learn::Algo;
+use crate::sweep::{ResultRow, SweepAlgo, TrajectoryMeta};
 use anyhow::{Context, Result};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -325,7 +326,7 @@ pub(super) fn fig9_reward_vs_eamax(
     rep: &mut ReportOutput,
 ) -> Result<()> {
     let at45 = |r: &&Located| {
-        r.row.algorithm == "maddpoc"
+        r.row.algorithm == SweepAlgo::Learned(Algo::Maddpoc)
             && !r.row.run_dir.is_empty()
             && r.row.layout == "base"
             && r.row.e_mmax == 45000.0

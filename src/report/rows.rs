@@ -111,7 +111,7 @@ pub fn load_rows(sweeps: &[PathBuf]) -> Result<Vec<Located>> {
             let recipe = Recipe::of(d, &row)?;
             let key = (
                 recipe,
-                row.algorithm.clone(),
+                row.algorithm.name(),
                 row.scenario.clone(),
                 row.e_mmax.to_bits(),
                 row.e_amax.to_bits(),

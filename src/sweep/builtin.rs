@@ -3,7 +3,7 @@
 
 use super::jobs::{job_layout, point_config, Job, LayoutId};
 use super::results::{traj_meta, ResultRow};
-use super::spec::SweepSpec;
+use super::spec::{SweepAlgo, SweepSpec};
 use crate::env::cpu::CpuBackend;
 use crate::env::runner::FirstEpisodes;
 use crate::env::{BatchSpec, EnvParams, EpisodeMetrics, LayoutTable};
@@ -62,7 +62,7 @@ pub(super) fn run_builtin(spec: &SweepSpec, jobs: &[&Job], out: &Path) -> Result
                 table.len() - 1
             }
         };
-        let reps = if job.algorithm == "random" {
+        let reps = if job.algorithm == SweepAlgo::Builtin(PolicyKind::Random) {
             spec.random_episodes
         } else {
             1
@@ -83,7 +83,10 @@ pub(super) fn run_builtin(spec: &SweepSpec, jobs: &[&Job], out: &Path) -> Result
     }
     let kinds: Vec<PolicyKind> = owner
         .iter()
-        .map(|&(ji, _)| jobs[ji].algorithm.parse().expect("a built-in policy"))
+        .map(|&(ji, _)| match jobs[ji].algorithm {
+            SweepAlgo::Builtin(p) => p,
+            SweepAlgo::Learned(a) => unreachable!("learner {a} among the built-in jobs"),
+        })
         .collect();
     let batch = BatchSpec {
         scenario,

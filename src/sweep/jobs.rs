@@ -1,7 +1,7 @@
 //! The job list of a sweep: its grid layouts, one [`Job`] per grid point in a fixed order, the
 //! config of each point, and `--shard i/n` (which jobs a shard owns).
 
-use super::spec::{ScenarioKind, SweepSpec};
+use super::spec::{ScenarioKind, SweepAlgo, SweepSpec};
 use crate::config::Config;
 use crate::scenario::Layout;
 use anyhow::{Context, Result};
@@ -28,7 +28,7 @@ impl LayoutId {
 #[derive(Clone, Debug, PartialEq)]
 pub struct Job {
     pub index: usize,
-    pub algorithm: String,
+    pub algorithm: SweepAlgo,
     pub scenario: ScenarioKind,
     pub e_mmax: f64,
     pub e_amax: f64,
@@ -79,7 +79,7 @@ pub fn jobs(spec: &SweepSpec) -> Vec<Job> {
                 for e in &spec.energy {
                     out.push(Job {
                         index: out.len(),
-                        algorithm: algo.clone(),
+                        algorithm: *algo,
                         scenario,
                         e_mmax: e[0],
                         e_amax: e[1],

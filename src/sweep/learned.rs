@@ -59,7 +59,7 @@ pub(super) fn run_learned(
     let mut train = Command::new(exe);
     train
         .arg("train")
-        .args(["--algo", &job.algorithm])
+        .args(["--algo", job.algorithm.name()])
         .arg("--config")
         .arg(&cfg_path);
     for s in &t.sets {

@@ -38,3 +38,4 @@ pub use results::{
     merge, results_csv, Manifest, ResultRow, Results, TrajectoryMeta, RESULTS_HEADER,
 };
 pub use run::{run, RunReport};
+pub use spec::SweepAlgo;

@@ -2,7 +2,7 @@
 //! manifest, trajectory metadata, and [`merge`] of the shards of one sweep.
 
 use super::jobs::{Job, Shard};
-use super::spec::SweepSpec;
+use super::spec::{SweepAlgo, SweepSpec};
 use crate::io::write_atomic;
 use crate::scenario::{Layout, Scenario};
 use anyhow::{bail, ensure, Context, Result};
@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ResultRow {
     pub job: usize,
-    pub algorithm: String,
+    pub algorithm: SweepAlgo,
     pub scenario: String,
     pub e_mmax: f64,
     pub e_amax: f64,
@@ -51,7 +51,7 @@ impl ResultRow {
     pub(super) fn of_job(job: &Job, k: u32) -> ResultRow {
         ResultRow {
             job: job.index,
-            algorithm: job.algorithm.clone(),
+            algorithm: job.algorithm,
             scenario: job.scenario.name().into(),
             e_mmax: job.e_mmax,
             e_amax: job.e_amax,
@@ -138,7 +138,7 @@ pub(super) fn fnv1a(text: &str) -> String {
 /// Meta data next to a trajectory file: what the figures draw besides the paths.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrajectoryMeta {
-    pub algorithm: String,
+    pub algorithm: SweepAlgo,
     pub scenario: String,
     pub e_mmax: f64,
     pub e_amax: f64,
@@ -157,7 +157,7 @@ pub(super) fn traj_meta(
     layout: &Layout,
 ) -> TrajectoryMeta {
     TrajectoryMeta {
-        algorithm: job.algorithm.clone(),
+        algorithm: job.algorithm,
         scenario: job.scenario.name().into(),
         e_mmax: job.e_mmax,
         e_amax: job.e_amax,

@@ -5,7 +5,7 @@ use super::builtin::run_builtin;
 use super::jobs::{jobs, Job, Shard};
 use super::learned::{learner_exe, run_learned};
 use super::results::{fnv1a, write_results, Manifest, ResultRow};
-use super::spec::{SweepSpec, BUILTIN};
+use super::spec::{SweepAlgo, SweepSpec};
 use crate::io::write_atomic;
 use anyhow::Result;
 use std::path::Path;
@@ -29,7 +29,7 @@ pub fn run(spec: &SweepSpec, shard: Shard, out: &Path) -> Result<RunReport> {
         let builtin: Vec<&Job> = mine
             .iter()
             .copied()
-            .filter(|j| j.scenario == scen && BUILTIN.contains(&j.algorithm.as_str()))
+            .filter(|j| j.scenario == scen && matches!(j.algorithm, SweepAlgo::Builtin(_)))
             .collect();
         let t = Instant::now();
         rows.extend(run_builtin(spec, &builtin, out)?);
@@ -45,7 +45,7 @@ pub fn run(spec: &SweepSpec, shard: Shard, out: &Path) -> Result<RunReport> {
     let learned: Vec<&Job> = mine
         .iter()
         .copied()
-        .filter(|j| !BUILTIN.contains(&j.algorithm.as_str()))
+        .filter(|j| matches!(j.algorithm, SweepAlgo::Learned(_)))
         .collect();
     if !learned.is_empty() {
         let exe = learner_exe()?;

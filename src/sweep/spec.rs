@@ -5,6 +5,8 @@
 //! refused with a [`ConfigError`] naming the file, the key and the value.
 
 use crate::config::{layer_checked, Config, ConfigError};
+use crate::learn::Algo;
+use crate::policy::PolicyKind;
 use crate::scenario::MAX_GNS;
 use std::path::{Path, PathBuf};
 
@@ -36,10 +38,59 @@ checkpoint = "final"
 set = [""]
 "#;
 
-/// Algorithms the sweep runs in-process on one batched CPU simulation.
-pub const BUILTIN: &[&str] = crate::policy::PolicyKind::NAMES;
-/// Algorithms the sweep trains and evaluates with `airis train` / `airis eval` subprocesses.
-pub const LEARNED: &[&str] = crate::learn::Algo::NAMES;
+/// What a sweep job runs (`sweep.algorithms`; results files keep its name).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum SweepAlgo {
+    /// A built-in policy, run in-process on one batched simulation with the other built-in jobs.
+    Builtin(PolicyKind),
+    /// A learner, trained and evaluated with `airis train` / `airis eval` subprocesses.
+    Learned(Algo),
+}
+
+impl SweepAlgo {
+    /// The algorithm a name stands for (built-in policies' names first; the two sets are apart).
+    pub fn parse(s: &str) -> Option<SweepAlgo> {
+        PolicyKind::parse(s)
+            .map(SweepAlgo::Builtin)
+            .or_else(|| Algo::parse(s).map(SweepAlgo::Learned))
+    }
+
+    /// The name configs, job keys and results files use.
+    pub fn name(self) -> &'static str {
+        match self {
+            SweepAlgo::Builtin(p) => p.name(),
+            SweepAlgo::Learned(a) => a.name(),
+        }
+    }
+
+    /// The learner, if this is one.
+    pub fn learner(self) -> Option<Algo> {
+        match self {
+            SweepAlgo::Learned(a) => Some(a),
+            SweepAlgo::Builtin(_) => None,
+        }
+    }
+}
+
+impl std::fmt::Display for SweepAlgo {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl serde::Serialize for SweepAlgo {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.name())
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for SweepAlgo {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<SweepAlgo, D::Error> {
+        let s = String::deserialize(d)?;
+        SweepAlgo::parse(&s)
+            .ok_or_else(|| serde::de::Error::custom(format!("unknown sweep algorithm {s:?}")))
+    }
+}
 
 /// P1 (non-charging) or P2 (charging).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
@@ -73,7 +124,7 @@ pub struct SweepSpec {
     pub base_file: Option<PathBuf>,
     pub base_sets: Vec<String>,
     pub scenarios: Vec<ScenarioKind>,
-    pub algorithms: Vec<String>,
+    pub algorithms: Vec<SweepAlgo>,
     pub seed: u64,
     pub energy: Vec<[f64; 2]>,
     /// Empty: the base config's GN layout; else K values, each with `layout_seeds` random layouts.
@@ -246,21 +297,22 @@ impl SweepSpec {
         }
         refuse_empty(source, "sweep.scenarios", scenarios.len(), "scenario")?;
 
-        let algorithms = strings(g("sweep.algorithms"));
-        for (i, a) in algorithms.iter().enumerate() {
-            if !BUILTIN.contains(&a.as_str()) && !LEARNED.contains(&a.as_str()) {
+        let mut algorithms = Vec::new();
+        for a in strings(g("sweep.algorithms")) {
+            let Some(algo) = SweepAlgo::parse(&a) else {
                 return Err(err(
                     source,
                     "sweep.algorithms",
                     format!("{a:?}"),
                     &format!(
                         "unknown algorithm (expected one of {}, {})",
-                        BUILTIN.join(", "),
-                        LEARNED.join(", ")
+                        PolicyKind::NAMES.join(", "),
+                        Algo::NAMES.join(", ")
                     ),
                 ));
-            }
-            refuse_repeat(source, "sweep.algorithms", algorithms[..i].contains(a), a)?;
+            };
+            refuse_repeat(source, "sweep.algorithms", algorithms.contains(&algo), &a)?;
+            algorithms.push(algo);
         }
         refuse_empty(source, "sweep.algorithms", algorithms.len(), "algorithm")?;
 
@@ -417,7 +469,10 @@ mod tests {
     fn minimal_config_takes_defaults() {
         let s = parse("[sweep]\nname = \"x\"\n").unwrap();
         assert_eq!(s.scenarios, vec![ScenarioKind::P2]);
-        assert_eq!(s.algorithms, vec!["heuristic"]);
+        assert_eq!(
+            s.algorithms,
+            vec![SweepAlgo::Builtin(PolicyKind::Heuristic)]
+        );
         assert_eq!(s.energy, vec![[35000.0, 15000.0]]);
         assert!(s.k.is_empty() && s.trajectories.is_empty());
     }
