@@ -35,12 +35,18 @@ struct LearnedCfg {
 // b2, W3 (O rows of H/4 vec4), b3 (zero-padded to whole vec4s)]; W1 and W3 are as dfdx stores
 // them (out × in).
 @group(1) @binding(1) var<storage, read> wts: array<vec4<f32>>;
-// `learned_probe_kernel` only: word 0 the row count n, then n input rows (raw obs[12], previous
-// option, returning) and n output rows of PROBE_OUT words.
-@group(1) @binding(2) var<storage, read_write> probe: array<u32>;
-
-const PROBE_IN: u32 = 14u;
-const PROBE_OUT: u32 = 19u;
+// `learned_probe_kernel` only: one row per observation, the decision written into the same row.
+struct Probe {
+    obs: array<f32, 12>,
+    prev_option: u32,
+    returning: u32,
+    option: u32,
+    units: array<f32, 5>,
+    actions: array<f32, 5>,
+    q: array<f32, 3>,
+    beta: array<f32, 3>,
+}
+@group(1) @binding(2) var<storage, read_write> probe: array<Probe>;
 
 // Outputs (pre-activation) of the network at `off` with `n_out` outputs for input x, written
 // to y[at..]. Layer 1 is computed one unit k at a time and added into layer 2's sums through
@@ -273,27 +279,16 @@ fn learned_kernel(@builtin(global_invocation_id) gid: vec3<u32>) {
 // Decisions on given observations (the parity test): option, u[5], physical a[5], Q_Ω[3], β[3].
 @compute @workgroup_size(64)
 fn learned_probe_kernel(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let n = probe[0];
     let r = gid.x;
-    if (r >= n) {
+    if (r >= arrayLength(&probe)) {
         return;
     }
-    let b = 1u + r * PROBE_IN;
-    var raw: array<f32, 12>;
-    for (var j = 0u; j < 12u; j = j + 1u) {
-        raw[j] = bitcast<f32>(probe[b + j]);
-    }
-    let d = lp_decide(raw, probe[b + 12u], probe[b + 13u] != 0u, true);
-    let w = 1u + n * PROBE_IN + r * PROBE_OUT;
-    probe[w] = d.option;
-    for (var j = 0u; j < 5u; j = j + 1u) {
-        probe[w + 1u + j] = bitcast<u32>(d.u[j]);
-        probe[w + 6u + j] = bitcast<u32>(d.a[j]);
-    }
-    for (var j = 0u; j < 3u; j = j + 1u) {
-        probe[w + 11u + j] = bitcast<u32>(d.q[j]);
-        probe[w + 14u + j] = bitcast<u32>(d.beta[j]);
-    }
-    probe[w + 17u] = 0u;
-    probe[w + 18u] = 0u;
+    var p = probe[r];
+    let d = lp_decide(p.obs, p.prev_option, p.returning != 0u, true);
+    p.option = d.option;
+    p.units = d.u;
+    p.actions = d.a;
+    p.q = array<f32, 3>(d.q.x, d.q.y, d.q.z);
+    p.beta = array<f32, 3>(d.beta.x, d.beta.y, d.beta.z);
+    probe[r] = p;
 }

@@ -6,7 +6,7 @@
 use airis::env::episode::TrajectoryRow;
 use airis::env::{EnvParams, EnvState, EpisodeMetrics, SlotTrace};
 use airis::gpu::records::{Accumulator, Control, LayoutRow, StepIn, StepOut, TermRecord};
-use airis::gpu::{LearnedCfg, LearnedNets};
+use airis::gpu::{LearnedCfg, LearnedNets, Probe};
 use airis::record::WgslRecord;
 use airis::scenario::Scenario;
 use bytemuck::{Pod, Zeroable};
@@ -81,7 +81,7 @@ fn every_record_matches_its_wgsl_struct() {
 }
 
 /// The learned policy's program (the simulator's shaders and learned_policy.wgsl) keeps every
-/// record, and its own uniform `LearnedCfg` matches too.
+/// record, and its own uniform `LearnedCfg` and probe row `Probe` match too.
 #[test]
 fn the_learned_policy_records_match() {
     let nets = LearnedNets {
@@ -91,7 +91,12 @@ fn the_learned_policy_records_match() {
         words: Vec::new(),
     };
     let m = parse(&nets.source());
-    let d = [all_differences(&m), differences::<LearnedCfg>(&m)].concat();
+    let d = [
+        all_differences(&m),
+        differences::<LearnedCfg>(&m),
+        differences::<Probe>(&m),
+    ]
+    .concat();
     assert!(d.is_empty(), "{}", d.join("\n"));
 }
 

@@ -28,10 +28,6 @@ use wgpu::util::DeviceExt;
 pub const LEARNED_SOURCE: &str = include_str!("../../shaders/learned_policy.wgsl");
 const WIDTH_LINE: &str = "const LP_H: u32 = 128u;";
 
-/// Words of one probe input row (raw obs, previous option, returning) and output row.
-const PROBE_IN: usize = 14;
-const PROBE_OUT: usize = 19;
-
 crate::wgsl_record! {
     /// `LearnedCfg` in learned_policy.wgsl (its group-1 uniform).
     #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
@@ -254,17 +250,28 @@ impl LearnedNets {
     }
 }
 
-/// One decision of [`LearnedPolicy::probe`].
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Probe {
-    /// The option executed (TERM where returning).
-    pub option: u32,
-    /// Actor outputs u ∈ [−1, 1]^5.
-    pub units: [f32; ACT_DIM],
-    /// Physical actions of the action head.
-    pub actions: [f32; ACT_DIM],
-    pub q: [f32; 3],
-    pub beta: [f32; 3],
+crate::wgsl_record! {
+    /// One row of `learned_probe_kernel` (the parity test): the observation it is given, and
+    /// the decision the kernel writes back into the same row.
+    #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+    pub struct Probe {
+        /// In: the raw observation.
+        pub obs: [f32; OBS_DIM],
+        /// In: the option of the previous slot.
+        pub prev_option: u32,
+        /// In: 1 while the env is returning (TERM forced).
+        pub returning: u32,
+        /// Out: the option executed (TERM where returning).
+        pub option: u32,
+        /// Out: actor outputs u ∈ [−1, 1]^5.
+        pub units: [f32; ACT_DIM],
+        /// Out: physical actions of the action head.
+        pub actions: [f32; ACT_DIM],
+        /// Out: Q_Ω of the three options.
+        pub q: [f32; 3],
+        /// Out: β of the three options.
+        pub beta: [f32; 3],
+    }
 }
 
 /// A checkpoint's policy loaded onto one [`GpuBackend`]'s device.
@@ -318,10 +325,10 @@ impl LearnedPolicy {
             bind_group_layouts: &[Some(&bgl0), Some(&bgl1)],
             immediate_size: 0,
         });
-        // The fused kernel never touches the probe binding; a minimal buffer fills it.
+        // The fused kernel never touches the probe binding; one row fills it.
         let no_probe = dev.create_buffer(&wgpu::BufferDescriptor {
             label: Some("airis.learned.no-probe"),
-            size: 16,
+            size: std::mem::size_of::<Probe>() as u64,
             usage: wgpu::BufferUsages::STORAGE,
             mapped_at_creation: false,
         });
@@ -430,19 +437,19 @@ impl LearnedPolicy {
                 65535 * WG_SIZE
             );
         }
-        let mut w = Vec::with_capacity(1 + n * (PROBE_IN + PROBE_OUT));
-        w.push(n as u32);
-        for i in 0..n {
-            w.extend(obs[i].iter().map(|x| x.to_bits()));
-            w.push(prev[i]);
-            w.push(returning[i] as u32);
-        }
-        w.resize(1 + n * (PROBE_IN + PROBE_OUT), 0);
-        let bytes = (w.len() * 4) as u64;
+        let rows: Vec<Probe> = (0..n)
+            .map(|i| Probe {
+                obs: obs[i],
+                prev_option: prev[i],
+                returning: returning[i] as u32,
+                ..Probe::default()
+            })
+            .collect();
+        let bytes = std::mem::size_of_val(rows.as_slice()) as u64;
         let dev = &g.device;
         let buf = dev.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("airis.learned.probe"),
-            contents: bytemuck::cast_slice(&w),
+            contents: bytemuck::cast_slice(&rows),
             usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
         });
         let read = dev.create_buffer(&wgpu::BufferDescriptor {
@@ -471,21 +478,7 @@ impl LearnedPolicy {
         enc.copy_buffer_to_buffer(&buf, 0, &read, 0, bytes);
         g.queue.submit([enc.finish()]);
         let b = g.read_mapped(&read, bytes)?;
-        let out: &[u32] = &bytemuck::cast_slice::<u8, u32>(&b)[1 + n * PROBE_IN..];
-        let f = |x: &[u32]| -> Vec<f32> { x.iter().map(|v| f32::from_bits(*v)).collect() };
-        Ok(out
-            .chunks_exact(PROBE_OUT)
-            .map(|r| {
-                let v = f(r);
-                Probe {
-                    option: r[0],
-                    units: v[1..6].try_into().expect("5"),
-                    actions: v[6..11].try_into().expect("5"),
-                    q: v[11..14].try_into().expect("3"),
-                    beta: v[14..17].try_into().expect("3"),
-                }
-            })
-            .collect())
+        Ok(bytemuck::pod_collect_to_vec(&b))
     }
 }
 
