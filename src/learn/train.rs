@@ -111,18 +111,26 @@ pub struct CheckpointState {
     pub forked_from: Option<(String, u64)>,
 }
 
-/// `checkpoint/loop.json`: the rest of the loop's state at a step boundary.
+/// The training loop's own state between slots (the environments and the next observations are
+/// the backend's and the runner's; [`LoopFile`] adds them at a checkpoint).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 struct LoopState {
-    env: BatchState,
-    /// The next decision's observations, as the learners see them.
-    obs: Vec<[f32; OBS_DIM]>,
     recorders: Vec<Recorder>,
     /// Per-env exploration level (`train.noise = "per_env"`).
     levels: Vec<f32>,
     losses: LossAcc,
     /// Last finite value of each loss (f32 bits: NaN = none yet).
     last_loss_bits: [u32; 4],
+}
+
+/// `checkpoint/loop.json`: the loop at a step boundary, with the environments' state and the next
+/// decision's observations (as the learners see them) taken from the backend and the runner.
+#[derive(Serialize, Deserialize)]
+struct LoopFile {
+    env: BatchState,
+    obs: Vec<[f32; OBS_DIM]>,
+    #[serde(flatten)]
+    lp: LoopState,
 }
 
 pub const METRICS_HEADER: &str = "episode,return,option_return,throughput,n_tau,charges,crashed,critic_loss,actor_loss,q_omega_loss,beta_loss,sigma_v_m,env_steps,updates";
@@ -249,8 +257,6 @@ impl Run {
         let features = Features::of(t);
         let runner = Runner::new(env.as_mut(), false)?.with_view(acting::view(features));
         let lp = LoopState {
-            obs: runner.next().obs.clone(),
-            env: env.state()?,
             recorders: vec![Recorder::default(); args.envs],
             levels,
             losses: LossAcc::default(),
@@ -329,15 +335,16 @@ impl Run {
         run.buf_a = Replay::from_bytes(&std::fs::read(dir.join("replay_a.bin"))?)?;
         run.buf_w = Replay::from_bytes(&std::fs::read(dir.join("replay_w.bin"))?)?;
         let lp_path = dir.join("loop.json");
-        run.lp = serde_json::from_str(
+        let saved: LoopFile = serde_json::from_str(
             &std::fs::read_to_string(&lp_path)
                 .with_context(|| format!("reading {}", lp_path.display()))?,
         )
         .with_context(|| format!("parsing {}", lp_path.display()))?;
-        run.env.restore(&run.lp.env)?;
+        run.env.restore(&saved.env)?;
         run.runner = Runner::new(run.env.as_mut(), false)?
             .with_view(acting::view(run.features))
-            .with_obs(run.lp.obs.clone())?;
+            .with_obs(saved.obs)?;
+        run.lp = saved.lp;
         run.rng = Pcg32 {
             state: st.rng.0,
             inc: st.rng.1,
@@ -490,12 +497,14 @@ impl Run {
         self.st.wall_s = wall;
         self.st.rng = (self.rng.state, self.rng.inc);
         self.st.sample_rng = (self.sample_rng.state, self.sample_rng.inc);
-        self.lp.obs.clone_from(&self.runner.next().obs);
-        self.lp.env = self.env.state()?;
         write_atomic(&self.out.join("metrics.csv"), self.metrics.as_bytes())?;
         write_atomic(&self.out.join("timing.csv"), self.timing.as_bytes())?;
         write_atomic(&self.out.join("eval.csv"), self.evals.as_bytes())?;
-        let lp = serde_json::to_string(&self.lp)?;
+        let lp = serde_json::to_string(&LoopFile {
+            env: self.env.state()?,
+            obs: self.runner.next().obs.clone(),
+            lp: self.lp.clone(),
+        })?;
         save_checkpoint(
             &self.out,
             "checkpoint",
