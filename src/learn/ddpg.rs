@@ -81,9 +81,9 @@ impl<const H: usize> ActorSet for PairActors<H> {
         if !v.is_finite() {
             return (v, false);
         }
-        let grads = loss.backward();
-        self.opt_m.update(&mut self.m, &grads);
-        self.opt_a.update(&mut self.a, &grads);
+        let mut grads = loss.backward();
+        self.opt_m.update(&mut self.m, &mut grads);
+        self.opt_a.update(&mut self.a, &mut grads);
         (v, true)
     }
 

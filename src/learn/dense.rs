@@ -97,7 +97,12 @@ pub fn sum_bias_act<const O: usize, const N: usize, T: Tape<f32, Dev> + Merge<T>
     if !T::OWNS_TAPE {
         return dev.tensor_from_vec(out, (rows, Const::<O>)).put_tape(tape);
     }
-    let mask = relu.then(|| out.clone());
+    // ReLU's derivative: its input > 0, which is its output > 0.
+    let mask: Vec<bool> = if relu {
+        out.iter().map(|&y| y > 0.0).collect()
+    } else {
+        Vec::new()
+    };
     let y = dev.tensor_from_vec(out, (rows, Const::<O>));
     let (y_id, bias) = (y.clone(), bias.clone());
     tape.add_backward_op(move |grads| {
@@ -106,13 +111,13 @@ pub fn sum_bias_act<const O: usize, const N: usize, T: Tape<f32, Dev> + Merge<T>
         let go = std::mem::take(&mut **grads.get_or_alloc_mut(&y_id)?);
         // dfdx: ReLU's input gradient is 0 + df·g with df ∈ {0, 1} (so NaN · 0 stays NaN), and
         // each `+` passes 1·g on; the same products in the same order.
-        let g: Vec<f32> = match &mask {
-            Some(y) => go
-                .iter()
-                .zip(y)
-                .map(|(g, y)| 0.0 + if *y > 0.0 { 1.0f32 } else { 0.0 } * g)
-                .collect(),
-            None => go.iter().map(|g| 0.0 + g).collect(),
+        let g: Vec<f32> = if relu {
+            go.iter()
+                .zip(&mask)
+                .map(|(g, &on)| 0.0 + if on { 1.0f32 } else { 0.0 } * g)
+                .collect()
+        } else {
+            go.iter().map(|g| 0.0 + g).collect()
         };
         for p in &parts {
             let gp = grads.get_or_alloc_mut(p)?;

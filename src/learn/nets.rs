@@ -169,7 +169,7 @@ impl AdamState {
 struct AdamVisit<'a> {
     lr: f32,
     state: &'a mut AdamState,
-    grads: &'a Gradients<f32, Dev>,
+    grads: &'a mut Gradients<f32, Dev>,
     k: usize,
 }
 
@@ -189,7 +189,8 @@ impl TensorVisitor<f32, Dev> for AdamVisit<'_> {
         }
         let k = self.k;
         self.k += 1;
-        let g = host(&self.grads.get(p));
+        // Read in place (a mutable borrow is the only copy-free access dfdx offers).
+        let g: &[f32] = self.grads.get_or_alloc_mut(p)?;
         let mut w = host(p);
         let s = &mut *self.state;
         if s.m.len() <= k {
@@ -205,7 +206,7 @@ impl TensorVisitor<f32, Dev> for AdamVisit<'_> {
         let c2 = (1.0 - b2.powi(s.t)).recip();
         for ((p, g), (m, v)) in w
             .iter_mut()
-            .zip(&g)
+            .zip(g)
             .zip(s.m[k].iter_mut().zip(s.v[k].iter_mut()))
         {
             *m = *m * b1 + g * (1.0 - b1);
@@ -221,7 +222,7 @@ impl TensorVisitor<f32, Dev> for AdamVisit<'_> {
 
 impl<M: TensorCollection<f32, Dev>> Adam<M> {
     /// One Adam step of every trained tensor of `m` from `grads`.
-    pub fn update(&mut self, m: &mut M, grads: &Gradients<f32, Dev>) {
+    pub fn update(&mut self, m: &mut M, grads: &mut Gradients<f32, Dev>) {
         self.state.t = self.state.t.checked_add(1).expect("Adam step count");
         let mut visit = AdamVisit {
             lr: self.lr,
@@ -254,8 +255,8 @@ pub fn step<M: TensorCollection<f32, Dev>>(
     if !v.is_finite() {
         return (v, false);
     }
-    let grads = loss.backward();
-    opt.update(m, &grads);
+    let mut grads = loss.backward();
+    opt.update(m, &mut grads);
     (v, true)
 }
 
