@@ -62,14 +62,6 @@ impl SweepAlgo {
             SweepAlgo::Learned(a) => a.name(),
         }
     }
-
-    /// The learner, if this is one.
-    pub fn learner(self) -> Option<Algo> {
-        match self {
-            SweepAlgo::Learned(a) => Some(a),
-            SweepAlgo::Builtin(_) => None,
-        }
-    }
 }
 
 impl std::fmt::Display for SweepAlgo {
