@@ -19,7 +19,7 @@ use std::path::Path;
 type Taped<const W: usize> = Batch<W, OwnedTape<f32, Dev>>;
 
 /// Actors: online forward, target forward, taped forward, optimiser step, soft update.
-pub trait ActorSet: Sized {
+pub trait ActorSet: Sized + Send {
     fn new(dev: &Dev, lr: f64) -> Self;
     /// Online actions u ∈ [−1, 1]^5 for each row.
     fn act(&self, o: Batch<OBS_DIM>) -> Vec<[f32; ACT_DIM]>;

@@ -56,16 +56,23 @@ impl<const H: usize, A: ActorSet> Agent for Maddpoc<H, A> {
     }
 
     fn update(&mut self, da: &Replay, dw: &Replay, batch: usize, rng: &mut Pcg32) -> Losses {
+        // Both minibatches first (the same draws in the same order as one after the other), then
+        // the two levels' steps side by side: they read and write disjoint networks, so each
+        // gives the same bits on any thread count.
+        let b = (!da.is_empty()).then(|| self.intra.sample(da, batch, rng));
+        let w = (!dw.is_empty()).then(|| dw.sample(batch, rng));
+        let (intra, options) = (&mut self.intra, &mut self.options);
+        let (li, lo) = rayon::join(
+            || b.map(|b| intra.update(&b)),
+            || w.map(|w| options.update(&w)),
+        );
         let mut out = Losses::default();
-        if !da.is_empty() {
-            let b = self.intra.sample(da, batch, rng);
-            let l = self.intra.update(&b);
+        if let Some(l) = li {
             out.critic = l.critic;
             out.actor = l.actor;
             out.nonfinite |= !l.finite;
         }
-        if !dw.is_empty() {
-            let l = self.options.update(&dw.sample(batch, rng));
+        if let Some(l) = lo {
             out.q_omega = l.q;
             out.beta = l.beta;
             out.nonfinite |= !l.finite;
