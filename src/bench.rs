@@ -9,7 +9,7 @@ pub use result::{BenchResult, GpuBenchInfo};
 
 use crate::backend::BackendKind;
 use crate::config::Config;
-use crate::env::cpu::CpuBackend;
+use crate::env::cpu::{CpuBackend, Kernel};
 use crate::env::{BatchSpec, StepBackend, StepInput, StepOutput, STATE_BYTES_PER_ENV};
 use crate::policy::{PolicyKind, PolicyRunner};
 use anyhow::{bail, Result};
@@ -24,9 +24,13 @@ pub fn run(
     envs: usize,
     steps: usize,
     threads: Option<usize>,
+    kernel: Option<Kernel>,
 ) -> Result<BenchResult> {
     if envs == 0 || steps == 0 {
         bail!("--envs and --steps must be positive");
+    }
+    if kernel.is_some() && kind == BackendKind::Gpu {
+        bail!("--kernel picks the CPU kernel; it does not apply to --backend gpu");
     }
     match kind {
         BackendKind::Gpu => return gpu::run(cfg, crate::gpu::AdapterChoice::Any, envs, steps),
@@ -41,6 +45,9 @@ pub fn run(
     let mut be = CpuBackend::new(spec.clone());
     if let Some(t) = threads {
         be = be.with_threads(t);
+    }
+    if let Some(k) = kernel {
+        be = be.with_kernel(k);
     }
     let mut runner = PolicyRunner::new(PolicyKind::Random, &spec);
     let mut input = StepInput::new(envs);

@@ -131,6 +131,10 @@ enum Cmd {
         /// CPU worker threads (default: all cores).
         #[arg(long)]
         threads: Option<usize>,
+        /// CPU kernel version: portable, avx2 or avx512 (default: measured fastest; avx512 for
+        /// the explicit IRS sum where the CPU has it, else avx2).
+        #[arg(long)]
+        kernel: Option<String>,
         /// Print one JSON object instead of text.
         #[arg(long)]
         json: bool,
@@ -361,9 +365,14 @@ fn run(cli: Cli) -> Result<()> {
             irs_bits,
             steps,
             threads,
+            kernel,
             json,
             checkpoint,
         } => {
+            let kernel = kernel
+                .map(|k| k.parse::<airis::env::cpu::Kernel>())
+                .transpose()
+                .context("--kernel")?;
             if let Some(dir) = checkpoint {
                 let r = bench::learned::run(
                     &dir,
@@ -388,7 +397,7 @@ fn run(cli: Cli) -> Result<()> {
                 cfg.validate().context("--irs-bits")?;
             }
             ensure_batch_fits(envs, false)?;
-            let r = bench::run(&cfg, kind, envs, steps, threads)?;
+            let r = bench::run(&cfg, kind, envs, steps, threads, kernel)?;
             if json {
                 println!("{}", serde_json::to_string(&r)?);
             } else {

@@ -3,7 +3,7 @@
 //! parameters, and the heuristic's targets.
 
 use airis::config::Config;
-use airis::env::cpu::CpuBackend;
+use airis::env::cpu::{CpuBackend, Kernel};
 use airis::env::{
     flags, BatchSpec, EnvParams, StepBackend, StepInput, StepOutput, CHARGE, COMM, OBS_DIM, TERM,
 };
@@ -57,31 +57,49 @@ fn same_seed_same_results_and_threads_do_not_matter() {
     }
 }
 
-/// The vectorised fast path (taken when no trace is requested) and the scalar kernel (taken
-/// with a trace) must agree exactly.
+/// The vectorised fast path (taken when no trace is requested), in every compiled version this
+/// CPU runs (portable, AVX2, AVX-512), and the portable scalar kernel (taken with a trace) must
+/// agree exactly.
 #[test]
-fn fast_path_matches_scalar_kernel_bit_for_bit() {
+fn every_kernel_matches_the_scalar_kernel_bit_for_bit() {
+    let kernels: Vec<Kernel> = Kernel::ALL
+        .into_iter()
+        .filter(|k| k.is_supported())
+        .collect();
+    eprintln!("kernels checked: {kernels:?}");
     for sets in [
         &[][..],
         &["scenario.charging=false"][..],
         &["irs.phase_bits=1"][..],
+        &["irs.phase_bits=2"][..],
     ] {
         for kind in [PolicyKind::Random, PolicyKind::Heuristic] {
             let c = cfg(sets);
             let spec = BatchSpec::uniform(&c, 1000, 3);
-            let mut fast = CpuBackend::new(spec.clone()).with_threads(1);
-            let mut slow = CpuBackend::new(spec).with_threads(1);
-            let of = run(&mut fast, kind, 500, false);
+            let mut slow = CpuBackend::new(spec.clone())
+                .with_threads(1)
+                .with_kernel(Kernel::Portable);
             let os: Vec<_> = run(&mut slow, kind, 500, true)
                 .into_iter()
                 .map(strip_trace)
                 .collect();
-            for (t, (x, y)) in of.iter().zip(os.iter()).enumerate() {
-                assert_eq!(x, y, "{sets:?} {kind:?} slot {t}");
+            for &k in &kernels {
+                let mut fast = CpuBackend::new(spec.clone()).with_threads(1).with_kernel(k);
+                let of = run(&mut fast, kind, 500, false);
+                for (t, (x, y)) in of.iter().zip(os.iter()).enumerate() {
+                    assert_eq!(x, y, "{sets:?} {kind:?} {k:?} slot {t}");
+                }
+                assert_eq!(fast.state().unwrap(), slow.state().unwrap(), "{k:?}");
             }
-            assert_eq!(fast.state().unwrap(), slow.state().unwrap());
         }
     }
+}
+
+#[test]
+fn kernel_choice_names_the_bad_value() {
+    let e = "avx9".parse::<Kernel>().unwrap_err().to_string();
+    assert!(e.contains("avx9") && e.contains("avx512"), "{e}");
+    assert_eq!("portable".parse::<Kernel>().unwrap(), Kernel::Portable);
 }
 
 /// A step's output carries what the next decision needs besides the observation (the previous

@@ -51,6 +51,9 @@ def _parse():
     ap.add_argument("--quick", action="store_true", help="about a minute: 2 reps of ~0.2 s")
     ap.add_argument("--json", type=Path, help="write the table as JSON here")
     ap.add_argument("--no-jax", action="store_true")
+    ap.add_argument("--kernels", default="",
+                    help="extra airis CLI rows with these CPU kernels, e.g. avx2,portable "
+                         "(the first row always runs the default, named in its backend field)")
     return ap.parse_args()
 
 
@@ -106,17 +109,19 @@ class Meter:
 
 # ---- the rows ----------------------------------------------------------------------------------
 class CliRow:
-    name = "airis CLI (Rust batch)"
+    """`airis bench`; `kernel` None = the default kernel (what users get)."""
 
-    def __init__(self, n, bits, seconds, threads, path):
+    def __init__(self, n, bits, seconds, threads, path, kernel=None):
         self.n, self.bits, self.threads, self.path = n, bits, threads, path
+        self.kernel = kernel
+        self.name = "airis CLI (Rust batch)" + (f", {kernel} kernel" if kernel else "")
         r = self._run(20)  # calibration (and page-in of the binary)
         self.steps = max(20, int(seconds * r["full_env_steps_per_s"] / n))
 
     def _run(self, steps):
         cmd = [self.path, "bench", "--backend", "cpu", "--threads", str(self.threads),
                "--envs", str(self.n), "--irs-bits", str(self.bits), "--steps", str(steps),
-               "--json"]
+               "--json"] + (["--kernel", self.kernel] if self.kernel else [])
         p = subprocess.run(cmd, capture_output=True, text=True)
         if p.returncode != 0:
             raise RuntimeError(f"{' '.join(cmd)}: {p.stderr.strip()}")
@@ -261,8 +266,9 @@ def run(a):
         for bits in [int(x) for x in a.bits.split(",")]:
             b0, c0, w0 = *_proc_stat(), time.perf_counter()
             me0 = _self_cpu()
-            impls = [CliRow(n, bits, seconds, a.threads, a.airis), vecenv_row(n, bits, seconds),
-                     numpy_row(n, bits, seconds)]
+            impls = [CliRow(n, bits, seconds, a.threads, a.airis)]
+            impls += [CliRow(n, bits, seconds, a.threads, a.airis, k) for k in a.kernels]
+            impls += [vecenv_row(n, bits, seconds), numpy_row(n, bits, seconds)]
             if not a.no_jax:
                 impls.append(JaxRow(n, bits, seconds))
             got = {r.name: [] for r in impls}
@@ -334,11 +340,14 @@ def table(meta, rows) -> str:
 
 def main():
     a = ARGS
+    a.kernels = [k for k in a.kernels.split(",") if k]
     meta, rows = run(a)
     text = table(meta, rows)
     print(text)
-    if a.json:
-        a.json.write_text(json.dumps(dict(meta=meta, rows=rows, markdown=text), indent=1))
+    if a.json:  # atomically: a reader never sees half a file
+        tmp = a.json.with_name(a.json.name + ".tmp")
+        tmp.write_text(json.dumps(dict(meta=meta, rows=rows, markdown=text), indent=1))
+        os.replace(tmp, a.json)
 
 
 if __name__ == "__main__":

@@ -161,7 +161,7 @@ class VecEnv(_GymVectorEnv):
     # -- what the buffers are --------------------------------------------------------------
     @property
     def backend(self) -> str:
-        """``"cpu (T threads)"`` or ``"gpu: <adapter>"``."""
+        """``"cpu (T threads, KERNEL)"`` or ``"gpu: <adapter>"``."""
         return self._batch.backend
 
     @property

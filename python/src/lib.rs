@@ -392,7 +392,7 @@ impl Batch {
         &self.config_toml
     }
 
-    /// `"cpu (T threads)"` or `"gpu: <adapter>"`.
+    /// `"cpu (T threads, KERNEL)"` or `"gpu: <adapter>"`.
     #[getter]
     fn backend(&self) -> &str {
         &self.backend_name

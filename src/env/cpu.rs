@@ -14,6 +14,80 @@ pub struct CpuBackend {
     spec: BatchSpec,
     state: BatchState,
     threads: usize,
+    kernel: Kernel,
+}
+
+/// Which compiled version of the one slot kernel runs: the same Rust source compiled for an
+/// instruction set. Rust never contracts `a * b + c` into an FMA and every operation the kernel
+/// uses (add, mul, div, sqrt, floor, min/max, conversions) is exactly rounded in each set, so all
+/// versions give the same bits (`every_kernel_matches_the_scalar_kernel_bit_for_bit`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kernel {
+    /// Baseline x86-64 (SSE2) or the target's default: runs anywhere.
+    Portable,
+    /// AVX2: 8-lane vectors, `vroundps` for floor, gathers.
+    Avx2,
+    /// AVX-512 (F, BW, DQ, VL; x86-64-v4): 16-lane vectors and mask registers.
+    Avx512,
+}
+
+impl Kernel {
+    pub const ALL: [Kernel; 3] = [Kernel::Portable, Kernel::Avx2, Kernel::Avx512];
+
+    /// Whether this CPU can run the version.
+    pub fn is_supported(self) -> bool {
+        match self {
+            Kernel::Portable => true,
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2 => std::is_x86_feature_detected!("avx2"),
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx512 => {
+                std::is_x86_feature_detected!("avx512f")
+                    && std::is_x86_feature_detected!("avx512bw")
+                    && std::is_x86_feature_detected!("avx512dq")
+                    && std::is_x86_feature_detected!("avx512vl")
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            _ => false,
+        }
+    }
+
+    /// The default for a scenario, by measurement (docs/PERFORMANCE.md, an Intel Xeon with
+    /// AVX-512): with the explicit IRS sum (pure arithmetic over 8 × 16 elements) AVX-512 where
+    /// the CPU has it, 6–10 % faster than AVX2; in closed form AVX2, as AVX-512 ran 20 % slower
+    /// there (LLVM writes the observation rows with scatters, and its 16-lane gathers and mask
+    /// set-ups cost more than the wider arithmetic saves); portable where neither exists.
+    pub fn best_for(sc: &crate::scenario::Scenario) -> Kernel {
+        if sc.irs_explicit != 0 && Kernel::Avx512.is_supported() {
+            Kernel::Avx512
+        } else if Kernel::Avx2.is_supported() {
+            Kernel::Avx2
+        } else {
+            Kernel::Portable
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Kernel::Portable => "portable",
+            Kernel::Avx2 => "avx2",
+            Kernel::Avx512 => "avx512",
+        }
+    }
+}
+
+impl std::str::FromStr for Kernel {
+    type Err = anyhow::Error;
+    fn from_str(s: &str) -> anyhow::Result<Kernel> {
+        let k = Kernel::ALL
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| anyhow::anyhow!("kernel = {s:?}: expected portable, avx2 or avx512"))?;
+        if !k.is_supported() {
+            anyhow::bail!("kernel = {s:?}: this CPU does not support it");
+        }
+        Ok(k)
+    }
 }
 
 /// Below this many environments per thread, threading costs more than it saves.
@@ -23,11 +97,25 @@ impl CpuBackend {
     pub fn new(spec: BatchSpec) -> CpuBackend {
         let state = BatchState::new(&spec);
         let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let kernel = Kernel::best_for(&spec.scenario);
         CpuBackend {
             spec,
             state,
             threads,
+            kernel,
         }
+    }
+
+    /// Runs this version of the kernel (default: [`Kernel::best_for`] the scenario). Panics if
+    /// the CPU lacks it (parse a user's choice with `str::parse`, which checks).
+    pub fn with_kernel(mut self, kernel: Kernel) -> CpuBackend {
+        assert!(kernel.is_supported(), "{kernel:?} not supported here");
+        self.kernel = kernel;
+        self
+    }
+
+    pub fn kernel(&self) -> Kernel {
+        self.kernel
     }
 
     /// Worker threads for `step` (1 = run on the caller's thread).
@@ -42,35 +130,43 @@ impl CpuBackend {
     }
 }
 
-/// Runs the kernel on a chunk, with AVX2 (floor, vector sqrt/div) where the CPU has it. FP
-/// contraction is never enabled in Rust, so both versions give bit-identical results.
+/// Runs the chunk with the chosen version of the kernel.
 fn step_chunk(
+    kernel: Kernel,
     spec: &BatchSpec,
     st: &mut BatchView<'_>,
     input: &StepInput,
     out: &mut OutputView<'_>,
     lo: usize,
 ) {
-    #[cfg(target_arch = "x86_64")]
-    if std::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU supports AVX2 (checked just above).
-        unsafe { step_chunk_avx2(spec, st, input, out, lo) };
-        return;
+    match kernel {
+        // SAFETY: `Kernel`s are only built for CPUs that support them (`with_kernel` asserts).
+        #[cfg(target_arch = "x86_64")]
+        Kernel::Avx512 => unsafe { step_chunk_avx512(spec, st, input, out, lo) },
+        #[cfg(target_arch = "x86_64")]
+        Kernel::Avx2 => unsafe { step_chunk_avx2(spec, st, input, out, lo) },
+        _ => step_chunk_generic(spec, st, input, out, lo),
     }
-    step_chunk_generic(spec, st, input, out, lo)
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn step_chunk_avx2(
-    spec: &BatchSpec,
-    st: &mut BatchView<'_>,
-    input: &StepInput,
-    out: &mut OutputView<'_>,
-    lo: usize,
-) {
-    step_chunk_generic(spec, st, input, out, lo)
+/// One entry point per instruction set: the same generic kernel, compiled with its features.
+macro_rules! kernel_for_features {
+    ($name:ident, $features:literal) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $features)]
+        fn $name(
+            spec: &BatchSpec,
+            st: &mut BatchView<'_>,
+            input: &StepInput,
+            out: &mut OutputView<'_>,
+            lo: usize,
+        ) {
+            step_chunk_generic(spec, st, input, out, lo)
+        }
+    };
 }
+kernel_for_features!(step_chunk_avx2, "avx2");
+kernel_for_features!(step_chunk_avx512, "avx512f,avx512bw,avx512dq,avx512vl");
 
 /// The kernel over a chunk; `lo` is the chunk's first global env index. Blocks of
 /// [`LANES`] go through the vectorised fast path; the lanes it hands back, the remainder, and
@@ -183,8 +279,9 @@ impl StepBackend for CpuBackend {
         let spec = &self.spec;
         let mut st = self.state.view();
         let mut ov = out.view();
+        let kernel = self.kernel;
         if threads == 1 {
-            step_chunk(spec, &mut st, input, &mut ov, 0);
+            step_chunk(kernel, spec, &mut st, input, &mut ov, 0);
             return Ok(());
         }
         let chunk = n.div_ceil(threads);
@@ -198,7 +295,9 @@ impl StepBackend for CpuBackend {
                 let (mut o_head, o_tail) = ov.split_at(take);
                 (st, ov) = (s_tail, o_tail);
                 let start = lo;
-                scope.spawn(move |_| step_chunk(spec, &mut s_head, input, &mut o_head, start));
+                scope.spawn(move |_| {
+                    step_chunk(kernel, spec, &mut s_head, input, &mut o_head, start)
+                });
                 lo += take;
             }
         });
@@ -214,6 +313,6 @@ impl StepBackend for CpuBackend {
     }
 
     fn name(&self) -> String {
-        format!("cpu ({} threads)", self.threads)
+        format!("cpu ({} threads, {})", self.threads, self.kernel.name())
     }
 }

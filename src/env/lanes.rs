@@ -1,7 +1,7 @@
 //! The vectorisable fast path of the CPU backend: blocks of 64 environments through the
 //! common slots (COMM, and CHARGE that does not end the episode), as branch-free loops over
-//! lanes in local struct-of-arrays so LLVM turns them into AVX2 code (blocks of 64, not 8: a
-//! loop of 8 is unrolled before the loop vectoriser sees it).
+//! lanes in local struct-of-arrays so LLVM turns them into AVX2 or AVX-512 code (blocks of 64,
+//! not 8: a loop of 8 is unrolled before the loop vectoriser sees it).
 //!
 //! It is not a second model: each lane evaluates the very same expressions as
 //! [`super::slot::step_env`], in the same order, with branches turned into selects; every lane
