@@ -30,7 +30,16 @@ pub fn exp2(x: f32) -> f32 {
     let p = p * f + 2.402_264_7e-1;
     let p = p * f + 6.931_472e-1;
     let p = p * f + 1.0;
-    let scale = f32::from_bits(((n as i32 + 127) as u32) << 23);
+    // 2^n from n's bits: n + 127 + 2^23 holds n + 127 ∈ [1, 254] in its low mantissa bits. The
+    // same value as `((n as i32 + 127) as u32) << 23` for every n the clamp allows (the shader's
+    // form), without the saturating float → int conversion, which costs ~10 vector
+    // instructions under AVX2.
+    let scale = f32::from_bits(
+        (n + (127.0 + 8_388_608.0))
+            .to_bits()
+            .wrapping_sub(0x4B00_0000)
+            << 23,
+    );
     p * scale
 }
 
@@ -162,6 +171,53 @@ mod tests {
 
     fn rel(a: f32, b: f64) -> f64 {
         ((a as f64 - b) / b.abs().max(1e-30)).abs()
+    }
+
+    /// The scale 2^n is built from n's bits; it must equal the shader's integer conversion,
+    /// `((n as i32 + 127) as u32) << 23`, for every x (every f32 in [-130, 130] and beyond).
+    #[test]
+    fn exp2_scale_from_bits_equals_the_integer_conversion() {
+        let old = |x: f32| {
+            let x = x.clamp(-126.0, 127.0);
+            let n = (x + 0.5).floor();
+            f32::from_bits(((n as i32 + 127) as u32) << 23)
+        };
+        let new = |x: f32| {
+            let n = (x.clamp(-126.0, 127.0) + 0.5).floor();
+            f32::from_bits(
+                (n + (127.0 + 8_388_608.0))
+                    .to_bits()
+                    .wrapping_sub(0x4B00_0000)
+                    << 23,
+            )
+        };
+        // Every 16th f32 in [-130, 130], and every f32 within 4096 ulps of each rounding
+        // boundary k + 0.5 (where n changes).
+        let grid = (0..=u32::MAX / 16)
+            .map(|i| f32::from_bits(i * 16))
+            .filter(|x| x.abs() <= 130.0)
+            .flat_map(|x| [x, -x]);
+        let boundaries = (-131..=131).flat_map(|k| {
+            let b = (k as f32 + 0.5).to_bits();
+            (b - 4096..b + 4096).map(f32::from_bits)
+        });
+        let mut count = 0u64;
+        for x in grid.chain(boundaries) {
+            assert_eq!(old(x).to_bits(), new(x).to_bits(), "x = {x}");
+            count += 1;
+        }
+        assert!(count > 100_000_000, "{count}");
+        for x in [
+            f32::MAX,
+            f32::MIN,
+            1e30,
+            -1e30,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+        ] {
+            assert_eq!(old(x).to_bits(), new(x).to_bits(), "x = {x}");
+        }
+        assert!(exp2(f32::NAN).is_nan());
     }
 
     #[test]

@@ -131,8 +131,8 @@ enum Cmd {
         /// CPU worker threads (default: all cores).
         #[arg(long)]
         threads: Option<usize>,
-        /// CPU kernel version: portable, avx2 or avx512 (default: measured fastest; avx512 for
-        /// the explicit IRS sum where the CPU has it, else avx2).
+        /// CPU kernel version: portable, avx2 or avx512 (default: the measured fastest; avx512 in
+        /// closed form where the CPU has it, else avx2).
         #[arg(long)]
         kernel: Option<String>,
         /// Print one JSON object instead of text.

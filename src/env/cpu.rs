@@ -53,12 +53,11 @@ impl Kernel {
     }
 
     /// The default for a scenario, by measurement (docs/PERFORMANCE.md, an Intel Xeon with
-    /// AVX-512): with the explicit IRS sum (pure arithmetic over 8 × 16 elements) AVX-512 where
-    /// the CPU has it, 6–10 % faster than AVX2; in closed form AVX2, as AVX-512 ran 20 % slower
-    /// there (LLVM writes the observation rows with scatters, and its 16-lane gathers and mask
-    /// set-ups cost more than the wider arithmetic saves); portable where neither exists.
+    /// AVX-512, median of interleaved runs): in closed form AVX-512 where the CPU has it (1.27×
+    /// AVX2 on one thread, level on two); with the explicit IRS sum AVX2 (AVX-512 ran at 0.78×
+    /// there); portable where neither exists.
     pub fn best_for(sc: &crate::scenario::Scenario) -> Kernel {
-        if sc.irs_explicit != 0 && Kernel::Avx512.is_supported() {
+        if sc.irs_explicit == 0 && Kernel::Avx512.is_supported() {
             Kernel::Avx512
         } else if Kernel::Avx2.is_supported() {
             Kernel::Avx2

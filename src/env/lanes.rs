@@ -24,7 +24,28 @@ type U = [u32; LANES];
 fn linked_index(n: u32, inv_nu: f32, k: u32) -> u32 {
     let q = ((n as f32 + 0.5) * inv_nu).floor();
     let kf = k as f32;
-    (q - kf * ((q + 0.5) / kf).floor()) as u32
+    // The integer in [0, K) from its bits (`as u32` would add a saturating conversion of ~10
+    // vector instructions under AVX2): v + 2^23 holds v in its low mantissa bits.
+    let v = q - kf * ((q + 0.5) / kf).floor();
+    (v + 8_388_608.0).to_bits().wrapping_sub(0x4B00_0000)
+}
+
+/// `mask ? a : b` for a word mask of all ones or all zeros, as bit operations (exactly one of
+/// the two values, bit for bit).
+trait Bits: Copy {
+    fn select(mask: u32, a: Self, b: Self) -> Self;
+}
+impl Bits for f32 {
+    #[inline(always)]
+    fn select(mask: u32, a: f32, b: f32) -> f32 {
+        f32::from_bits((a.to_bits() & mask) | (b.to_bits() & !mask))
+    }
+}
+impl Bits for u32 {
+    #[inline(always)]
+    fn select(mask: u32, a: u32, b: u32) -> u32 {
+        (a & mask) | (b & !mask)
+    }
 }
 
 /// Largest slot index the fast path accepts (see `linked_index`).
@@ -84,6 +105,17 @@ pub fn step_lanes(
     );
     let mut is_charge: U = [0; LANES];
     let mut slow = 0u64;
+    // Fixed-size tour rows, and ids clamped to the table: indices the compiler can prove in
+    // bounds, so the lanes' loop has no panic branch (ids and GN indices are in range anyway:
+    // `BatchSpec` checks ids, and `linked_index` < K ≤ MAX_GNS).
+    let last_layout = spec
+        .layouts
+        .k
+        .len()
+        .min(spec.layouts.tours.len())
+        .saturating_sub(1);
+    let ks = &spec.layouts.k[..=last_layout];
+    let tours = &spec.layouts.tours[..=last_layout];
     for l in 0..LANES {
         let a = actions[l];
         [a0[l], a1[l], a2[l], a3[l], a4[l]] = a;
@@ -92,12 +124,11 @@ pub fn step_lanes(
         let p = &params[l];
         mmax[l] = p.e_mmax;
         amax[l] = p.e_amax;
-        let row = p.layout_id as usize * crate::scenario::MAX_GNS;
-        let k = spec.layouts.k[p.layout_id as usize];
+        let id = (p.layout_id as usize).min(last_layout);
+        let (k, tour) = (ks[id], &tours[id]);
         let n = slots[l];
-        let g = spec.layouts.tours[row + linked_index(n.min(FAST_SLOT_LIMIT), inv_nu, k) as usize];
-        let gn = spec.layouts.tours
-            [row + linked_index((n + 1).min(FAST_SLOT_LIMIT), inv_nu, k) as usize];
+        let at = |n: u32| linked_index(n.min(FAST_SLOT_LIMIT), inv_nu, k) as usize % tour.len();
+        let (g, gn) = (tour[at(n)], tour[at(n + 1)]);
         (gx[l], gy[l], nx[l], ny[l]) = (g[0], g[1], gn[0], gn[1]);
         // P1 executes COMM whatever the option; P2's fast path takes COMM and CHARGE.
         let fast_option = !charging || opt == COMM || opt == CHARGE;
@@ -251,18 +282,21 @@ pub fn step_lanes(
         keep[l] = slow & (1u64 << l) == 0 && leave[l] == 0;
         slow |= (!keep[l] as u64) << l;
     }
+    // Fixed-size rows and a word mask: one bounds check per field, and selects LLVM vectorises.
+    let keep_m: U = keep.map(|k| if k { u32::MAX } else { 0 });
     macro_rules! put {
         ($field:ident, $val:expr) => {{
-            let dst = &mut st.$field[r.clone()];
+            let dst: &mut [_; LANES] = (&mut st.$field[r.clone()]).try_into().unwrap();
             let val = $val;
             for l in 0..LANES {
-                dst[l] = if keep[l] { val[l] } else { dst[l] };
+                dst[l] = Bits::select(keep_m[l], val[l], dst[l]);
             }
         }};
     }
     let add_u = |dst: &mut [u32], add: &U| {
+        let dst: &mut [u32; LANES] = dst.try_into().unwrap();
         for l in 0..LANES {
-            dst[l] += if keep[l] { add[l] } else { 0 };
+            dst[l] += add[l] & keep_m[l];
         }
     };
     add_u(&mut st.charges[r.clone()], &charge_add);
@@ -312,4 +346,27 @@ pub fn step_lanes(
     out.prev_option[r.clone()].copy_from_slice(&new_prev);
     out.returning[r.clone()].fill(false);
     slow
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The index is read from the float's bits; it must equal `as u32` of the same value (the
+    /// shader's form) for every slot the fast path accepts.
+    #[test]
+    fn linked_index_from_bits_equals_the_integer_conversion() {
+        for n_u in [1u32, 3, 7, 10, 64] {
+            let inv_nu = 1.0 / n_u as f32;
+            for k in [1u32, 2, 5, 12, 31, 32] {
+                for n in 0..=FAST_SLOT_LIMIT {
+                    let q = ((n as f32 + 0.5) * inv_nu).floor();
+                    let kf = k as f32;
+                    let old = (q - kf * ((q + 0.5) / kf).floor()) as u32;
+                    assert_eq!(linked_index(n, inv_nu, k), old, "n {n} n_u {n_u} k {k}");
+                    assert_eq!(old, (n / n_u) % k, "n {n} n_u {n_u} k {k}");
+                }
+            }
+        }
+    }
 }

@@ -46,17 +46,18 @@ crate::wgsl_record! {
 /// Ground-node tours, one fixed-size row of [`MAX_GNS`] points per layout.
 #[derive(Clone, Debug, PartialEq)]
 pub struct LayoutTable {
-    pub tours: Vec<[f32; 2]>,
+    /// Row `id`: layout id's tour, padded with zeros to [`MAX_GNS`] points.
+    pub tours: Vec<[[f32; 2]; MAX_GNS]>,
     pub k: Vec<u32>,
 }
 
 impl LayoutTable {
     pub fn new(layouts: &[Layout]) -> LayoutTable {
-        let mut tours = vec![[0.0; 2]; layouts.len() * MAX_GNS];
+        let mut tours = vec![[[0.0; 2]; MAX_GNS]; layouts.len()];
         let mut k = Vec::with_capacity(layouts.len());
-        for (i, l) in layouts.iter().enumerate() {
+        for (row, l) in tours.iter_mut().zip(layouts) {
             assert!(!l.tour.is_empty() && l.tour.len() <= MAX_GNS);
-            tours[i * MAX_GNS..i * MAX_GNS + l.tour.len()].copy_from_slice(&l.tour);
+            row[..l.tour.len()].copy_from_slice(&l.tour);
             k.push(l.tour.len() as u32);
         }
         LayoutTable { tours, k }
@@ -66,7 +67,7 @@ impl LayoutTable {
     #[inline(always)]
     pub fn tour(&self, id: u32) -> &[[f32; 2]] {
         let i = id as usize;
-        &self.tours[i * MAX_GNS..i * MAX_GNS + self.k[i] as usize]
+        &self.tours[i][..self.k[i] as usize]
     }
 
     /// The GN linked at slot n: `tour[(n / N_u) mod K]`.
@@ -74,7 +75,7 @@ impl LayoutTable {
     pub fn linked(&self, sc: &Scenario, id: u32, n: u32) -> [f32; 2] {
         let i = id as usize;
         let k = self.k[i];
-        self.tours[i * MAX_GNS + ((n / sc.n_u) % k) as usize]
+        self.tours[i][((n / sc.n_u) % k) as usize]
     }
 
     pub fn len(&self) -> usize {

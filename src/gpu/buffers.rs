@@ -4,7 +4,6 @@
 use super::records::{Accumulator, Control, LayoutRow, StepIn, StepOut, TermRecord};
 use crate::env::episode::TrajectoryRow;
 use crate::env::{BatchSpec, SlotTrace, STATE_WORDS};
-use crate::scenario::MAX_GNS;
 use anyhow::{bail, Result};
 use bytemuck::Zeroable;
 use std::mem::size_of;
@@ -236,8 +235,7 @@ fn layout_rows(spec: &BatchSpec) -> Vec<LayoutRow> {
         .map(|id| {
             let mut row = LayoutRow::zeroed();
             row.k = spec.layouts.k[id];
-            row.tour
-                .copy_from_slice(&spec.layouts.tours[id * MAX_GNS..(id + 1) * MAX_GNS]);
+            row.tour = spec.layouts.tours[id];
             let k = row.k as usize;
             for j in 0..k {
                 row.exit[j] =
