@@ -106,8 +106,9 @@ pub fn step_lanes(
     let mut is_charge: U = [0; LANES];
     let mut slow = 0u64;
     // Fixed-size tour rows, and ids clamped to the table: indices the compiler can prove in
-    // bounds, so the lanes' loop has no panic branch (ids and GN indices are in range anyway:
-    // `BatchSpec` checks ids, and `linked_index` < K ≤ MAX_GNS).
+    // bounds, so the lanes' loop has no panic branch. Neither changes a value: every builder of
+    // a `BatchSpec` gives ids into its table (the scalar kernel's indexing would panic on one
+    // that is not), and `linked_index` < K ≤ MAX_GNS.
     let last_layout = spec
         .layouts
         .k
