@@ -16,6 +16,14 @@ pub fn clip(x: f32, lo: f32, hi: f32) -> f32 {
     x.max(lo).min(hi)
 }
 
+/// An integer-valued v in [0, 2^23) as u32, read from the bits of v + 2^23 (which holds v in its
+/// low mantissa bits): the value `v as u32` gives, without Rust's saturating float → int
+/// conversion, which costs ~10 vector instructions under AVX2.
+#[inline(always)]
+pub fn small_uint(v: f32) -> u32 {
+    (v + 8_388_608.0).to_bits().wrapping_sub(0x4B00_0000)
+}
+
 /// 2^x for x in [-126, 127] (clamped), relative error < 2e-7.
 #[inline(always)]
 pub fn exp2(x: f32) -> f32 {
@@ -30,16 +38,9 @@ pub fn exp2(x: f32) -> f32 {
     let p = p * f + 2.402_264_7e-1;
     let p = p * f + 6.931_472e-1;
     let p = p * f + 1.0;
-    // 2^n from n's bits: n + 127 + 2^23 holds n + 127 ∈ [1, 254] in its low mantissa bits. The
-    // same value as `((n as i32 + 127) as u32) << 23` for every n the clamp allows (the shader's
-    // form), without the saturating float → int conversion, which costs ~10 vector
-    // instructions under AVX2.
-    let scale = f32::from_bits(
-        (n + (127.0 + 8_388_608.0))
-            .to_bits()
-            .wrapping_sub(0x4B00_0000)
-            << 23,
-    );
+    // The same value as the shader's `((n as i32 + 127) as u32) << 23` for every n the clamp
+    // allows (n + 127 ∈ [1, 254]).
+    let scale = f32::from_bits(small_uint(n + 127.0) << 23);
     p * scale
 }
 
@@ -184,12 +185,7 @@ mod tests {
         };
         let new = |x: f32| {
             let n = (x.clamp(-126.0, 127.0) + 0.5).floor();
-            f32::from_bits(
-                (n + (127.0 + 8_388_608.0))
-                    .to_bits()
-                    .wrapping_sub(0x4B00_0000)
-                    << 23,
-            )
+            f32::from_bits(small_uint(n + 127.0) << 23)
         };
         // Every 16th f32 in [-130, 130], and every f32 within 4096 ulps of each rounding
         // boundary k + 0.5 (where n changes).

@@ -113,10 +113,6 @@ impl CpuBackend {
         self
     }
 
-    pub fn kernel(&self) -> Kernel {
-        self.kernel
-    }
-
     /// Worker threads for `step` (1 = run on the caller's thread).
     pub fn with_threads(mut self, threads: usize) -> CpuBackend {
         self.threads = threads.max(1);

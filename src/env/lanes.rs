@@ -24,10 +24,7 @@ type U = [u32; LANES];
 fn linked_index(n: u32, inv_nu: f32, k: u32) -> u32 {
     let q = ((n as f32 + 0.5) * inv_nu).floor();
     let kf = k as f32;
-    // The integer in [0, K) from its bits (`as u32` would add a saturating conversion of ~10
-    // vector instructions under AVX2): v + 2^23 holds v in its low mantissa bits.
-    let v = q - kf * ((q + 0.5) / kf).floor();
-    (v + 8_388_608.0).to_bits().wrapping_sub(0x4B00_0000)
+    fastmath::small_uint(q - kf * ((q + 0.5) / kf).floor())
 }
 
 /// `mask ? a : b` for a word mask of all ones or all zeros, as bit operations (exactly one of
@@ -109,12 +106,7 @@ pub fn step_lanes(
     // bounds, so the lanes' loop has no panic branch. Neither changes a value: every builder of
     // a `BatchSpec` gives ids into its table (the scalar kernel's indexing would panic on one
     // that is not), and `linked_index` < K ≤ MAX_GNS.
-    let last_layout = spec
-        .layouts
-        .k
-        .len()
-        .min(spec.layouts.tours.len())
-        .saturating_sub(1);
+    let last_layout = spec.layouts.len().saturating_sub(1);
     let ks = &spec.layouts.k[..=last_layout];
     let tours = &spec.layouts.tours[..=last_layout];
     for l in 0..LANES {
