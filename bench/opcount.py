@@ -56,9 +56,8 @@ def lanes(mnemonic: str, operands: str) -> int:
 
 def classify(mnemonic: str) -> str:
     m = mnemonic
-    if FP_ARITH.match(m):
-        base = FP_ARITH.match(m).group(1)
-        return "fp_divsqrt" if base in ("div", "sqrt") else "fp_arith"
+    if arith := FP_ARITH.match(m):
+        return "fp_divsqrt" if arith.group(1) in ("div", "sqrt") else "fp_arith"
     if GATHER.match(m):
         return "gather"
     if FP_CMP.match(m) or LOGIC.match(m):
@@ -136,7 +135,6 @@ def main() -> int:
     dis = disassemble(a.airis)
     # per group: class -> [instructions, lane-ops]
     table: dict = collections.defaultdict(lambda: collections.defaultdict(lambda: [0.0, 0.0]))
-    unknown = 0
     for key in set(runs[0]) | set(runs[1]):
         ob, fn = key
         g = group(fn)
@@ -146,7 +144,6 @@ def main() -> int:
                 continue
             if not ob.endswith("airis") or addr not in dis:
                 table[g]["outside airis (libc, kernel)"][0] += n
-                unknown += n
                 continue
             mn, ops = dis[addr]
             c = classify(mn)
