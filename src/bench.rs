@@ -34,8 +34,10 @@ pub fn run(
     }
     match kind {
         BackendKind::Gpu => return gpu::run(cfg, crate::gpu::AdapterChoice::Any, envs, steps),
+        // A CPU kernel named with `auto` asks for the CPU: it would be ignored on a GPU.
         BackendKind::Auto
-            if crate::gpu::pick_adapter(crate::gpu::AdapterChoice::RealGpu).is_some() =>
+            if kernel.is_none()
+                && crate::gpu::pick_adapter(crate::gpu::AdapterChoice::RealGpu).is_some() =>
         {
             return gpu::run(cfg, crate::gpu::AdapterChoice::RealGpu, envs, steps)
         }

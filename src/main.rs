@@ -132,7 +132,8 @@ enum Cmd {
         #[arg(long)]
         threads: Option<usize>,
         /// CPU kernel version: portable, avx2 or avx512 (default: the measured fastest; avx512 in
-        /// closed form where the CPU has it, else avx2).
+        /// closed form where the CPU has it, else avx2). With `--backend auto` it selects the
+        /// CPU even where a GPU exists; `--backend gpu` refuses it.
         #[arg(long)]
         kernel: Option<String>,
         /// Print one JSON object instead of text.
