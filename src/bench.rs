@@ -52,6 +52,9 @@ pub fn run(
         be = be.with_kernel(k);
     }
     let mut runner = PolicyRunner::new(PolicyKind::Random, &spec);
+    if let Some(t) = threads {
+        runner = runner.with_threads(t);
+    }
     let mut input = StepInput::new(envs);
     let mut out = StepOutput::new(envs, false);
     // Warm up (page in buffers, reach a steady mix of options).

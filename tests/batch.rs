@@ -316,3 +316,38 @@ fn meets_targets(policy: PolicyKind, min_throughput: f32) -> airis::env::Episode
     }
     m
 }
+
+/// `PolicyRunner::act` splits the batch over threads; every environment's option and actions
+/// must be the ones the single-threaded loop draws (each reads only its own state and stream).
+#[test]
+fn policy_decisions_do_not_depend_on_the_runner_threads() {
+    let c = cfg(&[]);
+    let n = 5000;
+    let spec = BatchSpec::uniform(&c, n, 4);
+    let kinds: Vec<PolicyKind> = (0..n)
+        .map(|i| {
+            [
+                PolicyKind::Heuristic,
+                PolicyKind::Random,
+                PolicyKind::Teacher,
+            ][i % 3]
+        })
+        .collect();
+    let rngs: Vec<_> = (0..n)
+        .map(|i| airis::rng::Pcg32::for_env(4, i as u64))
+        .collect();
+    let mut one = PolicyRunner::mixed(kinds.clone(), rngs.clone()).with_threads(1);
+    let mut three = PolicyRunner::mixed(kinds, rngs).with_threads(3);
+    let mut be = CpuBackend::new(spec.clone());
+    let (mut ia, mut ib) = (StepInput::new(n), StepInput::new(n));
+    let mut out = StepOutput::new(n, false);
+    let bits =
+        |v: &StepInput| -> Vec<u32> { v.actions.iter().flatten().map(|x| x.to_bits()).collect() };
+    for slot in 0..300 {
+        one.act(&spec, be.state_ref(), &mut ia);
+        three.act(&spec, be.state_ref(), &mut ib);
+        assert_eq!(ia.options, ib.options, "slot {slot}");
+        assert_eq!(bits(&ia), bits(&ib), "slot {slot}");
+        be.step(&ia, &mut out).unwrap();
+    }
+}

@@ -92,6 +92,11 @@ impl std::str::FromStr for Kernel {
 /// Below this many environments per thread, threading costs more than it saves.
 const MIN_ENVS_PER_THREAD: usize = 1024;
 
+/// Threads worth using for `n` environments with at most `threads` workers (at least 1).
+pub fn worker_threads(threads: usize, n: usize) -> usize {
+    threads.min(n / MIN_ENVS_PER_THREAD).max(1)
+}
+
 impl CpuBackend {
     pub fn new(spec: BatchSpec) -> CpuBackend {
         let state = BatchState::new(&spec);
@@ -270,7 +275,7 @@ impl StepBackend for CpuBackend {
     fn step(&mut self, input: &StepInput, out: &mut StepOutput) -> anyhow::Result<()> {
         let n = self.num_envs();
         super::check_step_sizes(n, input, out)?;
-        let threads = self.threads.min(n / MIN_ENVS_PER_THREAD).max(1);
+        let threads = worker_threads(self.threads, n);
         let spec = &self.spec;
         let mut st = self.state.view();
         let mut ov = out.view();

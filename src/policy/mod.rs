@@ -8,7 +8,7 @@ pub mod random;
 pub mod teacher;
 
 use crate::env::runner::{Decision, Policy};
-use crate::env::{BatchSpec, BatchState, StepBackend, StepInput};
+use crate::env::{BatchSpec, BatchState, StepBackend, StepInput, ACT_DIM};
 use crate::rng::Pcg32;
 
 crate::named_enum! {
@@ -39,6 +39,7 @@ impl PolicyKind {
 pub struct PolicyRunner {
     kinds: Vec<PolicyKind>,
     rngs: Vec<Pcg32>,
+    threads: usize,
 }
 
 impl PolicyRunner {
@@ -53,23 +54,55 @@ impl PolicyRunner {
     /// Environment i runs `kinds[i]` with the stream `rngs[i]` (a sweep's jobs share a batch).
     pub fn mixed(kinds: Vec<PolicyKind>, rngs: Vec<Pcg32>) -> PolicyRunner {
         assert_eq!(kinds.len(), rngs.len(), "one stream per environment");
-        PolicyRunner { kinds, rngs }
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+        PolicyRunner {
+            kinds,
+            rngs,
+            threads,
+        }
     }
 
-    /// Decides options and actions for every environment.
+    /// Worker threads for `act` (1 = the caller's thread), as [`crate::env::cpu::CpuBackend`]'s.
+    pub fn with_threads(mut self, threads: usize) -> PolicyRunner {
+        self.threads = threads.max(1);
+        self
+    }
+
+    /// Decides options and actions for every environment. Each environment's decision reads only
+    /// its own state and stream, so splitting the batch over threads changes no value.
     pub fn act(&mut self, spec: &BatchSpec, state: &BatchState, input: &mut StepInput) {
-        let sc = &spec.scenario;
-        for i in 0..state.len() {
-            let s = state.load(i);
-            let p = &spec.params[i];
-            let (o, a) = match self.kinds[i] {
-                PolicyKind::Heuristic => heuristic::act(sc, &spec.layouts, p, &s),
-                PolicyKind::Random => random::act(sc, p, &s, &mut self.rngs[i]),
-                PolicyKind::Teacher => teacher::act(sc, &spec.layouts, p, &s),
-            };
-            input.options[i] = o;
-            input.actions[i] = a;
+        let n = state.len();
+        let threads = crate::env::cpu::worker_threads(self.threads, n);
+        let chunk = n.div_ceil(threads).max(1);
+        let (kinds, rngs) = (&self.kinds[..n], &mut self.rngs[..n]);
+        let (options, actions) = (&mut input.options[..n], &mut input.actions[..n]);
+        let act_chunk = |lo: usize, rngs: &mut [Pcg32], o: &mut [u32], a: &mut [[f32; ACT_DIM]]| {
+            let sc = &spec.scenario;
+            for (j, rng) in rngs.iter_mut().enumerate() {
+                let i = lo + j;
+                let s = state.load(i);
+                let p = &spec.params[i];
+                (o[j], a[j]) = match kinds[i] {
+                    PolicyKind::Heuristic => heuristic::act(sc, &spec.layouts, p, &s),
+                    PolicyKind::Random => random::act(sc, p, &s, rng),
+                    PolicyKind::Teacher => teacher::act(sc, &spec.layouts, p, &s),
+                };
+            }
+        };
+        if threads == 1 {
+            act_chunk(0, rngs, options, actions);
+            return;
         }
+        rayon::scope(|scope| {
+            let parts = rngs
+                .chunks_mut(chunk)
+                .zip(options.chunks_mut(chunk))
+                .zip(actions.chunks_mut(chunk));
+            for (c, ((r, o), a)) in parts.enumerate() {
+                let act_chunk = &act_chunk;
+                scope.spawn(move |_| act_chunk(c * chunk, r, o, a));
+            }
+        });
     }
 }
 
