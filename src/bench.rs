@@ -45,15 +45,12 @@ pub fn run(
     }
     let spec = BatchSpec::uniform(cfg, envs, 1);
     let mut be = CpuBackend::new(spec.clone());
+    let mut runner = PolicyRunner::new(PolicyKind::Random, &spec);
     if let Some(t) = threads {
-        be = be.with_threads(t);
+        (be, runner) = (be.with_threads(t), runner.with_threads(t));
     }
     if let Some(k) = kernel {
         be = be.with_kernel(k);
-    }
-    let mut runner = PolicyRunner::new(PolicyKind::Random, &spec);
-    if let Some(t) = threads {
-        runner = runner.with_threads(t);
     }
     let mut input = StepInput::new(envs);
     let mut out = StepOutput::new(envs, false);

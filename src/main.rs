@@ -415,8 +415,7 @@ fn run(cli: Cli) -> Result<()> {
             threads,
             json,
         } => {
-            let threads = threads
-                .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+            let threads = threads.unwrap_or_else(airis::env::cpu::all_cores);
             for b in batch {
                 anyhow::ensure!(b >= 1, "--batch {b}: must be at least 1");
                 // A first estimate of one update's cost sizes the timed blocks to ~2 s.

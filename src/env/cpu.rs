@@ -92,6 +92,11 @@ impl std::str::FromStr for Kernel {
 /// Below this many environments per thread, threading costs more than it saves.
 const MIN_ENVS_PER_THREAD: usize = 1024;
 
+/// The default worker count: every core.
+pub fn all_cores() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
 /// Threads worth using for `n` environments with at most `threads` workers (at least 1).
 pub fn worker_threads(threads: usize, n: usize) -> usize {
     threads.min(n / MIN_ENVS_PER_THREAD).max(1)
@@ -100,7 +105,7 @@ pub fn worker_threads(threads: usize, n: usize) -> usize {
 impl CpuBackend {
     pub fn new(spec: BatchSpec) -> CpuBackend {
         let state = BatchState::new(&spec);
-        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let threads = all_cores();
         let kernel = Kernel::best_for(&spec.scenario);
         CpuBackend {
             spec,

@@ -54,11 +54,10 @@ impl PolicyRunner {
     /// Environment i runs `kinds[i]` with the stream `rngs[i]` (a sweep's jobs share a batch).
     pub fn mixed(kinds: Vec<PolicyKind>, rngs: Vec<Pcg32>) -> PolicyRunner {
         assert_eq!(kinds.len(), rngs.len(), "one stream per environment");
-        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
         PolicyRunner {
             kinds,
             rngs,
-            threads,
+            threads: crate::env::cpu::all_cores(),
         }
     }
 
@@ -73,7 +72,6 @@ impl PolicyRunner {
     pub fn act(&mut self, spec: &BatchSpec, state: &BatchState, input: &mut StepInput) {
         let n = state.len();
         let threads = crate::env::cpu::worker_threads(self.threads, n);
-        let chunk = n.div_ceil(threads).max(1);
         let (kinds, rngs) = (&self.kinds[..n], &mut self.rngs[..n]);
         let (options, actions) = (&mut input.options[..n], &mut input.actions[..n]);
         let act_chunk = |lo: usize, rngs: &mut [Pcg32], o: &mut [u32], a: &mut [[f32; ACT_DIM]]| {
@@ -93,6 +91,7 @@ impl PolicyRunner {
             act_chunk(0, rngs, options, actions);
             return;
         }
+        let chunk = n.div_ceil(threads);
         rayon::scope(|scope| {
             let parts = rngs
                 .chunks_mut(chunk)
