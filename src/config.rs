@@ -291,6 +291,82 @@ pub struct TrainCfg {
     /// Checkpoint period (s) of wall time (a checkpoint is also written at the end).
     /// Default 180.
     pub checkpoint_secs: f64,
+    /// A staged recipe in one run: entries `"EPISODE KEY=VALUE"`, in order, EPISODE never
+    /// decreasing. Once EPISODE episodes have finished, the run goes on with KEY set to VALUE,
+    /// exactly as a `train --from` fork of its checkpoint at that step would (so KEY must be one
+    /// of [`FORKABLE_KEYS`]); unlike a chain of forks it stays one folder with one `best/`.
+    /// Default [] (one stage).
+    pub stages: Vec<String>,
+}
+
+/// Training keys a fork (`train --from`) or a stage (`train.stages`) may change: none of them
+/// changes a network's or a buffer's shape, or what a stored row means.
+pub const FORKABLE_KEYS: &[&str] = &[
+    "train.gamma",
+    "train.tau",
+    "train.lr_actor",
+    "train.lr_critic",
+    "train.lr_option",
+    "train.batch",
+    "train.option_eps",
+    "train.joint_noise",
+    "train.utd",
+    "train.noise_range",
+    "train.energy_price",
+    "train.comm_energy_price",
+    "train.xi_reg",
+    "train.eval_every",
+    "train.checkpoint_secs",
+    "run.backend",
+];
+
+/// One entry of `train.stages`: from episode `at` on, the run has `set` (a `--set KEY=VALUE`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Stage {
+    pub at: u64,
+    pub set: String,
+}
+
+impl Stage {
+    /// Parses `"EPISODE KEY=VALUE"`; the reason names what is wrong.
+    pub fn parse(entry: &str) -> Result<Stage, String> {
+        let form = "expected \"EPISODE KEY=VALUE\", e.g. \"1000 train.option_eps=0\"";
+        let (ep, set) = entry
+            .trim()
+            .split_once(char::is_whitespace)
+            .ok_or_else(|| form.to_string())?;
+        let at: u64 = ep
+            .parse()
+            .map_err(|_| format!("{ep:?} is not an episode count; {form}"))?;
+        if at == 0 {
+            return Err(
+                "the episode must be at least 1 (episode 0 is the run's own config)".into(),
+            );
+        }
+        let set = set.trim();
+        let (key, _) = set.split_once('=').ok_or_else(|| form.to_string())?;
+        let key = key.trim();
+        if !FORKABLE_KEYS.contains(&key) {
+            return Err(format!(
+                "a stage may change only a key a fork may change ({}), not {key}",
+                FORKABLE_KEYS.join(", ")
+            ));
+        }
+        Ok(Stage {
+            at,
+            set: set.to_string(),
+        })
+    }
+}
+
+impl TrainCfg {
+    /// `train.stages` parsed (the config is validated, so every entry parses).
+    pub fn stage_list(&self) -> Vec<Stage> {
+        self.stages
+            .iter()
+            .map(|e| Stage::parse(e).expect("validated stage"))
+            .collect()
+    }
 }
 
 impl TrainCfg {
@@ -496,6 +572,56 @@ mod tests {
             assert!(e.key.starts_with(key), "{s}: got key {} ({e})", e.key);
             assert!(e.source.contains(s), "{s}: source {}", e.source);
         }
+    }
+
+    /// `train.stages` entries that cannot run are refused before anything starts, the entry
+    /// (`train.stages[i]`) and the value named; a valid list parses in order.
+    #[test]
+    fn bad_stages_are_refused_by_entry() {
+        for (s, key, why) in [
+            (
+                r#"train.stages=["1000"]"#,
+                "train.stages[0]",
+                "EPISODE KEY=VALUE",
+            ),
+            (
+                r#"train.stages=["x train.utd=1"]"#,
+                "train.stages[0]",
+                "episode count",
+            ),
+            (
+                r#"train.stages=["0 train.utd=1"]"#,
+                "train.stages[0]",
+                "at least 1",
+            ),
+            (
+                r#"train.stages=["10 train.hidden=64"]"#,
+                "train.stages[0]",
+                "not train.hidden",
+            ),
+            (
+                r#"train.stages=["10 train.option_eps=2"]"#,
+                "train.stages[0]",
+                "train.option_eps",
+            ),
+            (
+                r#"train.stages=["20 train.utd=1", "10 train.utd=2"]"#,
+                "train.stages[1]",
+                "after a stage at episode 20",
+            ),
+            (r#"train.stages=[1000]"#, "train.stages", "array of strings"),
+        ] {
+            let e = set(s).unwrap_err();
+            assert_eq!(e.key, key, "{s}: {e}");
+            assert!(e.to_string().contains(why), "{s}: {e}");
+        }
+        let c = set(
+            r#"train.stages=["10 train.utd=1", "10 train.option_eps=0", "30 train.gamma=0.99"]"#,
+        )
+        .unwrap();
+        let at: Vec<u64> = c.train.stage_list().iter().map(|s| s.at).collect();
+        assert_eq!(at, [10, 10, 30]);
+        assert_eq!(c.train.stage_list()[2].set, "train.gamma=0.99");
     }
 
     /// The rule table covers the schema: every key of the embedded default has exactly one rule

@@ -87,7 +87,7 @@ enum Cmd {
         #[arg(long, value_name = "DIR")]
         resume: Option<PathBuf>,
         /// Fork: continue the run in DIR from its last checkpoint into --out, with training keys
-        /// changed by --set (prices, rates, γ, τ, batch, UTD, ε; see learn::train::FORKABLE_KEYS).
+        /// changed by --set (prices, rates, γ, τ, batch, UTD, ε; see config::FORKABLE_KEYS).
         #[arg(long, value_name = "DIR", conflicts_with_all = ["resume", "config"])]
         from: Option<PathBuf>,
     },

@@ -509,6 +509,8 @@ fn shipped_sweep_configs_are_valid() {
         "sweep-gns",
         "sweep-train",
         "sweep-train-energy",
+        "sweep-pure-energy",
+        "sweep-pure-staged",
     ] {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("configs/{f}.toml"));
         let spec = airis::sweep::spec::SweepSpec::load(&path).unwrap();
@@ -529,6 +531,25 @@ fn shipped_sweep_configs_are_valid() {
                     spec.train.checkpoint,
                     airis::sweep::spec::CheckpointChoice::Best
                 );
+            }
+            "sweep-pure-energy" | "sweep-pure-staged" => {
+                assert_eq!(jobs.len(), 11);
+                // Pure RL: no aid at any point; the staged sweep carries the two stages.
+                for j in &jobs {
+                    let c = airis::sweep::point_config(&spec, j).unwrap();
+                    assert!(!c.train.aids_on() && c.train.eval_every > 0);
+                    let stages = c.train.stage_list();
+                    if f == "sweep-pure-staged" {
+                        assert_eq!(
+                            stages.iter().map(|s| s.at).collect::<Vec<_>>(),
+                            [1000, 1400]
+                        );
+                        assert_eq!(stages[1].set, "train.option_eps=0");
+                        assert_eq!(spec.train.episodes, 2600);
+                    } else {
+                        assert!(stages.is_empty());
+                    }
+                }
             }
             _ => {
                 assert_eq!(

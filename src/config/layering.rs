@@ -116,8 +116,10 @@ fn conform(want: &toml::Value, value: &toml::Value) -> Option<toml::Value> {
         (V::Integer(_), V::Integer(i)) if *i >= 0 => Some(value.clone()),
         (V::Boolean(_), V::Boolean(_)) | (V::String(_), V::String(_)) => Some(value.clone()),
         (V::Array(w), V::Array(items)) => {
-            // The schema's first element is the element type; fixed pairs keep their length.
-            let elem = w.first()?;
+            // The schema's first element is the element type (an empty list in the schema is a
+            // list of strings); fixed pairs keep their length.
+            let string = V::String(String::new());
+            let elem = w.first().unwrap_or(&string);
             let fixed_pair = matches!(elem, V::Float(_)) && w.len() == 2;
             if fixed_pair && items.len() != 2 {
                 return None;
@@ -157,7 +159,7 @@ fn expected(want: &toml::Value) -> &'static str {
         V::Integer(_) => "a non-negative integer",
         V::Array(w) => match w.first() {
             Some(V::Float(_)) if w.len() == 2 => "a pair of numbers [a, b]",
-            Some(V::String(_)) => "an array of strings",
+            Some(V::String(_)) | None => "an array of strings",
             Some(V::Integer(_)) => "an array of non-negative integers",
             Some(V::Array(_)) => "an array of pairs of numbers [a, b]",
             _ => "an array",

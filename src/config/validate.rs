@@ -5,7 +5,8 @@
 //! single-key one (noted at the rule), so that each refused input keeps its message.
 
 use super::{
-    err, fmt_pair, ActionHead, BackendKind, Config, ConfigError, Features, DEFAULT_NAME, MAX_GNS,
+    err, fmt_pair, ActionHead, BackendKind, Config, ConfigError, Features, Stage, DEFAULT_NAME,
+    MAX_GNS,
 };
 use std::fmt;
 
@@ -149,6 +150,36 @@ fn warmup_fits(c: &Config) -> Checked {
     )
 }
 
+/// Every stage parses, the episodes never decrease, and the config each stage runs with (the
+/// sets of all stages up to it, on this config) is valid.
+fn stages_apply(c: &Config) -> Checked {
+    let at = |i: usize, value: &str, reason: String| Bad {
+        value: format!("{value:?}"),
+        reason,
+        index: Some(i),
+        or_blame: None,
+    };
+    let mut base = c.clone();
+    base.train.stages.clear();
+    let base = base.to_toml();
+    let (mut sets, mut last) = (Vec::new(), 0);
+    for (i, entry) in c.train.stages.iter().enumerate() {
+        let stage = Stage::parse(entry).map_err(|r| at(i, entry, r))?;
+        if stage.at < last {
+            return Err(at(
+                i,
+                entry,
+                format!("episode {} comes after a stage at episode {last}", stage.at),
+            ));
+        }
+        last = stage.at;
+        sets.push(stage.set);
+        Config::load_text(Some(("the config before the stages", &base)), &sets)
+            .map_err(|e| at(i, entry, format!("the stage's config is refused: {e}")))?;
+    }
+    Ok(())
+}
+
 /// Keys without a rule: any value of the right type is meaningful.
 #[cfg(test)]
 pub(super) const FREE: &[&str] = &[
@@ -239,6 +270,8 @@ pub(super) const RULES: &[Rule] = &[
     ("train.demo_margin", |c| non_negative(&[c.train.demo_margin])),
     ("train.checkpoint_secs", |c| non_negative(&[c.train.checkpoint_secs])),
     ("run.backend", |c| choice(&c.run.backend, BackendKind::NAMES)),
+    // Last (after run.*): a stage's config is checked by all the rules above.
+    ("train.stages", stages_apply),
 ];
 
 impl Config {

@@ -544,6 +544,64 @@ fn fork_continues_the_parent_and_changes_only_forkable_keys() {
     assert!(!refused.exists(), "a refused fork writes nothing");
 }
 
+/// A run with `train.stages` is its chain of `train --from` forks bit for bit (metrics.csv, and
+/// eval.csv but for the wall clock), in one folder; killed between two stages and resumed, it is
+/// the same run again.
+#[test]
+fn staged_run_is_its_chain_of_forks() {
+    let mut cfg = small_cfg();
+    cfg.train.checkpoint_secs = 1e9;
+    cfg.train.eval_every = 4;
+    let (price, eps) = ("train.comm_energy_price=[5.0, 5.0]", "train.option_eps=0.5");
+    let staged = Config::load_text(
+        Some(("test", &cfg.to_toml())),
+        &[format!(r#"train.stages=["8 {price}", "14 {eps}"]"#)],
+    )
+    .unwrap();
+    let fork = |from: &std::path::Path, dir: &std::path::Path, set: &str, episodes| {
+        let sets = [set.to_string()];
+        let start = Start::Fork {
+            from,
+            episodes: Some(episodes),
+            sets: &sets,
+        };
+        train(start, BackendKind::Cpu, dir, false).unwrap()
+    };
+    let root = tempfile::tempdir().unwrap();
+    let dir = |name: &str| root.path().join(name);
+    train_new(&cfg, Algo::Maddpoc, 3, 8, 5, &dir("c1"));
+    fork(&dir("c1"), &dir("c2"), price, 14);
+    fork(&dir("c2"), &dir("c3"), eps, 20);
+    let st = train_new(&staged, Algo::Maddpoc, 3, 20, 5, &dir("staged"));
+    train_new(&cfg, Algo::Maddpoc, 3, 20, 5, &dir("plain"));
+    let read = |d: &str, f: &str| std::fs::read_to_string(dir(d).join(f)).unwrap();
+    let no_wall = |t: String| -> Vec<String> {
+        t.lines()
+            .map(|l| l.rsplit_once(',').unwrap().0.to_string())
+            .collect()
+    };
+    assert_eq!(read("staged", "metrics.csv"), read("c3", "metrics.csv"));
+    assert_eq!(
+        no_wall(read("staged", "eval.csv")),
+        no_wall(read("c3", "eval.csv"))
+    );
+    assert_ne!(
+        read("staged", "metrics.csv"),
+        read("plain", "metrics.csv"),
+        "the stages change the run"
+    );
+    assert_eq!(st.stages_done, 2);
+    let saved = read("staged", "config.toml");
+    assert!(saved.contains("comm_energy_price = [5.0, 5.0]"), "{saved}");
+    assert!(saved.contains("option_eps = 0.5"), "{saved}");
+    // Stopped at 11 episodes (inside the second stage), resumed to 20.
+    train_new(&staged, Algo::Maddpoc, 3, 11, 5, &dir("resumed"));
+    let start = Start::Resume { episodes: Some(20) };
+    let sr = train(start, BackendKind::Cpu, &dir("resumed"), false).unwrap();
+    assert_eq!(sr.stages_done, 2);
+    assert_eq!(read("resumed", "metrics.csv"), read("c3", "metrics.csv"));
+}
+
 #[test]
 fn demonstrations_are_protected_and_flagged() {
     let cfg = small_cfg();

@@ -64,26 +64,7 @@ pub enum Start<'a> {
     },
 }
 
-/// Training keys a fork may change: none of them changes a network's or a buffer's shape, or
-/// what a stored row means.
-pub const FORKABLE_KEYS: &[&str] = &[
-    "train.gamma",
-    "train.tau",
-    "train.lr_actor",
-    "train.lr_critic",
-    "train.lr_option",
-    "train.batch",
-    "train.option_eps",
-    "train.joint_noise",
-    "train.utd",
-    "train.noise_range",
-    "train.energy_price",
-    "train.comm_energy_price",
-    "train.xi_reg",
-    "train.eval_every",
-    "train.checkpoint_secs",
-    "run.backend",
-];
+pub use crate::config::FORKABLE_KEYS;
 
 /// `checkpoint/state.json`: the run's counters and arguments (also read by `airis eval`).
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -109,6 +90,9 @@ pub struct CheckpointState {
     /// The run this one was forked from (`train --from`), and at which episode.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub forked_from: Option<(String, u64)>,
+    /// How many of `train.stages` the run has entered (their sets are in `config_toml`).
+    #[serde(default)]
+    pub stages_done: u32,
 }
 
 /// The training loop's own state between slots (the environments and the next observations are
@@ -277,6 +261,7 @@ impl Run {
             best_throughput: None,
             acting_from: None,
             forked_from: None,
+            stages_done: 0,
         };
         Ok(Run {
             mask: super::maddpoc::mask_of(&cfg, args.algo != Algo::MaddpocNm),
@@ -383,6 +368,43 @@ impl Run {
             }
         };
         Ok(run)
+    }
+
+    /// The sets of the `train.stages` that are due (their episode reached, not yet entered), and
+    /// the count entered once they are.
+    fn due_stages(&self) -> (Vec<String>, u32) {
+        let stages = self.cfg.train.stage_list();
+        let due: Vec<String> = stages
+            .iter()
+            .skip(self.st.stages_done as usize)
+            .take_while(|s| s.at <= self.st.episodes_done)
+            .map(|s| s.set.clone())
+            .collect();
+        let done = self.st.stages_done + due.len() as u32;
+        (due, done)
+    }
+
+    /// Enters the stages that are due: a checkpoint, then the run resumed in place with their
+    /// sets, which is what a `train --from` fork of that checkpoint does (so a staged run is its
+    /// chain of forks bit for bit); the run keeps its folder, curves and `best/`.
+    fn enter_due_stages(mut self, kind: BackendKind, wall: f64) -> Result<Run> {
+        let (sets, done) = self.due_stages();
+        if sets.is_empty() {
+            return Ok(self);
+        }
+        self.checkpoint(wall)?;
+        let out = self.out.clone();
+        let mut next = Run::resume(&out, &out, kind, Some(self.args.episodes), &sets)?;
+        next.st.config_toml = next.cfg.to_toml();
+        next.st.stages_done = done;
+        write_atomic(&out.join("config.toml"), next.st.config_toml.as_bytes())?;
+        eprintln!(
+            "stage {}: from episode {} on, {}",
+            done + 1,
+            next.st.episodes_done,
+            sets.join(" ")
+        );
+        Ok(next)
     }
 
     fn n_step(&self) -> NStep {
@@ -649,7 +671,19 @@ pub fn train(
         write_atomic(&out.join("config.toml"), run.cfg.to_toml().as_bytes())?;
         run.prefill_with_aids(wall)?;
     }
-    let t: TrainCfg = run.cfg.train.clone();
+    // A resumed run killed between a stage's checkpoint and its start enters it now.
+    run = run.enter_due_stages(kind, wall())?;
+    let stages = run.cfg.train.stage_list();
+    for (i, s) in stages.iter().enumerate().skip(run.st.stages_done as usize) {
+        if s.at >= run.args.episodes {
+            eprintln!(
+                "warning: train.stages[{i}] ({}) starts at episode {}, not before the run's end \
+                 ({} episodes): it is not reached",
+                s.set, s.at, run.args.episodes
+            );
+        }
+    }
+    let mut t: TrainCfg = run.cfg.train.clone();
     let n = run.args.envs;
     let bar = progress.then(|| progress_bar(run.args.episodes, run.st.episodes_done));
     let mut last_ckpt = Instant::now();
@@ -728,6 +762,11 @@ pub fn train(
         let finished = run.st.episodes_done >= run.args.episodes;
         if finished || last_ckpt.elapsed().as_secs_f64() >= t.checkpoint_secs {
             run.checkpoint(wall())?;
+            last_ckpt = Instant::now();
+        }
+        if !finished && !run.due_stages().0.is_empty() {
+            run = run.enter_due_stages(kind, wall())?;
+            t = run.cfg.train.clone();
             last_ckpt = Instant::now();
         }
     }
