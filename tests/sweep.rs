@@ -393,6 +393,82 @@ seed = 11
     );
 }
 
+/// A sweep killed with SIGKILL in the middle of a learned job's training (the real learner) and
+/// run again resumes that job from its checkpoint, and its row and `metrics.csv` are the
+/// uninterrupted sweep's byte for byte.
+#[cfg(unix)]
+#[test]
+fn killed_sweep_resumes_its_learned_job_bit_for_bit() {
+    use std::os::unix::process::CommandExt;
+    let d = tempfile::tempdir().unwrap();
+    let cfg = write(
+        &d.path().join("resume.toml"),
+        r#"
+[sweep]
+name = "resume"
+scenarios = ["P2"]
+algorithms = ["maddpoc"]
+set = ["train.hidden=64", "train.warmup=300", "train.buffer=4000", "train.batch=32",
+       "train.reward_scale=0.01", "train.n_step=3", "train.eval_every=4",
+       "train.checkpoint_secs=0.2", 'train.stages=["6 train.option_eps=0"]']
+[grid]
+energy = [[35000, 15000]]
+[train]
+episodes = 12
+envs = 2
+seed = 3
+checkpoint = "final"
+"#,
+    );
+    let (a, b) = (d.path().join("a"), d.path().join("b"));
+    let o = airis(&["sweep", "--config", s(&cfg), "--out", s(&a)]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    // The sweep and its `train` child in one process group, killed together.
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_airis"))
+        .args(["sweep", "--config", s(&cfg), "--out", s(&b)])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .stderr(std::process::Stdio::null())
+        .process_group(0)
+        .spawn()
+        .unwrap();
+    let job = b.join("train/maddpoc_P2_em35000_ea15000_k10_base");
+    let state = job.join("checkpoint/state.json");
+    let t0 = std::time::Instant::now();
+    loop {
+        let done = std::fs::read_to_string(&state)
+            .ok()
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+            .and_then(|v| v["episodes_done"].as_u64())
+            .unwrap_or(0);
+        if done >= 3 || t0.elapsed().as_secs() > 120 {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let group = format!("-{}", child.id());
+    let kill = std::process::Command::new("kill")
+        .args(["-KILL", "--", &group])
+        .status()
+        .unwrap();
+    assert!(kill.success());
+    child.wait().unwrap();
+    assert!(
+        !job.join("eval/summary.json").exists(),
+        "killed before its evaluation"
+    );
+    let o = airis(&["sweep", "--config", s(&cfg), "--out", s(&b)]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    assert!(
+        text(&o.stderr).contains("sweep: resume "),
+        "{}",
+        text(&o.stderr)
+    );
+    let read = |dir: &Path, f: &str| std::fs::read_to_string(dir.join(f)).unwrap();
+    let job_a = a.join("train/maddpoc_P2_em35000_ea15000_k10_base");
+    assert_eq!(read(&job, "metrics.csv"), read(&job_a, "metrics.csv"));
+    assert_eq!(read(&b, "results.csv"), read(&a, "results.csv"));
+}
+
 /// Regression (the pure-RL Table 4 sweep): a run whose periodic evaluations all crashed has no
 /// `best/`, and `airis eval` of it failed the whole shard after training. The sweep now scores
 /// the final policy there, and its row shows the crash.

@@ -89,7 +89,8 @@ pub(super) fn run_learned(
     };
     let mut eval = eval_of(&policy);
     // A job finished by an earlier run of the same sweep (same config, same arguments) is not
-    // trained again: a killed array task picks up where it stopped.
+    // trained again, and one killed part-way resumes from its last checkpoint: a killed array
+    // task picks up where it stopped.
     let args = |c: &Command| {
         c.get_args()
             .map(|a| a.to_string_lossy().into_owned())
@@ -103,16 +104,32 @@ pub(super) fn run_learned(
         cfg.to_toml()
     );
     let stamp_path = dir.join("sweep-job.txt");
+    // Written when the job's training starts: a job killed part-way with this stamp resumes.
+    let started_path = dir.join("sweep-job.started");
     let path = eval_dir.join("summary.json");
-    let done = path.is_file() && std::fs::read_to_string(&stamp_path).is_ok_and(|old| old == stamp);
+    let matches = |p: &Path| std::fs::read_to_string(p).is_ok_and(|old| old == stamp);
+    let done = path.is_file() && matches(&stamp_path);
     if done {
         eprintln!(
             "sweep: {key}: finished by an earlier run ({} matches), reused",
             stamp_path.display()
         );
     } else {
-        std::fs::remove_file(&stamp_path).ok();
-        run_checked(&mut train, &format!("train {key}"))?;
+        if matches(&started_path) && dir.join("checkpoint/state.json").is_file() {
+            // Resumed training is the uninterrupted run bit for bit (`train --resume`).
+            let mut resume = Command::new(exe);
+            resume.arg("train").arg("--resume").arg(&dir);
+            run_checked(&mut resume, &format!("resume {key}"))?;
+        } else {
+            // A fresh start: nothing of an earlier job in this folder may be resumed or scored.
+            if dir.exists() {
+                std::fs::remove_dir_all(&dir)
+                    .with_context(|| format!("clearing {}", dir.display()))?;
+            }
+            std::fs::create_dir_all(&dir)?;
+            write_atomic(&started_path, stamp.as_bytes())?;
+            run_checked(&mut train, &format!("train {key}"))?;
+        }
         if !policy.join("state.json").is_file() {
             // No periodic evaluation was crash-free, so there is no best/: score the final
             // policy (its row then shows the crash) instead of failing the whole shard.
