@@ -1,7 +1,7 @@
 //! End-to-end behaviour of the `airis` binary.
 
 mod common;
-use common::cli::{airis, text};
+use common::cli::{airis, text, wait_for_checkpoint};
 use std::path::Path;
 
 #[test]
@@ -279,18 +279,7 @@ fn killed_training_resumes_bit_for_bit() {
         .unwrap();
     // Kill it once a checkpoint past a few episodes exists.
     let state = b.join("checkpoint/state.json");
-    let t0 = std::time::Instant::now();
-    loop {
-        let done = std::fs::read_to_string(&state)
-            .ok()
-            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-            .and_then(|v| v["episodes_done"].as_u64())
-            .unwrap_or(0);
-        if done >= 3 || t0.elapsed().as_secs() > 120 {
-            break;
-        }
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    }
+    wait_for_checkpoint(&state, 3);
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
     let o = airis(&["train", "--resume", b.to_str().unwrap()]);

@@ -2,7 +2,7 @@
 //! subprocesses (a small script stands in for them), and config refusals.
 
 mod common;
-use common::cli::{airis, airis_env, s, text};
+use common::cli::{airis, airis_env, s, text, wait_for_checkpoint};
 use std::path::{Path, PathBuf};
 
 fn write(path: &Path, s: &str) -> PathBuf {
@@ -432,19 +432,7 @@ checkpoint = "final"
         .spawn()
         .unwrap();
     let job = b.join("train/maddpoc_P2_em35000_ea15000_k10_base");
-    let state = job.join("checkpoint/state.json");
-    let t0 = std::time::Instant::now();
-    loop {
-        let done = std::fs::read_to_string(&state)
-            .ok()
-            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-            .and_then(|v| v["episodes_done"].as_u64())
-            .unwrap_or(0);
-        if done >= 3 || t0.elapsed().as_secs() > 120 {
-            break;
-        }
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    }
+    wait_for_checkpoint(&job.join("checkpoint/state.json"), 3);
     let group = format!("-{}", child.id());
     let kill = std::process::Command::new("kill")
         .args(["-KILL", "--", &group])

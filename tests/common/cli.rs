@@ -25,3 +25,20 @@ pub fn text(b: &[u8]) -> String {
 pub fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
+
+/// Waits until the training checkpoint `state` (a `checkpoint/state.json`) has at least
+/// `episodes` finished episodes, or two minutes have passed (the caller's assertions then fail).
+pub fn wait_for_checkpoint(state: &Path, episodes: u64) {
+    let t0 = std::time::Instant::now();
+    loop {
+        let done = std::fs::read_to_string(state)
+            .ok()
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+            .and_then(|v| v["episodes_done"].as_u64())
+            .unwrap_or(0);
+        if done >= episodes || t0.elapsed().as_secs() > 120 {
+            return;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}
