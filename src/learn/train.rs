@@ -399,8 +399,7 @@ impl Run {
         next.st.stages_done = done;
         write_atomic(&out.join("config.toml"), next.st.config_toml.as_bytes())?;
         eprintln!(
-            "stage {}: from episode {} on, {}",
-            done + 1,
+            "train.stages: from episode {} on, {}",
             next.st.episodes_done,
             sets.join(" ")
         );
