@@ -367,6 +367,14 @@ seed = 11
         std::fs::read_to_string(out.join("results.csv")).unwrap(),
         before
     );
+    // A moved output directory is still reused (its records name paths relative to it).
+    let moved = d.path().join("moved");
+    std::fs::rename(&out, &moved).unwrap();
+    let o = airis_env(&["sweep", "--config", s(&cfg), "--out", s(&moved)], &env);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    assert!(!log.exists(), "nothing retrained after the move");
+    assert_eq!(text(&o.stderr).matches("reused").count(), 4);
+    std::fs::rename(&moved, &out).unwrap();
     let changed = std::fs::read_to_string(&cfg)
         .unwrap()
         .replace("episodes = 4", "episodes = 3");

@@ -97,12 +97,15 @@ pub(super) fn run_learned(
             .collect::<Vec<_>>()
             .join(" ")
     };
+    // Paths inside the output directory are recorded relative to it ($OUT), so a moved or
+    // copied output directory (a partial sweep committed under results/) is still reused.
     let stamp = format!(
         "train {}\neval {}\n{}",
         args(&train),
         args(&eval),
         cfg.to_toml()
-    );
+    )
+    .replace(&out.display().to_string(), "$OUT");
     let stamp_path = dir.join("sweep-job.txt");
     // Written when the job's training starts: a job killed part-way with this stamp resumes.
     let started_path = dir.join("sweep-job.started");
