@@ -7,6 +7,9 @@ use airis::backend::BackendKind;
 use airis::learn::eval::eval;
 use std::path::Path;
 
+/// Jobs of `configs/sweep-pure-staged.toml` finished and committed so far (of 11).
+const STAGED_JOBS_DONE: usize = 2;
+
 #[test]
 fn committed_policies_reproduce_their_rows() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("results");
@@ -82,6 +85,32 @@ fn committed_policies_reproduce_their_rows() {
         }
     }
     assert_eq!(n_pure, 2 * 54);
+    // The staged Table 4 sweep's finished jobs (two shard folders, committed as they finish):
+    // each job's best policy flies its `eval/summary.json`.
+    let mut n_staged = 0;
+    for shard in ["sweep-pure-staged-0", "sweep-pure-staged-1"] {
+        for job in std::fs::read_dir(root.join(shard).join("train")).unwrap() {
+            let job = job.unwrap().path();
+            let want: serde_json::Value = serde_json::from_str(
+                &std::fs::read_to_string(job.join("eval/summary.json")).unwrap(),
+            )
+            .unwrap();
+            let m = eval(&job.join("best"), 1, BackendKind::Cpu, false, 0)
+                .unwrap()
+                .result
+                .episodes[0];
+            let what = job.display().to_string();
+            assert_eq!(
+                m.throughput as f64,
+                want["throughput"].as_f64().unwrap(),
+                "{what}"
+            );
+            assert_eq!(m.n_tau as f64, want["n_tau"].as_f64().unwrap(), "{what}");
+            assert_eq!(m.crashed != 0, want["crashed"].as_bool().unwrap(), "{what}");
+            n_staged += 1;
+        }
+    }
+    assert_eq!(n_staged, STAGED_JOBS_DONE);
     // The previous session's pure-RL runs with the paper's settings.
     for (run, throughput) in [("maddpoc-pure", 32.0), ("ct-maddpg-p1", 1624.0)] {
         let ev = eval(&root.join(run), 1, BackendKind::Cpu, false, 0).unwrap();
