@@ -367,9 +367,7 @@ impl TrainCfg {
             .map(|e| Stage::parse(e).expect("validated stage"))
             .collect()
     }
-}
 
-impl TrainCfg {
     /// Whether any of the teacher-aided recipe's labelled aids is on (demonstrations, BC, the
     /// margin loss, pretraining, DAgger). Pure RL has them all off.
     pub fn aids_on(&self) -> bool {
