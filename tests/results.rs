@@ -8,7 +8,7 @@ use airis::learn::eval::eval;
 use std::path::Path;
 
 /// Jobs of `configs/sweep-pure-staged.toml` finished and committed so far (of 11).
-const STAGED_JOBS_DONE: usize = 4;
+const STAGED_JOBS_DONE: usize = 6;
 
 #[test]
 fn committed_policies_reproduce_their_rows() {
