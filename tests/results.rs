@@ -10,6 +10,25 @@ use std::path::Path;
 /// Jobs of `configs/sweep-pure-staged.toml` finished and committed so far (of 11).
 const STAGED_JOBS_DONE: usize = 6;
 
+/// The policy in `dir` flies, greedily, the episode its committed `summary` (an `airis eval`
+/// summary.json) reports: throughput, slots and crash.
+fn flies_its_summary(dir: &Path, summary: &Path) {
+    let want: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(summary).unwrap()).unwrap();
+    let m = eval(dir, 1, BackendKind::Cpu, false, 0)
+        .unwrap()
+        .result
+        .episodes[0];
+    let what = dir.display().to_string();
+    assert_eq!(
+        m.throughput as f64,
+        want["throughput"].as_f64().unwrap(),
+        "{what}"
+    );
+    assert_eq!(m.n_tau as f64, want["n_tau"].as_f64().unwrap(), "{what}");
+    assert_eq!(m.crashed != 0, want["crashed"].as_bool().unwrap(), "{what}");
+}
+
 #[test]
 fn committed_policies_reproduce_their_rows() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("results");
@@ -54,22 +73,8 @@ fn committed_policies_reproduce_their_rows() {
         let run = run.unwrap().path();
         for which in ["best", "final"] {
             let dir = run.join(which);
-            let want: serde_json::Value = serde_json::from_str(
-                &std::fs::read_to_string(dir.join("eval/summary.json")).unwrap(),
-            )
-            .unwrap();
-            let m = eval(&dir, 1, BackendKind::Cpu, false, 0)
-                .unwrap()
-                .result
-                .episodes[0];
+            flies_its_summary(&dir, &dir.join("eval/summary.json"));
             let what = dir.display().to_string();
-            assert_eq!(
-                m.throughput as f64,
-                want["throughput"].as_f64().unwrap(),
-                "{what}"
-            );
-            assert_eq!(m.n_tau as f64, want["n_tau"].as_f64().unwrap(), "{what}");
-            assert_eq!(m.crashed != 0, want["crashed"].as_bool().unwrap(), "{what}");
             // Pure RL: every labelled aid was off in the run that produced the policy.
             let st: serde_json::Value =
                 serde_json::from_str(&std::fs::read_to_string(dir.join("state.json")).unwrap())
@@ -91,22 +96,7 @@ fn committed_policies_reproduce_their_rows() {
     for shard in ["sweep-pure-staged-0", "sweep-pure-staged-1"] {
         for job in std::fs::read_dir(root.join(shard).join("train")).unwrap() {
             let job = job.unwrap().path();
-            let want: serde_json::Value = serde_json::from_str(
-                &std::fs::read_to_string(job.join("eval/summary.json")).unwrap(),
-            )
-            .unwrap();
-            let m = eval(&job.join("best"), 1, BackendKind::Cpu, false, 0)
-                .unwrap()
-                .result
-                .episodes[0];
-            let what = job.display().to_string();
-            assert_eq!(
-                m.throughput as f64,
-                want["throughput"].as_f64().unwrap(),
-                "{what}"
-            );
-            assert_eq!(m.n_tau as f64, want["n_tau"].as_f64().unwrap(), "{what}");
-            assert_eq!(m.crashed != 0, want["crashed"].as_bool().unwrap(), "{what}");
+            flies_its_summary(&job.join("best"), &job.join("eval/summary.json"));
             n_staged += 1;
         }
     }
