@@ -374,6 +374,24 @@ seed = 11
     assert!(o.status.success(), "{}", text(&o.stderr));
     assert!(!log.exists(), "nothing retrained after the move");
     assert_eq!(text(&o.stderr).matches("reused").count(), 4);
+    // Regression (a finished job cleared and retrained): records written before the $OUT form
+    // named the paths as given or absolute, and are still recognised.
+    for (i, job) in std::fs::read_dir(moved.join("train")).unwrap().enumerate() {
+        let rec = job.unwrap().path().join("sweep-job.txt");
+        let form = if i % 2 == 0 {
+            s(&moved).to_string()
+        } else {
+            moved.canonicalize().unwrap().display().to_string()
+        };
+        let old = std::fs::read_to_string(&rec)
+            .unwrap()
+            .replace("$OUT", &form);
+        std::fs::write(&rec, old).unwrap();
+    }
+    let o = airis_env(&["sweep", "--config", s(&cfg), "--out", s(&moved)], &env);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    assert!(!log.exists(), "nothing retrained with the older records");
+    assert_eq!(text(&o.stderr).matches("reused").count(), 4);
     std::fs::rename(&moved, &out).unwrap();
     let changed = std::fs::read_to_string(&cfg)
         .unwrap()

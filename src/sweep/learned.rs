@@ -110,7 +110,17 @@ pub(super) fn run_learned(
     // Written when the job's training starts: a job killed part-way with this stamp resumes.
     let started_path = dir.join("sweep-job.started");
     let path = eval_dir.join("summary.json");
-    let matches = |p: &Path| std::fs::read_to_string(p).is_ok_and(|old| old == stamp);
+    // Records written before the $OUT form named the paths as given or absolute; read them in
+    // today's form, or a finished job would be cleared and trained again.
+    let as_recorded_today = |old: String| {
+        let old = match out.canonicalize() {
+            Ok(abs) => old.replace(&abs.display().to_string(), "$OUT"),
+            Err(_) => old,
+        };
+        old.replace(&out.display().to_string(), "$OUT")
+    };
+    let matches =
+        |p: &Path| std::fs::read_to_string(p).is_ok_and(|old| as_recorded_today(old) == stamp);
     let done = path.is_file() && matches(&stamp_path);
     if done {
         eprintln!(
