@@ -158,12 +158,15 @@ fn reward_figures_come_from_training_metrics() {
     // Each run's config.toml says its recipe: the teacher-aided run sits beside the pure-RL run
     // at the same point, and both keep their rows, labelled.
     let aided = "[train]\ndemo_episodes = 8\nbc_weight = 1.0\n";
+    // A pure-RL run with stages is labelled apart from the one-stage pure-RL run.
+    let staged = "[train]\nstages = [\"100 train.option_eps=0\"]\n";
     for (job, (algo, em, ea, config)) in [
         ("maddpoc", 35000.0, 15000.0, ""),
         ("ddpoc", 35000.0, 15000.0, ""),
         ("maddpoc", 45000.0, 7500.0, ""),
         ("maddpoc", 45000.0, 15000.0, ""),
         ("maddpoc", 35000.0, 15000.0, aided),
+        ("maddpoc", 35000.0, 15000.0, staged),
     ]
     .iter()
     .enumerate()
@@ -189,7 +192,7 @@ fn reward_figures_come_from_training_metrics() {
     }
     // A built-in row at the default point: its episode return is drawn as a reference line.
     rows.push(serde_json::json!({
-        "job": 5, "algorithm": "heuristic", "scenario": "P2", "e_mmax": 35000.0, "e_amax": 15000.0,
+        "job": 6, "algorithm": "heuristic", "scenario": "P2", "e_mmax": 35000.0, "e_amax": 15000.0,
         "k": 10, "layout": "base", "episodes": 1, "n_tau": 384.0, "charges": 3.0, "e_m_pct": 0.3,
         "e_a_pct": 1.5, "throughput": 5254.0, "throughput_std": 0.0, "energy_efficiency": 0.105,
         "crashed": 0.0, "episode_return": 520.0, "trajectory": "", "run_dir": ""
@@ -213,6 +216,9 @@ fn reward_figures_come_from_training_metrics() {
     let t4 = std::fs::read_to_string(out.join("table4.md")).unwrap();
     assert!(t4.contains("| ours: maddpoc, pure RL |"), "{t4}");
     assert!(t4.contains("| ours: maddpoc, teacher-aided |"), "{t4}");
+    assert!(t4.contains("| ours: maddpoc, pure RL, staged |"), "{t4}");
+    let svg = std::fs::read_to_string(out.join("fig6_reward_convergence.svg")).unwrap();
+    assert!(svg.contains("maddpoc (P2, pure RL, staged)"), "{svg}");
 }
 
 #[test]

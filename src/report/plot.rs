@@ -23,7 +23,8 @@ pub const W: u32 = 900;
 pub const H: u32 = 640;
 
 /// A fixed colour per algorithm (and a cycle for anything else).
-/// Series of the non-charging scenario ("… (P1…") and teacher-aided runs get lighter shades.
+/// Series of the non-charging scenario ("… (P1…") and teacher-aided runs get lighter shades,
+/// staged pure-RL runs a darker one.
 pub fn color_of(name: &str, i: usize) -> RGBColor {
     let c = base_color(name, i);
     // Lighter for P1 rules and for the teacher-aided variant, so each sits beside its
@@ -39,6 +40,9 @@ pub fn color_of(name: &str, i: usize) -> RGBColor {
     };
     if name.contains("teacher-aided") {
         lighten(c, 55)
+    } else if name.contains("staged") {
+        // Darker: the staged recipe beside the same algorithm's one-stage run.
+        RGBColor(c.0 / 5 * 3, c.1 / 5 * 3, c.2 / 5 * 3)
     } else {
         c
     }

@@ -14,10 +14,14 @@ pub struct Located {
 }
 
 /// How a row's policy came about: a built-in policy, or a training run with or without the
-/// teacher's aids (read from the run's own config.toml, so older sweeps are labelled too).
+/// teacher's aids (read from the run's own config.toml, so older sweeps are labelled too). A
+/// pure-RL run with `train.stages` is its own recipe, so the staged grid and the one-stage grid
+/// at the same points both keep their rows; it sorts first, so figures that draw one recipe
+/// draw it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
 pub enum Recipe {
     Builtin,
+    PureRlStaged,
     PureRl,
     TeacherAided,
 }
@@ -36,6 +40,8 @@ impl Recipe {
             .with_context(|| format!("reading the training config {}", p.display()))?;
         Ok(if cfg.train.aids_on() {
             Recipe::TeacherAided
+        } else if !cfg.train.stages.is_empty() {
+            Recipe::PureRlStaged
         } else {
             Recipe::PureRl
         })
@@ -45,6 +51,7 @@ impl Recipe {
     pub fn words(self) -> &'static str {
         match self {
             Recipe::Builtin => "",
+            Recipe::PureRlStaged => "pure RL, staged",
             Recipe::PureRl => "pure RL",
             Recipe::TeacherAided => "teacher-aided",
         }
