@@ -8,7 +8,7 @@ use airis::learn::eval::eval;
 use std::path::Path;
 
 /// Jobs of `configs/sweep-pure-staged.toml` finished and committed so far (of 11).
-const STAGED_JOBS_DONE: usize = 9;
+const STAGED_JOBS_DONE: usize = 10;
 
 /// The policy in `dir` flies, greedily, the episode its committed `summary` (an `airis eval`
 /// summary.json) reports: throughput, slots and crash.
