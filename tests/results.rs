@@ -7,9 +7,6 @@ use airis::backend::BackendKind;
 use airis::learn::eval::eval;
 use std::path::Path;
 
-/// Jobs of `configs/sweep-pure-staged.toml` finished and committed so far (of 11).
-const STAGED_JOBS_DONE: usize = 10;
-
 /// The policy in `dir` flies, greedily, the episode its committed `summary` (an `airis eval`
 /// summary.json) reports: throughput, slots and crash.
 fn flies_its_summary(dir: &Path, summary: &Path) {
@@ -33,7 +30,12 @@ fn flies_its_summary(dir: &Path, summary: &Path) {
 fn committed_policies_reproduce_their_rows() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("results");
     let mut checked = 0;
-    for sweep in ["sweep-train-energy", "sweep-train", "sweep-pure-energy"] {
+    for sweep in [
+        "sweep-train-energy",
+        "sweep-train",
+        "sweep-pure-energy",
+        "sweep-pure-staged",
+    ] {
         let dir = root.join(sweep);
         let text = std::fs::read_to_string(dir.join("results.json")).unwrap();
         let res: serde_json::Value = serde_json::from_str(&text).unwrap();
@@ -64,7 +66,7 @@ fn committed_policies_reproduce_their_rows() {
             checked += 1;
         }
     }
-    assert_eq!(checked, 11 + 4 + 11);
+    assert_eq!(checked, 11 + 4 + 11 + 11);
     // The pure-RL runs (results/pure/NAME/{best,final}): each policy flies exactly the
     // episode of its committed `eval/summary.json`, which docs/RESULTS.md reports.
     let pure = root.join("pure");
@@ -90,17 +92,6 @@ fn committed_policies_reproduce_their_rows() {
         }
     }
     assert_eq!(n_pure, 2 * 54);
-    // The staged Table 4 sweep's finished jobs (two shard folders, committed as they finish):
-    // each job's best policy flies its `eval/summary.json`.
-    let mut n_staged = 0;
-    for shard in ["sweep-pure-staged-0", "sweep-pure-staged-1"] {
-        for job in std::fs::read_dir(root.join(shard).join("train")).unwrap() {
-            let job = job.unwrap().path();
-            flies_its_summary(&job.join("best"), &job.join("eval/summary.json"));
-            n_staged += 1;
-        }
-    }
-    assert_eq!(n_staged, STAGED_JOBS_DONE);
     // The previous session's pure-RL runs with the paper's settings.
     for (run, throughput) in [("maddpoc-pure", 32.0), ("ct-maddpg-p1", 1624.0)] {
         let ev = eval(&root.join(run), 1, BackendKind::Cpu, false, 0).unwrap();
