@@ -236,3 +236,56 @@ fn report_of_an_empty_directory_says_so() {
     let o = airis(&["report", s(&d.path().join("nope"))]);
     assert!(!o.status.success());
 }
+
+/// Regression (one figure overwritten by another): the same algorithm's trajectories at the same
+/// point from two recipes' sweeps (pure RL staged, teacher-aided) are two figures, each named and
+/// titled by its recipe.
+#[test]
+fn learned_trajectories_of_two_recipes_are_two_figures() {
+    let d = tempfile::tempdir().unwrap();
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("results/sweep-pure-staged");
+    let job = "maddpoc_P2_em35000_ea15000_k10_base";
+    for (sweep, config) in [
+        ("staged", "[train]\nstages = [\"100 train.option_eps=0\"]\n"),
+        ("aided", "[train]\ndemo_episodes = 8\nbc_weight = 1.0\n"),
+    ] {
+        let dir = d.path().join(sweep);
+        std::fs::create_dir_all(dir.join("trajectories")).unwrap();
+        std::fs::create_dir_all(dir.join("train").join(job)).unwrap();
+        std::fs::write(dir.join("train").join(job).join("config.toml"), config).unwrap();
+        std::fs::write(
+            dir.join("train").join(job).join("metrics.csv"),
+            "episode,return\n1,1.0\n2,2.0\n",
+        )
+        .unwrap();
+        for ext in ["csv", "json"] {
+            let name = format!("trajectories/{job}.{ext}");
+            std::fs::copy(shipped.join(&name), dir.join(&name)).unwrap();
+        }
+        let row = serde_json::json!({
+            "job": 0, "algorithm": "maddpoc", "scenario": "P2", "e_mmax": 35000.0,
+            "e_amax": 15000.0, "k": 10, "layout": "base", "episodes": 1, "n_tau": 363.0,
+            "charges": 3.0, "e_m_pct": 4.0, "e_a_pct": 5.0, "throughput": 4380.0,
+            "throughput_std": 0.0, "energy_efficiency": 0.088, "crashed": 0.0,
+            "trajectory": format!("trajectories/{job}.csv"), "run_dir": format!("train/{job}")
+        });
+        std::fs::write(
+            dir.join("results.json"),
+            serde_json::json!({"sweep": sweep, "rows": [row]}).to_string(),
+        )
+        .unwrap();
+    }
+    let out = d.path().join("fig");
+    let o = airis(&["report", s(d.path()), "--out", s(&out)]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    for (slug, words) in [
+        ("pure-rl-staged", "maddpoc (pure RL, staged)"),
+        ("teacher-aided", "maddpoc (teacher-aided)"),
+    ] {
+        let svg = out.join(format!(
+            "fig11_trajectory_P2_maddpoc_{slug}_em35000_ea15000.svg"
+        ));
+        let svg = std::fs::read_to_string(&svg).unwrap_or_else(|e| panic!("{e}: {svg:?}"));
+        assert!(svg.contains(words), "{slug}");
+    }
+}

@@ -386,14 +386,23 @@ pub(super) fn fig10_11_trajectories(
         } else {
             (11, "charging scenario P2")
         };
+        // A learned row's name carries its recipe: the same algorithm at the same point from
+        // two recipes' sweeps would otherwise overwrite one figure.
+        let (who, words) = match r.recipe {
+            Recipe::Builtin => (r.row.algorithm.to_string(), r.row.algorithm.to_string()),
+            rc => (
+                format!("{}_{}", r.row.algorithm, rc.slug()),
+                format!("{} ({})", r.row.algorithm, rc.words()),
+            ),
+        };
         let name = format!(
-            "fig{num}_trajectory_{}_{}_em{}_ea{}",
-            meta.scenario, r.row.algorithm, r.row.e_mmax, r.row.e_amax
+            "fig{num}_trajectory_{}_{who}_em{}_ea{}",
+            meta.scenario, r.row.e_mmax, r.row.e_amax
         );
         traj::trajectory_figure(
             &out.join(&name),
             &traj::TrajFigure {
-                title: format!("Trajectories, {what}: {}", r.row.algorithm),
+                title: format!("Trajectories, {what}: {words}"),
                 meta: &meta,
                 rows: &pts,
             },
@@ -402,8 +411,8 @@ pub(super) fn fig10_11_trajectories(
         rep.figures.push((
             name,
             format!(
-                "Fig. {num} ({}, E_Mmax {} J, E_Amax {} J)",
-                r.row.algorithm, r.row.e_mmax, r.row.e_amax
+                "Fig. {num} ({words}, E_Mmax {} J, E_Amax {} J)",
+                r.row.e_mmax, r.row.e_amax
             ),
         ));
     }

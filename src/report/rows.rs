@@ -47,6 +47,16 @@ impl Recipe {
         })
     }
 
+    /// The recipe in a file name ("" for built-in policies).
+    pub fn slug(self) -> &'static str {
+        match self {
+            Recipe::Builtin => "",
+            Recipe::PureRlStaged => "pure-rl-staged",
+            Recipe::PureRl => "pure-rl",
+            Recipe::TeacherAided => "teacher-aided",
+        }
+    }
+
     /// The words a label carries after the scenario ("" for built-in policies).
     pub fn words(self) -> &'static str {
         match self {
