@@ -601,6 +601,8 @@ fn shipped_sweep_configs_are_valid() {
         "sweep-train-energy",
         "sweep-pure-energy",
         "sweep-pure-staged",
+        "sweep-pure-train",
+        "sweep-pure-ct",
     ] {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("configs/{f}.toml"));
         let spec = airis::sweep::spec::SweepSpec::load(&path).unwrap();
@@ -639,6 +641,23 @@ fn shipped_sweep_configs_are_valid() {
                     } else {
                         assert!(stages.is_empty());
                     }
+                }
+            }
+            "sweep-pure-train" | "sweep-pure-ct" => {
+                // Fig. 6's pure-RL baselines at the default point, each with its staged recipe.
+                let (algos, at, episodes): (&[&str], &[u64], _) = if f == "sweep-pure-train" {
+                    (&["maddpoc-nm", "ddpoc", "oc"], &[1000, 1400], 2600)
+                } else {
+                    (&["ct-maddpg"], &[1000, 2000, 3000, 3000], 3600)
+                };
+                assert_eq!(jobs.len(), algos.len());
+                assert_eq!(spec.train.episodes, episodes);
+                for (j, algo) in jobs.iter().zip(algos) {
+                    assert_eq!(j.algorithm.to_string(), *algo);
+                    let c = airis::sweep::point_config(&spec, j).unwrap();
+                    assert!(!c.train.aids_on() && c.train.eval_every > 0);
+                    let stages = c.train.stage_list();
+                    assert_eq!(stages.iter().map(|s| s.at).collect::<Vec<_>>(), at);
                 }
             }
             _ => {
