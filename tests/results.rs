@@ -35,6 +35,8 @@ fn committed_policies_reproduce_their_rows() {
         "sweep-train",
         "sweep-pure-energy",
         "sweep-pure-staged",
+        "sweep-pure-train",
+        "sweep-pure-ct",
     ] {
         let dir = root.join(sweep);
         let text = std::fs::read_to_string(dir.join("results.json")).unwrap();
@@ -66,7 +68,7 @@ fn committed_policies_reproduce_their_rows() {
             checked += 1;
         }
     }
-    assert_eq!(checked, 11 + 4 + 11 + 11);
+    assert_eq!(checked, 11 + 4 + 11 + 11 + 3 + 1);
     // The pure-RL runs (results/pure/NAME/{best,final}): each policy flies exactly the
     // episode of its committed `eval/summary.json`, which docs/RESULTS.md reports.
     let pure = root.join("pure");
