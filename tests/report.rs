@@ -167,6 +167,7 @@ fn reward_figures_come_from_training_metrics() {
         ("maddpoc", 45000.0, 15000.0, ""),
         ("maddpoc", 35000.0, 15000.0, aided),
         ("maddpoc", 35000.0, 15000.0, staged),
+        ("ct-maddpg", 35000.0, 15000.0, ""),
     ]
     .iter()
     .enumerate()
@@ -192,7 +193,7 @@ fn reward_figures_come_from_training_metrics() {
     }
     // A built-in row at the default point: its episode return is drawn as a reference line.
     rows.push(serde_json::json!({
-        "job": 6, "algorithm": "heuristic", "scenario": "P2", "e_mmax": 35000.0, "e_amax": 15000.0,
+        "job": 7, "algorithm": "heuristic", "scenario": "P2", "e_mmax": 35000.0, "e_amax": 15000.0,
         "k": 10, "layout": "base", "episodes": 1, "n_tau": 384.0, "charges": 3.0, "e_m_pct": 0.3,
         "e_a_pct": 1.5, "throughput": 5254.0, "throughput_std": 0.0, "energy_efficiency": 0.105,
         "crashed": 0.0, "episode_return": 520.0, "trajectory": "", "run_dir": ""
@@ -219,6 +220,9 @@ fn reward_figures_come_from_training_metrics() {
     assert!(t4.contains("| ours: maddpoc, pure RL, staged |"), "{t4}");
     let svg = std::fs::read_to_string(out.join("fig6_reward_convergence.svg")).unwrap();
     assert!(svg.contains("maddpoc (P2, pure RL, staged)"), "{svg}");
+    // CT-MADDPG flies P1 rules at a P2 grid point, and its labels say so.
+    assert!(svg.contains("ct-maddpg (P1, pure RL)"), "{svg}");
+    assert!(t4.contains("| ours: ct-maddpg (P1 rules), pure RL |"), "{t4}");
 }
 
 #[test]

@@ -14,8 +14,13 @@ use std::path::Path;
 
 fn label(r: &Located) -> String {
     match r.recipe {
-        Recipe::Builtin => format!("{} ({})", r.row.algorithm, r.row.scenario),
-        rc => format!("{} ({}, {})", r.row.algorithm, r.row.scenario, rc.words()),
+        Recipe::Builtin => format!("{} ({})", r.row.algorithm, r.flown_scenario()),
+        rc => format!(
+            "{} ({}, {})",
+            r.row.algorithm,
+            r.flown_scenario(),
+            rc.words()
+        ),
     }
 }
 

@@ -13,6 +13,17 @@ pub struct Located {
     pub recipe: Recipe,
 }
 
+impl Located {
+    /// The rules the row's policy flew: CT-MADDPG flies P1 rules (no charging) at any grid
+    /// point (MODEL.md §6), whatever the sweep's scenario.
+    pub fn flown_scenario(&self) -> &str {
+        match self.row.algorithm {
+            crate::sweep::SweepAlgo::Learned(a) if !a.hierarchical() => "P1",
+            _ => &self.row.scenario,
+        }
+    }
+}
+
 /// How a row's policy came about: a built-in policy, or a training run with or without the
 /// teacher's aids (read from the run's own config.toml, so older sweeps are labelled too). A
 /// pure-RL run with `train.stages` is its own recipe, so the staged grid and the one-stage grid

@@ -84,17 +84,25 @@ pub fn table4_markdown(rows: &[Located]) -> String {
             b.throughput,
             b.throughput / (p.e_mmax + p.e_amax)
         );
-        for (r, recipe) in rows
+        for (r, recipe, flown) in rows
             .iter()
-            .map(|r| (&r.row, r.recipe))
-            .filter(|(r, _)| r.scenario == "P2" && r.layout == "base" && (r.e_mmax, r.e_amax) == e)
+            .map(|r| (&r.row, r.recipe, r.flown_scenario()))
+            .filter(|(r, _, _)| {
+                r.scenario == "P2" && r.layout == "base" && (r.e_mmax, r.e_amax) == e
+            })
         {
+            // A learner that flies other rules than the table's (CT-MADDPG: P1) says so.
+            let rules = if flown == r.scenario {
+                String::new()
+            } else {
+                format!(" ({flown} rules)")
+            };
             let src = if r.episodes > 1 {
                 format!("ours: {} (mean of {})", r.algorithm, r.episodes)
             } else if recipe == Recipe::Builtin {
                 format!("ours: {}", r.algorithm)
             } else {
-                format!("ours: {}, {}", r.algorithm, recipe.words())
+                format!("ours: {}{rules}, {}", r.algorithm, recipe.words())
             };
             let ints = r.episodes == 1;
             let _ = writeln!(
