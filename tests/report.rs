@@ -222,7 +222,10 @@ fn reward_figures_come_from_training_metrics() {
     assert!(svg.contains("maddpoc (P2, pure RL, staged)"), "{svg}");
     // CT-MADDPG flies P1 rules at a P2 grid point, and its labels say so.
     assert!(svg.contains("ct-maddpg (P1, pure RL)"), "{svg}");
-    assert!(t4.contains("| ours: ct-maddpg (P1 rules), pure RL |"), "{t4}");
+    assert!(
+        t4.contains("| ours: ct-maddpg (P1 rules), pure RL |"),
+        "{t4}"
+    );
 }
 
 #[test]
