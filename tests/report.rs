@@ -160,6 +160,8 @@ fn reward_figures_come_from_training_metrics() {
     let aided = "[train]\ndemo_episodes = 8\nbc_weight = 1.0\n";
     // A pure-RL run with stages is labelled apart from the one-stage pure-RL run.
     let staged = "[train]\nstages = [\"100 train.option_eps=0\"]\n";
+    // A CT-MADDPG run records the P1 rules it trains under (charging off) in its config.toml.
+    let p1_rules = "[scenario]\ncharging = false\n";
     for (job, (algo, em, ea, config)) in [
         ("maddpoc", 35000.0, 15000.0, ""),
         ("ddpoc", 35000.0, 15000.0, ""),
@@ -167,7 +169,7 @@ fn reward_figures_come_from_training_metrics() {
         ("maddpoc", 45000.0, 15000.0, ""),
         ("maddpoc", 35000.0, 15000.0, aided),
         ("maddpoc", 35000.0, 15000.0, staged),
-        ("ct-maddpg", 35000.0, 15000.0, ""),
+        ("ct-maddpg", 35000.0, 15000.0, p1_rules),
     ]
     .iter()
     .enumerate()

@@ -14,13 +14,8 @@ use std::path::Path;
 
 fn label(r: &Located) -> String {
     match r.recipe {
-        Recipe::Builtin => format!("{} ({})", r.row.algorithm, r.flown_scenario()),
-        rc => format!(
-            "{} ({}, {})",
-            r.row.algorithm,
-            r.flown_scenario(),
-            rc.words()
-        ),
+        Recipe::Builtin => format!("{} ({})", r.row.algorithm, r.flown.as_str()),
+        rc => format!("{} ({}, {})", r.row.algorithm, r.flown.as_str(), rc.words()),
     }
 }
 

@@ -11,21 +11,38 @@ pub struct Located {
     pub dir: PathBuf,
     pub row: ResultRow,
     pub recipe: Recipe,
+    /// The rules the row's policy flew ("P1" or "P2"): a learned row's own run config says
+    /// (CT-MADDPG flies P1 rules at any grid point, MODEL.md §6), else the sweep's scenario.
+    pub flown: String,
 }
 
 impl Located {
-    /// The rules the row's policy flew: CT-MADDPG flies P1 rules (no charging) at any grid
-    /// point (MODEL.md §6), whatever the sweep's scenario.
-    pub fn flown_scenario(&self) -> &str {
-        match self.row.algorithm {
-            crate::sweep::SweepAlgo::Learned(a) if !a.hierarchical() => "P1",
-            _ => &self.row.scenario,
-        }
+    /// A row of the sweep in `dir`, with its recipe and rules read from its run's config.toml
+    /// (so older sweeps are labelled too).
+    pub fn of(dir: &Path, row: ResultRow) -> Result<Located> {
+        let (recipe, flown) = if row.run_dir.is_empty() {
+            (Recipe::Builtin, row.scenario.clone())
+        } else {
+            let p = dir.join(&row.run_dir).join("config.toml");
+            let text =
+                std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+            // The number of environments only rescales a legacy key the aids do not depend on.
+            let cfg = crate::learn::train::config_of_run(&text, 1)
+                .with_context(|| format!("reading the training config {}", p.display()))?;
+            let flown = if cfg.scenario.charging { "P2" } else { "P1" };
+            (Recipe::of_config(&cfg), flown.to_string())
+        };
+        Ok(Located {
+            dir: dir.to_path_buf(),
+            row,
+            recipe,
+            flown,
+        })
     }
 }
 
 /// How a row's policy came about: a built-in policy, or a training run with or without the
-/// teacher's aids (read from the run's own config.toml, so older sweeps are labelled too). A
+/// teacher's aids (read from the run's own config.toml, [`Located::of`]). A
 /// pure-RL run with `train.stages` is its own recipe, so the staged grid and the one-stage grid
 /// at the same points both keep their rows; it sorts first, so figures that draw one recipe
 /// draw it.
@@ -38,24 +55,15 @@ pub enum Recipe {
 }
 
 impl Recipe {
-    /// The recipe of a row of the sweep in `dir`.
-    pub fn of(dir: &Path, row: &ResultRow) -> Result<Recipe> {
-        if row.run_dir.is_empty() {
-            return Ok(Recipe::Builtin);
-        }
-        let p = dir.join(&row.run_dir).join("config.toml");
-        let text =
-            std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
-        // The number of environments only rescales a legacy key the aids do not depend on.
-        let cfg = crate::learn::train::config_of_run(&text, 1)
-            .with_context(|| format!("reading the training config {}", p.display()))?;
-        Ok(if cfg.train.aids_on() {
+    /// The recipe of a training run with config `cfg`.
+    pub fn of_config(cfg: &crate::config::Config) -> Recipe {
+        if cfg.train.aids_on() {
             Recipe::TeacherAided
         } else if !cfg.train.stages.is_empty() {
             Recipe::PureRlStaged
         } else {
             Recipe::PureRl
-        })
+        }
     }
 
     /// The recipe in a file name ("" for built-in policies).
@@ -136,22 +144,19 @@ pub fn load_rows(sweeps: &[PathBuf]) -> Result<Vec<Located>> {
         let res: Results =
             serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
         for row in res.rows {
-            let recipe = Recipe::of(d, &row)?;
+            let loc = Located::of(d, row)?;
+            let r = &loc.row;
             let key = (
-                recipe,
-                row.algorithm.name(),
-                row.scenario.clone(),
-                row.e_mmax.to_bits(),
-                row.e_amax.to_bits(),
-                row.k,
-                row.layout.clone(),
+                loc.recipe,
+                r.algorithm.name(),
+                r.scenario.clone(),
+                r.e_mmax.to_bits(),
+                r.e_amax.to_bits(),
+                r.k,
+                r.layout.clone(),
             );
             if seen.insert(key) {
-                out.push(Located {
-                    dir: d.clone(),
-                    row,
-                    recipe,
-                });
+                out.push(loc);
             }
         }
     }

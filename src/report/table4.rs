@@ -86,7 +86,7 @@ pub fn table4_markdown(rows: &[Located]) -> String {
         );
         for (r, recipe, flown) in rows
             .iter()
-            .map(|r| (&r.row, r.recipe, r.flown_scenario()))
+            .map(|r| (&r.row, r.recipe, r.flown.as_str()))
             .filter(|(r, _, _)| {
                 r.scenario == "P2" && r.layout == "base" && (r.e_mmax, r.e_amax) == e
             })
