@@ -268,6 +268,9 @@ pub struct TrainCfg {
     /// (0: independent, the paper). Flying together is then explored as often as apart.
     /// Default 0.
     pub joint_noise: f64,
+    /// Clipped double Q (TD3; not in the paper): a second intra-option critic, and the TD target
+    /// from the smaller of the two target critics. Default false.
+    pub twin_critic: bool,
     /// Factor applied to every reward inside the learning targets, > 0 (not in the paper; the
     /// reported metrics are unscaled). Default 1.
     pub reward_scale: f64,

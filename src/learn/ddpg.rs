@@ -190,6 +190,18 @@ pub struct Intra<const H: usize, A: ActorSet> {
     pub bc_weight: f32,
     /// `train.comm_energy_price`, applied to every sampled D_A row.
     pub price: CommPrice,
+    /// `train.twin_critic`: a second critic, and the TD target from the smaller of the two.
+    pub twin: Option<TwinCritic<H>>,
+}
+
+/// TD3's clipped double Q (Fujimoto et al. 2018; not in the paper): a second critic trained on
+/// the same target, which takes the smaller of the two target critics' values. One deterministic
+/// actor ascending one critic overestimates Q where that critic errs upwards; the minimum bounds
+/// that. The actors still ascend the first critic.
+pub struct TwinCritic<const H: usize> {
+    pub critic: CriticNet<H>,
+    pub critic_t: CriticNet<H>,
+    opt: Adam<CriticNet<H>>,
 }
 
 /// TD target `y = s·r + γ^k (1 − done) q'` (host side; `q_next` from the target networks, `disc`
@@ -207,12 +219,23 @@ impl<const H: usize, A: ActorSet> Intra<H, A> {
     pub fn new(dev: &Dev, cfg: &Config) -> Self {
         let t = &cfg.train;
         let critic = CriticNet::<H>::new(dev);
+        let actors = A::new(dev, t.lr_actor);
+        // Built after the actors, so that without it every initial weight is as before.
+        let twin = t.twin_critic.then(|| {
+            let critic = CriticNet::<H>::new(dev);
+            TwinCritic {
+                opt: adam(&critic, t.lr_critic),
+                critic_t: critic.clone(),
+                critic,
+            }
+        });
         Intra {
             dev: dev.clone(),
             opt_c: adam(&critic, t.lr_critic),
             critic_t: critic.clone(),
             critic,
-            actors: A::new(dev, t.lr_actor),
+            actors,
+            twin,
             gamma: t.gamma as f32,
             tau: t.tau,
             reward_scale: t.reward_scale as f32,
@@ -232,18 +255,44 @@ impl<const H: usize, A: ActorSet> Intra<H, A> {
         self.actors.act(batch(&self.dev, obs.as_flattened()))
     }
 
-    /// Critic step on a sampled D_A batch (rows of [`da::WIDTH`]); returns (loss, finite).
+    /// The bootstrap Q'(o', μ'(o')) of the target networks; with the twin on, the smaller of the
+    /// two target critics' values, row by row.
+    pub fn target_q(&self, o2: Batch<OBS_DIM>) -> Vec<f32> {
+        let (tm, ta) = self.actors.act_target(o2.clone());
+        let mut q = host(&self.critic_t.q(o2.clone(), tm.clone(), ta.clone()));
+        if let Some(tw) = &self.twin {
+            let q2 = host(&tw.critic_t.q(o2, tm, ta));
+            for (q, q2) in q.iter_mut().zip(q2) {
+                *q = q.min(q2);
+            }
+        }
+        q
+    }
+
+    /// Critic step on a sampled D_A batch (rows of [`da::WIDTH`]); returns (loss, finite). With
+    /// the twin on, both critics step on one target and the loss is their mean.
     pub fn critic_step(&mut self, b: &DaBatch) -> (f32, bool) {
-        let (tm, ta) = self.actors.act_target(b.o2.clone());
-        let q_next = host(&self.critic_t.q(b.o2.clone(), tm, ta));
+        let q_next = self.target_q(b.o2.clone());
         let y = td_target(&b.r, &b.done, &q_next, &b.disc, self.reward_scale);
         let y = self.dev.tensor_from_vec(y, (b.n, Const::<1>));
-        let q = self.critic.q(
-            b.o.clone().traced(self.critic.alloc_grads()),
-            b.a_m.clone().retaped(),
-            b.a_a.clone().retaped(),
-        );
-        step(&mut self.opt_c, &mut self.critic, mse_loss(q, y))
+        let critic_loss = |c: &CriticNet<H>| {
+            let q = c.q(
+                b.o.clone().traced(c.alloc_grads()),
+                b.a_m.clone().retaped(),
+                b.a_a.clone().retaped(),
+            );
+            mse_loss(q, y.clone())
+        };
+        let l1 = critic_loss(&self.critic);
+        let (loss, ok) = step(&mut self.opt_c, &mut self.critic, l1);
+        match &mut self.twin {
+            None => (loss, ok),
+            Some(tw) => {
+                let l2 = critic_loss(&tw.critic);
+                let (loss2, ok2) = step(&mut tw.opt, &mut tw.critic, l2);
+                (0.5 * (loss + loss2), ok && ok2)
+            }
+        }
     }
 
     /// Actor step: minimise −Q(o, μ(o)) (with the labelled behaviour-cloning aid on, its loss
@@ -270,6 +319,9 @@ impl<const H: usize, A: ActorSet> Intra<H, A> {
         let (critic, c_ok) = self.critic_step(b);
         let (actor, a_ok) = self.actor_step(b);
         soft_update(&mut self.critic_t, &self.critic, self.tau);
+        if let Some(tw) = &mut self.twin {
+            soft_update(&mut tw.critic_t, &tw.critic, self.tau);
+        }
         self.actors.soft_update(self.tau);
         IntraLosses {
             critic,
@@ -284,12 +336,19 @@ impl<const H: usize, A: ActorSet> Intra<H, A> {
             ("critic_target", Persist::new(&mut self.critic_t)),
         ];
         v.extend(self.actors.persist());
+        if let Some(tw) = &mut self.twin {
+            v.push(("critic2", Persist::new(&mut tw.critic)));
+            v.push(("critic2_target", Persist::new(&mut tw.critic_t)));
+        }
         v
     }
 
     pub fn optimizers(&mut self) -> Vec<(&'static str, &mut AdamState)> {
         let mut v = vec![("critic", &mut self.opt_c.state)];
         v.extend(self.actors.optimizers());
+        if let Some(tw) = &mut self.twin {
+            v.push(("critic2", &mut tw.opt.state));
+        }
         v
     }
 }

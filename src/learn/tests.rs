@@ -204,6 +204,60 @@ fn critic_loss_falls_on_a_fixed_batch() {
     assert!(last < 0.2 * first, "critic loss {first} -> {last}");
 }
 
+/// `train.twin_critic` (clipped double Q): the bootstrap is the smaller of the two target
+/// critics' values row by row, both critics learn, and the second critic and its optimiser are
+/// saved and restored with the rest.
+#[test]
+fn twin_critic_bootstraps_from_the_smaller_target_critic() {
+    let mut cfg = small_cfg();
+    let dev = Dev::seed_from_u64(1);
+    let single: Intra<64, PairActors<64>> = Intra::new(&dev, &cfg);
+    assert!(single.twin.is_none());
+    cfg.train.twin_critic = true;
+    let dev = Dev::seed_from_u64(1);
+    let mut intra: Intra<64, PairActors<64>> = Intra::new(&dev, &cfg);
+    let b = DaBatch::new(&dev, &fixed_da(64, 2));
+    let q_of = |c: &super::nets::CriticNet<64>, intra: &Intra<64, PairActors<64>>| {
+        let (tm, ta) = super::ddpg::ActorSet::act_target(&intra.actors, b.o2.clone());
+        super::nets::host(&c.q(b.o2.clone(), tm, ta))
+    };
+    let tw = intra.twin.as_ref().unwrap();
+    let (q1, q2) = (q_of(&intra.critic_t, &intra), q_of(&tw.critic_t, &intra));
+    let target = intra.target_q(b.o2.clone());
+    let first = q1.iter().zip(&q2).filter(|(a, b)| a < b).count();
+    // Two independently initialised critics: each is the smaller on some rows.
+    assert!(first > 0 && first < q1.len(), "{first} of {}", q1.len());
+    for ((t, a), b) in target.iter().zip(&q1).zip(&q2) {
+        assert_eq!(*t, a.min(*b));
+    }
+    // The twin's weights are the one thing added: without it, every initial weight is as before.
+    assert_eq!(
+        single.critic.lo.weight.as_vec(),
+        intra.critic.lo.weight.as_vec()
+    );
+    let w2 = tw.critic.lo.weight.as_vec();
+    let (first_loss, ok) = intra.critic_step(&b);
+    assert!(ok);
+    assert_ne!(w2, intra.twin.as_ref().unwrap().critic.lo.weight.as_vec());
+    let mut last = first_loss;
+    for _ in 0..300 {
+        last = intra.critic_step(&b).0;
+    }
+    assert!(
+        last < 0.2 * first_loss,
+        "twin critic loss {first_loss} -> {last}"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    super::ddpg::save_all(dir.path(), intra.persist()).unwrap();
+    assert!(dir.path().join("critic2.safetensors").exists());
+    assert!(dir.path().join("critic2_target.safetensors").exists());
+    let names: Vec<_> = intra.optimizers().iter().map(|(n, _)| *n).collect();
+    assert!(names.contains(&"critic2"), "{names:?}");
+    let mut other: Intra<64, PairActors<64>> = Intra::new(&Dev::seed_from_u64(9), &cfg);
+    super::ddpg::load_all(dir.path(), other.persist()).unwrap();
+    assert_eq!(intra.target_q(b.o2.clone()), other.target_q(b.o2.clone()));
+}
+
 #[test]
 fn nonfinite_loss_skips_the_step() {
     let cfg = small_cfg();
@@ -474,6 +528,38 @@ fn training_is_deterministic_and_resumable() {
     let ev = super::eval::eval(a.path(), 2, BackendKind::Cpu, false, 0).unwrap();
     assert_eq!(ev.result.episodes.len(), 2);
     assert!(!ev.result.trajectory.is_empty());
+}
+
+/// A run with the twin critic is deterministic, differs from the single-critic run, and resumes
+/// bit for bit (the second critic, its target and its Adam state are in the checkpoint).
+#[test]
+fn twin_critic_run_is_deterministic_and_resumable() {
+    let mut cfg = small_cfg();
+    cfg.train.checkpoint_secs = 1e9;
+    let single = cfg.clone();
+    cfg.train.twin_critic = true;
+    let metrics = |d: &std::path::Path| std::fs::read_to_string(d.join("metrics.csv")).unwrap();
+    let (a, b, s) = (
+        tempfile::tempdir().unwrap(),
+        tempfile::tempdir().unwrap(),
+        tempfile::tempdir().unwrap(),
+    );
+    train_new(&cfg, Algo::CtMaddpg, 3, 24, 5, a.path());
+    train_new(&single, Algo::CtMaddpg, 3, 24, 5, s.path());
+    assert_ne!(
+        metrics(a.path()),
+        metrics(s.path()),
+        "the twin changes the run"
+    );
+    train_new(&cfg, Algo::CtMaddpg, 3, 14, 5, b.path());
+    assert!(b.path().join("checkpoint/critic2.safetensors").exists());
+    let start = Start::Resume { episodes: Some(24) };
+    train(start, BackendKind::Cpu, b.path(), false).unwrap();
+    assert_eq!(
+        metrics(a.path()),
+        metrics(b.path()),
+        "resumed != uninterrupted"
+    );
 }
 
 /// `train --from` continues another run's checkpoint into a new folder: with no key changed it
