@@ -152,6 +152,9 @@ enum Cmd {
         /// Hidden width (64, 128 or 256).
         #[arg(long, default_value_t = 256)]
         hidden: usize,
+        /// With a second critic (`train.twin_critic`, clipped double Q).
+        #[arg(long)]
+        twin: bool,
         /// Minibatch sizes to time (repeatable).
         #[arg(long, default_values_t = [128usize, 1024, 4096])]
         batch: Vec<usize>,
@@ -409,6 +412,7 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::BenchLearn {
             algo,
             hidden,
+            twin,
             batch,
             updates,
             repeats,
@@ -423,11 +427,12 @@ fn run(cli: Cli) -> Result<()> {
                     Some(n) => n,
                     None => {
                         let probe =
-                            airis::learn::update_bench::run(algo, hidden, b, 2, 1, threads)?;
+                            airis::learn::update_bench::run(algo, hidden, twin, b, 2, 1, threads)?;
                         ((2000.0 / probe.ms_per_update) as usize).clamp(3, 2000)
                     }
                 };
-                let r = airis::learn::update_bench::run(algo, hidden, b, n, repeats, threads)?;
+                let r =
+                    airis::learn::update_bench::run(algo, hidden, twin, b, n, repeats, threads)?;
                 if json {
                     println!("{}", serde_json::to_string(&r)?);
                 } else {
@@ -435,8 +440,15 @@ fn run(cli: Cli) -> Result<()> {
                         .gflops
                         .map_or(String::new(), |g| format!(", {g:.1} GFLOP/s matmul"));
                     println!(
-                        "{} h{} b{} threads {}: {:.3} ms per update (median of {} x {}){g}",
-                        r.algo, r.hidden, r.batch, r.threads, r.ms_per_update, r.repeats, r.updates
+                        "{}{} h{} b{} threads {}: {:.3} ms per update (median of {} x {}){g}",
+                        r.algo,
+                        if r.twin { " (twin critic)" } else { "" },
+                        r.hidden,
+                        r.batch,
+                        r.threads,
+                        r.ms_per_update,
+                        r.repeats,
+                        r.updates
                     );
                 }
             }

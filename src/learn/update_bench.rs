@@ -15,13 +15,15 @@ use std::time::Instant;
 pub struct UpdateBench {
     pub algo: String,
     pub hidden: usize,
+    /// `train.twin_critic`: a second critic (clipped double Q).
+    pub twin: bool,
     pub batch: usize,
     pub threads: usize,
     pub updates: usize,
     /// Median over `repeats` timed blocks of `updates` updates.
     pub ms_per_update: f64,
     pub repeats: usize,
-    /// Matmul FLOPs of one update ([`ct_maddpg_flops`]); CT-MADDPG only.
+    /// Matmul FLOPs of one update ([`ct_maddpg_flops`]); CT-MADDPG with one critic only.
     pub matmul_flops: Option<f64>,
     pub gflops: Option<f64>,
 }
@@ -67,15 +69,21 @@ pub fn filled(width: usize, rows: usize, opt_col: Option<usize>, seed: u64) -> R
 }
 
 /// Times `updates` updates `repeats` times (after 3 warm-up updates) with `threads` rayon threads.
+#[allow(clippy::too_many_arguments)]
 pub fn run(
     algo: Algo,
     hidden: usize,
+    twin: bool,
     batch: usize,
     updates: usize,
     repeats: usize,
     threads: usize,
 ) -> Result<UpdateBench> {
-    let cfg = Config::load(None, &[format!("train.hidden={hidden}")])?;
+    let sets = [
+        format!("train.hidden={hidden}"),
+        format!("train.twin_critic={twin}"),
+    ];
+    let cfg = Config::load(None, &sets)?;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
@@ -100,10 +108,11 @@ pub fn run(
         }
         times.sort_by(f64::total_cmp);
         let ms = times[times.len() / 2];
-        let flops = (algo == Algo::CtMaddpg).then(|| ct_maddpg_flops(batch, hidden));
+        let flops = (algo == Algo::CtMaddpg && !twin).then(|| ct_maddpg_flops(batch, hidden));
         Ok(UpdateBench {
             algo: algo.name().to_string(),
             hidden,
+            twin,
             batch,
             threads,
             updates: updates.max(1),
@@ -131,9 +140,11 @@ mod tests {
 
     #[test]
     fn times_a_small_update() {
-        let r = run(Algo::CtMaddpg, 64, 32, 2, 1, 1).unwrap();
+        let r = run(Algo::CtMaddpg, 64, false, 32, 2, 1, 1).unwrap();
         assert!(r.ms_per_update > 0.0 && r.gflops.unwrap() > 0.0);
-        let r = run(Algo::Maddpoc, 64, 32, 1, 1, 1).unwrap();
+        let r = run(Algo::Maddpoc, 64, false, 32, 1, 1, 1).unwrap();
         assert!(r.matmul_flops.is_none());
+        let r = run(Algo::CtMaddpg, 64, true, 32, 1, 1, 1).unwrap();
+        assert!(r.twin && r.ms_per_update > 0.0 && r.matmul_flops.is_none());
     }
 }
