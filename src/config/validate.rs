@@ -191,6 +191,7 @@ pub(super) const FREE: &[&str] = &[
     "train.demo_episodes",
     "train.pretrain_updates",
     "train.dagger",
+    "train.twin_critic",
     "train.eval_every",
 ];
 
