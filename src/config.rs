@@ -271,6 +271,9 @@ pub struct TrainCfg {
     /// Clipped double Q (TD3; not in the paper): a second intra-option critic, and the TD target
     /// from the smaller of the two target critics. Default false.
     pub twin_critic: bool,
+    /// LayerNorm (no affine) on every hidden layer of the intra-option critics, before the ReLU
+    /// (FastTD3, PQN; not in the paper). Default false.
+    pub critic_layer_norm: bool,
     /// Factor applied to every reward inside the learning targets, > 0 (not in the paper; the
     /// reported metrics are unscaled). Default 1.
     pub reward_scale: f64,

@@ -152,9 +152,14 @@ enum Cmd {
         /// Hidden width (64, 128 or 256).
         #[arg(long, default_value_t = 256)]
         hidden: usize,
-        /// With a second critic (`train.twin_critic`, clipped double Q).
+        /// With a second critic (`train.twin_critic`, clipped double Q); short for
+        /// `--set train.twin_critic=true`.
         #[arg(long)]
         twin: bool,
+        /// Config overrides of the timed learner, as `train --set` takes them (repeatable),
+        /// e.g. `--set train.critic_layer_norm=true`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        sets: Vec<String>,
         /// Minibatch sizes to time (repeatable).
         #[arg(long, default_values_t = [128usize, 1024, 4096])]
         batch: Vec<usize>,
@@ -413,6 +418,7 @@ fn run(cli: Cli) -> Result<()> {
             algo,
             hidden,
             twin,
+            mut sets,
             batch,
             updates,
             repeats,
@@ -420,19 +426,21 @@ fn run(cli: Cli) -> Result<()> {
             json,
         } => {
             let threads = threads.unwrap_or_else(airis::env::cpu::all_cores);
+            if twin {
+                sets.push("train.twin_critic=true".into());
+            }
+            let learner = airis::learn::update_bench::Learner { algo, hidden, sets };
             for b in batch {
                 anyhow::ensure!(b >= 1, "--batch {b}: must be at least 1");
                 // A first estimate of one update's cost sizes the timed blocks to ~2 s.
                 let n = match updates {
                     Some(n) => n,
                     None => {
-                        let probe =
-                            airis::learn::update_bench::run(algo, hidden, twin, b, 2, 1, threads)?;
+                        let probe = airis::learn::update_bench::run(&learner, b, 2, 1, threads)?;
                         ((2000.0 / probe.ms_per_update) as usize).clamp(3, 2000)
                     }
                 };
-                let r =
-                    airis::learn::update_bench::run(algo, hidden, twin, b, n, repeats, threads)?;
+                let r = airis::learn::update_bench::run(&learner, b, n, repeats, threads)?;
                 if json {
                     println!("{}", serde_json::to_string(&r)?);
                 } else {
@@ -440,9 +448,14 @@ fn run(cli: Cli) -> Result<()> {
                         .gflops
                         .map_or(String::new(), |g| format!(", {g:.1} GFLOP/s matmul"));
                     println!(
-                        "{}{} h{} b{} threads {}: {:.3} ms per update (median of {} x {}){g}",
+                        "{}{}{} h{} b{} threads {}: {:.3} ms per update (median of {} x {}){g}",
                         r.algo,
                         if r.twin { " (twin critic)" } else { "" },
+                        if r.layer_norm {
+                            " (LayerNorm critic)"
+                        } else {
+                            ""
+                        },
                         r.hidden,
                         r.batch,
                         r.threads,

@@ -192,6 +192,7 @@ pub(super) const FREE: &[&str] = &[
     "train.pretrain_updates",
     "train.dagger",
     "train.twin_critic",
+    "train.critic_layer_norm",
     "train.eval_every",
 ];
 

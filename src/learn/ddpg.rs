@@ -192,6 +192,8 @@ pub struct Intra<const H: usize, A: ActorSet> {
     pub price: CommPrice,
     /// `train.twin_critic`: a second critic, and the TD target from the smaller of the two.
     pub twin: Option<TwinCritic<H>>,
+    /// `train.critic_layer_norm`: LayerNorm on the critics' hidden layers.
+    pub layer_norm: bool,
 }
 
 /// TD3's clipped double Q (Fujimoto et al. 2018; not in the paper): a second critic trained on
@@ -236,6 +238,7 @@ impl<const H: usize, A: ActorSet> Intra<H, A> {
             critic,
             actors,
             twin,
+            layer_norm: t.critic_layer_norm,
             gamma: t.gamma as f32,
             tau: t.tau,
             reward_scale: t.reward_scale as f32,
@@ -259,9 +262,10 @@ impl<const H: usize, A: ActorSet> Intra<H, A> {
     /// two target critics' values, row by row.
     pub fn target_q(&self, o2: Batch<OBS_DIM>) -> Vec<f32> {
         let (tm, ta) = self.actors.act_target(o2.clone());
-        let mut q = host(&self.critic_t.q(o2.clone(), tm.clone(), ta.clone()));
+        let ln = self.layer_norm;
+        let mut q = host(&self.critic_t.q(o2.clone(), tm.clone(), ta.clone(), ln));
         if let Some(tw) = &self.twin {
-            let q2 = host(&tw.critic_t.q(o2, tm, ta));
+            let q2 = host(&tw.critic_t.q(o2, tm, ta, ln));
             for (q, q2) in q.iter_mut().zip(q2) {
                 *q = q.min(q2);
             }
@@ -275,11 +279,13 @@ impl<const H: usize, A: ActorSet> Intra<H, A> {
         let q_next = self.target_q(b.o2.clone());
         let y = td_target(&b.r, &b.done, &q_next, &b.disc, self.reward_scale);
         let y = self.dev.tensor_from_vec(y, (b.n, Const::<1>));
+        let layer_norm = self.layer_norm;
         let critic_loss = |c: &CriticNet<H>| {
             let q = c.q(
                 b.o.clone().traced(c.alloc_grads()),
                 b.a_m.clone().retaped(),
                 b.a_a.clone().retaped(),
+                layer_norm,
             );
             mse_loss(q, y.clone())
         };
@@ -305,6 +311,7 @@ impl<const H: usize, A: ActorSet> Intra<H, A> {
             b.o.clone().retaped(),
             zmv.clone().put_tape(tm).tanh(),
             zav.clone().put_tape(ta).tanh(),
+            self.layer_norm,
         );
         let n_demo: f32 = b.demo.iter().sum();
         let loss = if self.bc_weight > 0.0 && n_demo > 0.0 {

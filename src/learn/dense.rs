@@ -41,20 +41,84 @@ impl<const I: usize, const H: usize, const O: usize> Run<I, O> for (MlpNet<I, H,
 
 impl<const H: usize> CriticNet<H> {
     /// Q-values, one per row: `ReLU(W_o·o + b + W_M·a_M + W_A·a_A)`, then the tail. The tape (if
-    /// any) of `o` is merged with those of the actions.
+    /// any) of `o` is merged with those of the actions. With `layer_norm` (`train.critic_layer_norm`)
+    /// each hidden pre-activation is normalised over its H units before the ReLU.
     pub fn q<T: Tape<f32, Dev> + Merge<T>>(
         &self,
         o: Batch<OBS_DIM, T>,
         a_m: Batch<3, T>,
         a_a: Batch<2, T>,
+        layer_norm: bool,
     ) -> Batch<1, T> {
         let zo = o.matmul(self.lo.weight.retaped::<T>().permute());
         let zm = a_m.matmul(self.lm.weight.retaped::<T>().permute());
         let za = a_a.matmul(self.la.weight.retaped::<T>().permute());
-        let h = sum_bias_act([zo, zm, za], &self.lo.bias, true);
-        let h = dense(&self.tail.1, h, true);
+        let h = sum_bias_act([zo, zm, za], &self.lo.bias, !layer_norm);
+        let h = norm_relu(h, layer_norm);
+        let h = dense(&self.tail.1, h, !layer_norm);
+        let h = norm_relu(h, layer_norm);
         dense(&self.tail.3, h, false)
     }
+}
+
+/// LayerNorm without the elementwise affine (its scale and shift would be parameters the
+/// checkpoints do not have; the next layer's weights absorb them), then ReLU, as one pass per row:
+/// `max((z − μ)/√(σ² + ε), 0)` with μ, σ² the row's mean and (biased) variance over its H units.
+/// `on` false passes `z` through (its ReLU, if any, was already fused into the layer). dfdx's
+/// `normalize` runs this as about ten strided kernels, forward and backward, which doubled a
+/// CT-MADDPG run's wall time; the fused pass agrees with it to rounding (`tests::fused_norm_*`).
+pub fn norm_relu<const H: usize, T: Tape<f32, Dev> + Merge<T>>(
+    z: Batch<H, T>,
+    on: bool,
+) -> Batch<H, T> {
+    if !on {
+        return z;
+    }
+    const EPS: f32 = 1e-5;
+    let (z, tape) = z.split_tape();
+    let rows = z.shape().0;
+    let mut xhat = host(&z);
+    let mut inv = Vec::with_capacity(rows);
+    for row in xhat.chunks_exact_mut(H) {
+        let mean = row.iter().sum::<f32>() / H as f32;
+        let var = row.iter().map(|x| (x - mean) * (x - mean)).sum::<f32>() / H as f32;
+        let r = (var + EPS).sqrt().recip();
+        row.iter_mut().for_each(|x| *x = (*x - mean) * r);
+        inv.push(r);
+    }
+    let out: Vec<f32> = xhat.iter().map(|x| x.max(0.0)).collect();
+    let dev = z.device().clone();
+    let y = dev.tensor_from_vec(out, (rows, Const::<H>));
+    if !T::OWNS_TAPE {
+        return y.put_tape(tape);
+    }
+    let y_id = y.clone();
+    let mut tape = tape;
+    tape.add_backward_op(move |grads| {
+        let go = std::mem::take(&mut **grads.get_or_alloc_mut(&y_id)?);
+        let gz = grads.get_or_alloc_mut(&z)?;
+        // dz = (g − mean(g) − x̂·mean(g·x̂)) / √(σ² + ε), with g the gradient through the ReLU.
+        for (((gz, go), xh), r) in gz
+            .chunks_exact_mut(H)
+            .zip(go.chunks_exact(H))
+            .zip(xhat.chunks_exact(H))
+            .zip(&inv)
+        {
+            let g = |j: usize| if xh[j] > 0.0 { go[j] } else { 0.0 };
+            let (mut mg, mut mgx) = (0.0f32, 0.0f32);
+            for j in 0..H {
+                mg += g(j);
+                mgx += g(j) * xh[j];
+            }
+            let (mg, mgx) = (mg / H as f32, mgx / H as f32);
+            for j in 0..H {
+                gz[j] += r * (g(j) - mg - xh[j] * mgx);
+            }
+        }
+        **grads.get_or_alloc_mut(&y_id)? = go;
+        Ok(())
+    });
+    y.put_tape(tape)
 }
 
 /// `act(x·Wᵀ + b)` for a dfdx `Linear`: dfdx's matmul, then the fused bias (and ReLU).

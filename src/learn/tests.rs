@@ -219,7 +219,7 @@ fn twin_critic_bootstraps_from_the_smaller_target_critic() {
     let b = DaBatch::new(&dev, &fixed_da(64, 2));
     let q_of = |c: &super::nets::CriticNet<64>, intra: &Intra<64, PairActors<64>>| {
         let (tm, ta) = super::ddpg::ActorSet::act_target(&intra.actors, b.o2.clone());
-        super::nets::host(&c.q(b.o2.clone(), tm, ta))
+        super::nets::host(&c.q(b.o2.clone(), tm, ta, false))
     };
     let tw = intra.twin.as_ref().unwrap();
     let (q1, q2) = (q_of(&intra.critic_t, &intra), q_of(&tw.critic_t, &intra));
@@ -256,6 +256,66 @@ fn twin_critic_bootstraps_from_the_smaller_target_critic() {
     let mut other: Intra<64, PairActors<64>> = Intra::new(&Dev::seed_from_u64(9), &cfg);
     super::ddpg::load_all(dir.path(), other.persist()).unwrap();
     assert_eq!(intra.target_q(b.o2.clone()), other.target_q(b.o2.clone()));
+}
+
+/// `train.critic_layer_norm`: each hidden pre-activation is normalised, so scaling the first
+/// layer (weights and bias) by a positive factor leaves Q as it was; without it Q moves. The
+/// normalised critic still fits a fixed target, and the option changes nothing else.
+#[test]
+fn critic_layer_norm_makes_q_blind_to_the_first_layers_scale() {
+    let mut cfg = small_cfg();
+    let dev = Dev::seed_from_u64(1);
+    let plain: Intra<64, PairActors<64>> = Intra::new(&dev, &cfg);
+    cfg.train.critic_layer_norm = true;
+    let dev = Dev::seed_from_u64(1);
+    let mut intra: Intra<64, PairActors<64>> = Intra::new(&dev, &cfg);
+    assert!(intra.layer_norm && !plain.layer_norm);
+    assert_eq!(
+        plain.critic.lo.weight.as_vec(),
+        intra.critic.lo.weight.as_vec(),
+        "same initial weights"
+    );
+    let b = DaBatch::new(&dev, &fixed_da(64, 2));
+    let q = |c: &super::nets::CriticNet<64>, ln: bool| {
+        super::nets::host(&c.q(b.o.clone(), b.a_m.clone(), b.a_a.clone(), ln))
+    };
+    let mut scaled = intra.critic.clone();
+    scaled.lo.weight = scaled.lo.weight.clone() * 3.0;
+    scaled.lo.bias = scaled.lo.bias.clone() * 3.0;
+    scaled.lm.weight = scaled.lm.weight.clone() * 3.0;
+    scaled.la.weight = scaled.la.weight.clone() * 3.0;
+    let (q0, q3) = (q(&intra.critic, true), q(&scaled, true));
+    let worst = q0
+        .iter()
+        .zip(&q3)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f32::max);
+    assert!(worst < 1e-4, "normalised Q moved by {worst}");
+    let (p0, p3) = (q(&intra.critic, false), q(&scaled, false));
+    let moved = p0
+        .iter()
+        .zip(&p3)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f32::max);
+    assert!(
+        moved > 1e-2,
+        "plain Q should scale with its first layer: {moved}"
+    );
+    assert_ne!(q0, p0, "the option changes Q");
+    let (first, ok) = intra.critic_step(&b);
+    assert!(ok);
+    let mut last = first;
+    for _ in 0..300 {
+        last = intra.critic_step(&b).0;
+    }
+    assert!(
+        last < 0.2 * first,
+        "normalised critic loss {first} -> {last}"
+    );
+    assert!(
+        intra.actor_step(&b).1,
+        "the actors' gradient through it is finite"
+    );
 }
 
 #[test]
@@ -559,6 +619,31 @@ fn twin_critic_run_is_deterministic_and_resumable() {
         metrics(a.path()),
         metrics(b.path()),
         "resumed != uninterrupted"
+    );
+}
+
+/// A run with `train.critic_layer_norm` is another run than one without, and the same seed gives
+/// the same run again.
+#[test]
+fn critic_layer_norm_run_differs_and_repeats() {
+    let mut cfg = small_cfg();
+    cfg.train.checkpoint_secs = 1e9;
+    let plain = cfg.clone();
+    cfg.train.critic_layer_norm = true;
+    let metrics = |d: &std::path::Path| std::fs::read_to_string(d.join("metrics.csv")).unwrap();
+    let (a, b, p) = (
+        tempfile::tempdir().unwrap(),
+        tempfile::tempdir().unwrap(),
+        tempfile::tempdir().unwrap(),
+    );
+    train_new(&cfg, Algo::CtMaddpg, 3, 16, 5, a.path());
+    train_new(&cfg, Algo::CtMaddpg, 3, 16, 5, b.path());
+    train_new(&plain, Algo::CtMaddpg, 3, 16, 5, p.path());
+    assert_eq!(metrics(a.path()), metrics(b.path()), "same seed, same run");
+    assert_ne!(
+        metrics(a.path()),
+        metrics(p.path()),
+        "LayerNorm changes the run"
     );
 }
 
@@ -1071,6 +1156,7 @@ fn fused_dense_layers_match_dfdx_bit_for_bit() {
             x.clone().traced(critic.alloc_grads()),
             a_m.clone().retaped(),
             a_a.clone().retaped(),
+            false,
         ),
         &w1,
     );
@@ -1092,4 +1178,57 @@ fn fused_dense_layers_match_dfdx_bit_for_bit() {
             p.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
         );
     }
+}
+
+/// The fused LayerNorm + ReLU of the normalised critic against dfdx's own `normalize` and `relu`
+/// in the same graph: output and every parameter gradient agree to rounding (the fused pass sums
+/// in another order, so not bit for bit), and the untaped forward is the taped one's output.
+#[test]
+fn fused_norm_relu_matches_dfdx_normalize() {
+    use super::nets::CriticNet;
+    let dev = Dev::seed_from_u64(12);
+    let n = 29;
+    let x: Tensor<(usize, Const<OBS_DIM>), f32, Dev> = dev.sample_normal_like(&(n, Const));
+    let a_m: Tensor<(usize, Const<3>), f32, Dev> = dev.sample_normal_like(&(n, Const));
+    let a_a: Tensor<(usize, Const<2>), f32, Dev> = dev.sample_normal_like(&(n, Const));
+    let w1: Tensor<(usize, Const<1>), f32, Dev> = dev.sample_normal_like(&(n, Const));
+    let critic = CriticNet::<64>::new(&dev);
+    let fused = outputs_and_grads(
+        &critic,
+        critic.q(
+            x.clone().traced(critic.alloc_grads()),
+            a_m.clone().retaped(),
+            a_a.clone().retaped(),
+            true,
+        ),
+        &w1,
+    );
+    let dfdx_q = |o: Tensor<(usize, Const<OBS_DIM>), f32, Dev, OwnedTape<f32, Dev>>| {
+        let z = critic.lo.forward(o)
+            + critic
+                .lm
+                .forward(a_m.clone().retaped::<OwnedTape<f32, Dev>>())
+            + critic
+                .la
+                .forward(a_a.clone().retaped::<OwnedTape<f32, Dev>>());
+        let h = z.normalize::<Axis<1>>(1e-5).relu();
+        let h = critic.tail.1.forward(h).normalize::<Axis<1>>(1e-5).relu();
+        critic.tail.3.forward(h)
+    };
+    let plain = outputs_and_grads(&critic, dfdx_q(x.clone().traced(critic.alloc_grads())), &w1);
+    assert_eq!(fused.len(), 1 + 8, "output and eight parameter gradients");
+    for (k, (f, p)) in fused.iter().zip(&plain).enumerate() {
+        let scale = p.iter().fold(1e-3f32, |m, v| m.max(v.abs()));
+        let worst = f
+            .iter()
+            .zip(p)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f32::max);
+        assert!(
+            worst <= 1e-4 * scale,
+            "tensor {k}: off by {worst} (scale {scale})"
+        );
+    }
+    let untaped = super::nets::host(&critic.q(x, a_m, a_a, true));
+    assert_eq!(untaped, fused[0]);
 }

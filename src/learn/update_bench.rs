@@ -17,6 +17,10 @@ pub struct UpdateBench {
     pub hidden: usize,
     /// `train.twin_critic`: a second critic (clipped double Q).
     pub twin: bool,
+    /// `train.critic_layer_norm`: LayerNorm in the critics.
+    pub layer_norm: bool,
+    /// The `--set KEY=VALUE` overrides the learner was built with, besides the width.
+    pub sets: Vec<String>,
     pub batch: usize,
     pub threads: usize,
     pub updates: usize,
@@ -68,22 +72,28 @@ pub fn filled(width: usize, rows: usize, opt_col: Option<usize>, seed: u64) -> R
     r
 }
 
+/// The learner to time: an algorithm at a width, with config overrides (`KEY=VALUE`, as
+/// `--set` takes them: `train.twin_critic=true`, `train.critic_layer_norm=true`, …).
+#[derive(Clone, Debug)]
+pub struct Learner {
+    pub algo: Algo,
+    pub hidden: usize,
+    pub sets: Vec<String>,
+}
+
 /// Times `updates` updates `repeats` times (after 3 warm-up updates) with `threads` rayon threads.
-#[allow(clippy::too_many_arguments)]
 pub fn run(
-    algo: Algo,
-    hidden: usize,
-    twin: bool,
+    l: &Learner,
     batch: usize,
     updates: usize,
     repeats: usize,
     threads: usize,
 ) -> Result<UpdateBench> {
-    let sets = [
-        format!("train.hidden={hidden}"),
-        format!("train.twin_critic={twin}"),
-    ];
+    let algo = l.algo;
+    let mut sets = vec![format!("train.hidden={}", l.hidden)];
+    sets.extend(l.sets.iter().cloned());
     let cfg = Config::load(None, &sets)?;
+    let (hidden, twin) = (l.hidden, cfg.train.twin_critic);
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
@@ -113,6 +123,8 @@ pub fn run(
             algo: algo.name().to_string(),
             hidden,
             twin,
+            layer_norm: cfg.train.critic_layer_norm,
+            sets: l.sets.clone(),
             batch,
             threads,
             updates: updates.max(1),
@@ -140,11 +152,34 @@ mod tests {
 
     #[test]
     fn times_a_small_update() {
-        let r = run(Algo::CtMaddpg, 64, false, 32, 2, 1, 1).unwrap();
+        let l = |algo, sets: &[&str]| Learner {
+            algo,
+            hidden: 64,
+            sets: sets.iter().map(|s| s.to_string()).collect(),
+        };
+        let r = run(&l(Algo::CtMaddpg, &[]), 32, 2, 1, 1).unwrap();
         assert!(r.ms_per_update > 0.0 && r.gflops.unwrap() > 0.0);
-        let r = run(Algo::Maddpoc, 64, false, 32, 1, 1, 1).unwrap();
+        let r = run(&l(Algo::Maddpoc, &[]), 32, 1, 1, 1).unwrap();
         assert!(r.matmul_flops.is_none());
-        let r = run(Algo::CtMaddpg, 64, true, 32, 1, 1, 1).unwrap();
+        let r = run(&l(Algo::CtMaddpg, &["train.twin_critic=true"]), 32, 1, 1, 1).unwrap();
         assert!(r.twin && r.ms_per_update > 0.0 && r.matmul_flops.is_none());
+        let r = run(
+            &l(Algo::CtMaddpg, &["train.critic_layer_norm=true"]),
+            32,
+            1,
+            1,
+            1,
+        )
+        .unwrap();
+        assert!(r.layer_norm && !r.twin && r.gflops.unwrap() > 0.0);
+        let bad = run(
+            &l(Algo::CtMaddpg, &["train.critic_layer_norm=2"]),
+            32,
+            1,
+            1,
+            1,
+        );
+        let msg = format!("{:#}", bad.unwrap_err());
+        assert!(msg.contains("train.critic_layer_norm"), "{msg}");
     }
 }
