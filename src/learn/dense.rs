@@ -75,16 +75,36 @@ pub fn norm_relu<const H: usize, T: Tape<f32, Dev> + Merge<T>>(
         return z;
     }
     const EPS: f32 = 1e-5;
+    // Each row's sums run in column order, as a plain per-row loop would; LANES rows advance
+    // side by side so that their dependency chains overlap (one row's chain alone is
+    // latency-bound, H additions long). The arithmetic, and so every bit, is that of the
+    // per-row loop.
+    const LANES: usize = 8;
     let (z, tape) = z.split_tape();
     let rows = z.shape().0;
     let mut xhat = host(&z);
-    let mut inv = Vec::with_capacity(rows);
-    for row in xhat.chunks_exact_mut(H) {
-        let mean = row.iter().sum::<f32>() / H as f32;
-        let var = row.iter().map(|x| (x - mean) * (x - mean)).sum::<f32>() / H as f32;
-        let r = (var + EPS).sqrt().recip();
-        row.iter_mut().for_each(|x| *x = (*x - mean) * r);
-        inv.push(r);
+    let mut inv = vec![0.0f32; rows];
+    for (block, inv) in xhat.chunks_mut(LANES * H).zip(inv.chunks_mut(LANES)) {
+        let n = inv.len();
+        let (mut mean, mut var) = ([-0.0f32; LANES], [-0.0f32; LANES]); // `Sum`'s start
+        for j in 0..H {
+            for r in 0..n {
+                mean[r] += block[r * H + j];
+            }
+        }
+        mean.iter_mut().for_each(|m| *m /= H as f32);
+        for j in 0..H {
+            for r in 0..n {
+                let d = block[r * H + j] - mean[r];
+                var[r] += d * d;
+            }
+        }
+        for r in 0..n {
+            inv[r] = (var[r] / H as f32 + EPS).sqrt().recip();
+            for x in &mut block[r * H..(r + 1) * H] {
+                *x = (*x - mean[r]) * inv[r];
+            }
+        }
     }
     let out: Vec<f32> = xhat.iter().map(|x| x.max(0.0)).collect();
     let dev = z.device().clone();
@@ -96,23 +116,34 @@ pub fn norm_relu<const H: usize, T: Tape<f32, Dev> + Merge<T>>(
     let mut tape = tape;
     tape.add_backward_op(move |grads| {
         let go = std::mem::take(&mut **grads.get_or_alloc_mut(&y_id)?);
+        // g: the gradient through the ReLU (its output > 0 where x̂ > 0).
+        let g: Vec<f32> = go
+            .iter()
+            .zip(&xhat)
+            .map(|(g, xh)| if *xh > 0.0 { *g } else { 0.0 })
+            .collect();
         let gz = grads.get_or_alloc_mut(&z)?;
-        // dz = (g − mean(g) − x̂·mean(g·x̂)) / √(σ² + ε), with g the gradient through the ReLU.
-        for (((gz, go), xh), r) in gz
-            .chunks_exact_mut(H)
-            .zip(go.chunks_exact(H))
-            .zip(xhat.chunks_exact(H))
-            .zip(&inv)
+        // dz = (g − mean(g) − x̂·mean(g·x̂)) / √(σ² + ε), rows in blocks as above.
+        for (((gz, g), xh), inv) in gz
+            .chunks_mut(LANES * H)
+            .zip(g.chunks(LANES * H))
+            .zip(xhat.chunks(LANES * H))
+            .zip(inv.chunks(LANES))
         {
-            let g = |j: usize| if xh[j] > 0.0 { go[j] } else { 0.0 };
-            let (mut mg, mut mgx) = (0.0f32, 0.0f32);
+            let n = inv.len();
+            let (mut mg, mut mgx) = ([0.0f32; LANES], [0.0f32; LANES]);
             for j in 0..H {
-                mg += g(j);
-                mgx += g(j) * xh[j];
+                for r in 0..n {
+                    let k = r * H + j;
+                    mg[r] += g[k];
+                    mgx[r] += g[k] * xh[k];
+                }
             }
-            let (mg, mgx) = (mg / H as f32, mgx / H as f32);
-            for j in 0..H {
-                gz[j] += r * (g(j) - mg - xh[j] * mgx);
+            for r in 0..n {
+                let (mg, mgx) = (mg[r] / H as f32, mgx[r] / H as f32);
+                for k in r * H..(r + 1) * H {
+                    gz[k] += inv[r] * (g[k] - mg - xh[k] * mgx);
+                }
             }
         }
         **grads.get_or_alloc_mut(&y_id)? = go;
