@@ -1147,30 +1147,7 @@ fn fused_dense_layers_match_dfdx_bit_for_bit() {
     assert_eq!(a, b);
     // The critic with its split first layer, gradients to the parameters.
     let critic = CriticNet::<64>::new(&dev);
-    let a_m: Tensor<(usize, Const<3>), f32, Dev> = dev.sample_normal_like(&(n, Const));
-    let a_a: Tensor<(usize, Const<2>), f32, Dev> = dev.sample_normal_like(&(n, Const));
-    let w1: Tensor<(usize, Const<1>), f32, Dev> = dev.sample_normal_like(&(n, Const));
-    let fused = outputs_and_grads(
-        &critic,
-        critic.q(
-            x.clone().traced(critic.alloc_grads()),
-            a_m.clone().retaped(),
-            a_a.clone().retaped(),
-            false,
-        ),
-        &w1,
-    );
-    let dfdx_q = |o: Tensor<(usize, Const<OBS_DIM>), f32, Dev, OwnedTape<f32, Dev>>| {
-        let h = critic.lo.forward(o)
-            + critic
-                .lm
-                .forward(a_m.clone().retaped::<OwnedTape<f32, Dev>>())
-            + critic
-                .la
-                .forward(a_a.clone().retaped::<OwnedTape<f32, Dev>>());
-        critic.tail.forward(h)
-    };
-    let plain = outputs_and_grads(&critic, dfdx_q(x.clone().traced(critic.alloc_grads())), &w1);
+    let (fused, plain) = critic_fused_and_dfdx(&dev, &critic, &x, false);
     assert_eq!(fused.len(), 1 + 8, "output and eight parameter gradients");
     for (f, p) in fused.iter().zip(&plain) {
         assert_eq!(
@@ -1187,35 +1164,10 @@ fn fused_dense_layers_match_dfdx_bit_for_bit() {
 fn fused_norm_relu_matches_dfdx_normalize() {
     use super::nets::CriticNet;
     let dev = Dev::seed_from_u64(12);
-    let n = 29;
+    let n = 29; // three blocks of the fused pass's eight rows and a partial one
     let x: Tensor<(usize, Const<OBS_DIM>), f32, Dev> = dev.sample_normal_like(&(n, Const));
-    let a_m: Tensor<(usize, Const<3>), f32, Dev> = dev.sample_normal_like(&(n, Const));
-    let a_a: Tensor<(usize, Const<2>), f32, Dev> = dev.sample_normal_like(&(n, Const));
-    let w1: Tensor<(usize, Const<1>), f32, Dev> = dev.sample_normal_like(&(n, Const));
     let critic = CriticNet::<64>::new(&dev);
-    let fused = outputs_and_grads(
-        &critic,
-        critic.q(
-            x.clone().traced(critic.alloc_grads()),
-            a_m.clone().retaped(),
-            a_a.clone().retaped(),
-            true,
-        ),
-        &w1,
-    );
-    let dfdx_q = |o: Tensor<(usize, Const<OBS_DIM>), f32, Dev, OwnedTape<f32, Dev>>| {
-        let z = critic.lo.forward(o)
-            + critic
-                .lm
-                .forward(a_m.clone().retaped::<OwnedTape<f32, Dev>>())
-            + critic
-                .la
-                .forward(a_a.clone().retaped::<OwnedTape<f32, Dev>>());
-        let h = z.normalize::<Axis<1>>(1e-5).relu();
-        let h = critic.tail.1.forward(h).normalize::<Axis<1>>(1e-5).relu();
-        critic.tail.3.forward(h)
-    };
-    let plain = outputs_and_grads(&critic, dfdx_q(x.clone().traced(critic.alloc_grads())), &w1);
+    let (fused, plain) = critic_fused_and_dfdx(&dev, &critic, &x, true);
     assert_eq!(fused.len(), 1 + 8, "output and eight parameter gradients");
     for (k, (f, p)) in fused.iter().zip(&plain).enumerate() {
         let scale = p.iter().fold(1e-3f32, |m, v| m.max(v.abs()));
@@ -1229,6 +1181,48 @@ fn fused_norm_relu_matches_dfdx_normalize() {
             "tensor {k}: off by {worst} (scale {scale})"
         );
     }
-    let untaped = super::nets::host(&critic.q(x, a_m, a_a, true));
-    assert_eq!(untaped, fused[0]);
+}
+
+/// The critic's output and parameter gradients on random actions, through the fused pass and
+/// through dfdx's own module graph (with dfdx's `normalize` and `relu` where `layer_norm`).
+/// The untaped fused forward must give the taped one's output.
+fn critic_fused_and_dfdx(
+    dev: &Dev,
+    critic: &super::nets::CriticNet<64>,
+    x: &Tensor<(usize, Const<OBS_DIM>), f32, Dev>,
+    layer_norm: bool,
+) -> (Vec<Vec<f32>>, Vec<Vec<f32>>) {
+    let n = x.shape().0;
+    let a_m: Tensor<(usize, Const<3>), f32, Dev> = dev.sample_normal_like(&(n, Const));
+    let a_a: Tensor<(usize, Const<2>), f32, Dev> = dev.sample_normal_like(&(n, Const));
+    let w1: Tensor<(usize, Const<1>), f32, Dev> = dev.sample_normal_like(&(n, Const));
+    let fused = outputs_and_grads(
+        critic,
+        critic.q(
+            x.clone().traced(critic.alloc_grads()),
+            a_m.clone().retaped(),
+            a_a.clone().retaped(),
+            layer_norm,
+        ),
+        &w1,
+    );
+    let untaped = critic.q(x.clone(), a_m.clone(), a_a.clone(), layer_norm);
+    assert_eq!(super::nets::host(&untaped), fused[0]);
+    let dfdx_q = |o: Tensor<(usize, Const<OBS_DIM>), f32, Dev, OwnedTape<f32, Dev>>| {
+        let z = critic.lo.forward(o)
+            + critic
+                .lm
+                .forward(a_m.clone().retaped::<OwnedTape<f32, Dev>>())
+            + critic
+                .la
+                .forward(a_a.clone().retaped::<OwnedTape<f32, Dev>>());
+        if !layer_norm {
+            return critic.tail.forward(z);
+        }
+        let h = z.normalize::<Axis<1>>(1e-5).relu();
+        let h = critic.tail.1.forward(h).normalize::<Axis<1>>(1e-5).relu();
+        critic.tail.3.forward(h)
+    };
+    let plain = outputs_and_grads(critic, dfdx_q(x.clone().traced(critic.alloc_grads())), &w1);
+    (fused, plain)
 }
