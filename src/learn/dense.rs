@@ -62,11 +62,12 @@ impl<const H: usize> CriticNet<H> {
 }
 
 /// LayerNorm without the elementwise affine (its scale and shift would be parameters the
-/// checkpoints do not have; the next layer's weights absorb them), then ReLU, as one pass per row:
-/// `max((z − μ)/√(σ² + ε), 0)` with μ, σ² the row's mean and (biased) variance over its H units.
-/// `on` false passes `z` through (its ReLU, if any, was already fused into the layer). dfdx's
-/// `normalize` runs this as about ten strided kernels, forward and backward, which doubled a
-/// CT-MADDPG run's wall time; the fused pass agrees with it to rounding (`tests::fused_norm_*`).
+/// checkpoints do not have; the next layer's weights absorb them), then ReLU, as one fused pass
+/// forward and one backward: `max((z − μ)/√(σ² + ε), 0)` with μ, σ² the row's mean and (biased)
+/// variance over its H units. `on` false passes `z` through (its ReLU, if any, was already fused
+/// into the layer). dfdx's `normalize` runs this as about ten strided kernels each way, which
+/// doubled a CT-MADDPG run's wall time; the fused pass agrees with it to rounding
+/// (`tests::fused_norm_*`).
 pub fn norm_relu<const H: usize, T: Tape<f32, Dev> + Merge<T>>(
     z: Batch<H, T>,
     on: bool,
