@@ -48,6 +48,23 @@ fn train_new(
     train(Start::New { args, cfg }, BackendKind::Cpu, dir, false).unwrap()
 }
 
+/// A file of a run folder as text (`metrics.csv`, `eval.csv`, `config.toml`).
+fn run_file(dir: &std::path::Path, file: &str) -> String {
+    std::fs::read_to_string(dir.join(file)).unwrap()
+}
+
+/// `eval.csv`'s rows without their last column, the wall clock: what a repeated run must repeat.
+fn without_wall(eval: &str) -> Vec<String> {
+    eval.lines()
+        .map(|l| l.rsplit_once(',').unwrap().0.to_string())
+        .collect()
+}
+
+/// `N` fresh temporary folders.
+fn tempdirs<const N: usize>() -> [tempfile::TempDir; N] {
+    std::array::from_fn(|_| tempfile::tempdir().unwrap())
+}
+
 fn obs_with_energy(e_frac: f32) -> [f32; OBS_DIM] {
     let mut o = [0.0; OBS_DIM];
     o[8] = e_frac;
@@ -552,23 +569,18 @@ fn training_is_deterministic_and_resumable() {
         };
         train(start, BackendKind::Cpu, dir, false).unwrap()
     };
-    let a = tempfile::tempdir().unwrap();
-    let b = tempfile::tempdir().unwrap();
+    let [a, b, c] = tempdirs();
     let sa = run(a.path(), 30, false);
     run(b.path(), 30, false);
-    let ma = std::fs::read_to_string(a.path().join("metrics.csv")).unwrap();
-    let mb = std::fs::read_to_string(b.path().join("metrics.csv")).unwrap();
-    assert_eq!(ma, mb);
+    let ma = run_file(a.path(), "metrics.csv");
+    assert_eq!(ma, run_file(b.path(), "metrics.csv"));
     // The last batched step's finished episodes all count.
     assert!((31..=33).contains(&ma.lines().count()));
-    let ea = std::fs::read_to_string(a.path().join("eval.csv")).unwrap();
-    let eb = std::fs::read_to_string(b.path().join("eval.csv")).unwrap();
-    let no_wall = |t: &str| -> Vec<String> {
-        t.lines()
-            .map(|l| l.rsplit_once(',').unwrap().0.to_string())
-            .collect()
-    };
-    assert_eq!(no_wall(&ea), no_wall(&eb));
+    let ea = run_file(a.path(), "eval.csv");
+    assert_eq!(
+        without_wall(&ea),
+        without_wall(&run_file(b.path(), "eval.csv"))
+    );
     assert_eq!(ea.lines().count(), 1 + 3);
     assert!(sa.updates > 0, "no updates ran");
     // Resume continues from the checkpoint to a larger episode count, through exactly the
@@ -576,15 +588,18 @@ fn training_is_deterministic_and_resumable() {
     let sr = run(a.path(), 40, true);
     assert!(sr.episodes_done >= 40);
     assert!(sr.updates > sa.updates);
-    let c = tempfile::tempdir().unwrap();
     run(c.path(), 40, false);
-    let mr = std::fs::read_to_string(a.path().join("metrics.csv")).unwrap();
-    let mc = std::fs::read_to_string(c.path().join("metrics.csv")).unwrap();
+    let mr = run_file(a.path(), "metrics.csv");
     assert!(mr.starts_with(&ma));
-    assert_eq!(mr, mc, "resumed != uninterrupted");
-    let er = std::fs::read_to_string(a.path().join("eval.csv")).unwrap();
-    let ec = std::fs::read_to_string(c.path().join("eval.csv")).unwrap();
-    assert_eq!(no_wall(&er), no_wall(&ec));
+    assert_eq!(
+        mr,
+        run_file(c.path(), "metrics.csv"),
+        "resumed != uninterrupted"
+    );
+    assert_eq!(
+        without_wall(&run_file(a.path(), "eval.csv")),
+        without_wall(&run_file(c.path(), "eval.csv"))
+    );
     let ev = super::eval::eval(a.path(), 2, BackendKind::Cpu, false, 0).unwrap();
     assert_eq!(ev.result.episodes.len(), 2);
     assert!(!ev.result.trajectory.is_empty());
@@ -598,17 +613,12 @@ fn twin_critic_run_is_deterministic_and_resumable() {
     cfg.train.checkpoint_secs = 1e9;
     let single = cfg.clone();
     cfg.train.twin_critic = true;
-    let metrics = |d: &std::path::Path| std::fs::read_to_string(d.join("metrics.csv")).unwrap();
-    let (a, b, s) = (
-        tempfile::tempdir().unwrap(),
-        tempfile::tempdir().unwrap(),
-        tempfile::tempdir().unwrap(),
-    );
+    let [a, b, s] = tempdirs();
     train_new(&cfg, Algo::CtMaddpg, 3, 24, 5, a.path());
     train_new(&single, Algo::CtMaddpg, 3, 24, 5, s.path());
     assert_ne!(
-        metrics(a.path()),
-        metrics(s.path()),
+        run_file(a.path(), "metrics.csv"),
+        run_file(s.path(), "metrics.csv"),
         "the twin changes the run"
     );
     train_new(&cfg, Algo::CtMaddpg, 3, 14, 5, b.path());
@@ -616,8 +626,8 @@ fn twin_critic_run_is_deterministic_and_resumable() {
     let start = Start::Resume { episodes: Some(24) };
     train(start, BackendKind::Cpu, b.path(), false).unwrap();
     assert_eq!(
-        metrics(a.path()),
-        metrics(b.path()),
+        run_file(a.path(), "metrics.csv"),
+        run_file(b.path(), "metrics.csv"),
         "resumed != uninterrupted"
     );
 }
@@ -630,19 +640,18 @@ fn critic_layer_norm_run_differs_and_repeats() {
     cfg.train.checkpoint_secs = 1e9;
     let plain = cfg.clone();
     cfg.train.critic_layer_norm = true;
-    let metrics = |d: &std::path::Path| std::fs::read_to_string(d.join("metrics.csv")).unwrap();
-    let (a, b, p) = (
-        tempfile::tempdir().unwrap(),
-        tempfile::tempdir().unwrap(),
-        tempfile::tempdir().unwrap(),
-    );
+    let [a, b, p] = tempdirs();
     train_new(&cfg, Algo::CtMaddpg, 3, 16, 5, a.path());
     train_new(&cfg, Algo::CtMaddpg, 3, 16, 5, b.path());
     train_new(&plain, Algo::CtMaddpg, 3, 16, 5, p.path());
-    assert_eq!(metrics(a.path()), metrics(b.path()), "same seed, same run");
+    assert_eq!(
+        run_file(a.path(), "metrics.csv"),
+        run_file(b.path(), "metrics.csv"),
+        "same seed, same run"
+    );
     assert_ne!(
-        metrics(a.path()),
-        metrics(p.path()),
+        run_file(a.path(), "metrics.csv"),
+        run_file(p.path(), "metrics.csv"),
         "LayerNorm changes the run"
     );
 }
@@ -676,11 +685,9 @@ fn fork_continues_the_parent_and_changes_only_forkable_keys() {
         };
         train(start, BackendKind::Cpu, dir, false)
     };
-    let (parent, whole) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let [parent, whole, root] = tempdirs();
     let sp = new(parent.path(), 12);
     new(whole.path(), 20);
-    let metrics = |d: &std::path::Path| std::fs::read_to_string(d.join("metrics.csv")).unwrap();
-    let root = tempfile::tempdir().unwrap();
     let (same, priced, refused) = (
         root.path().join("same"),
         root.path().join("priced"),
@@ -688,8 +695,8 @@ fn fork_continues_the_parent_and_changes_only_forkable_keys() {
     );
     let st = fork(parent.path(), &same, &["train.checkpoint_secs=1e9".into()]).unwrap();
     assert_eq!(
-        metrics(&same),
-        metrics(whole.path()),
+        run_file(&same, "metrics.csv"),
+        run_file(whole.path(), "metrics.csv"),
         "an unchanged fork is the whole run"
     );
     assert_eq!(
@@ -702,13 +709,16 @@ fn fork_continues_the_parent_and_changes_only_forkable_keys() {
         &["train.comm_energy_price=[5.0, 5.0]".into()],
     )
     .unwrap();
-    let (mp, mw) = (metrics(&priced), metrics(whole.path()));
+    let (mp, mw) = (
+        run_file(&priced, "metrics.csv"),
+        run_file(whole.path(), "metrics.csv"),
+    );
     assert!(
-        mp.starts_with(&metrics(parent.path())),
+        mp.starts_with(&run_file(parent.path(), "metrics.csv")),
         "the parent's rows are kept"
     );
     assert_ne!(mp, mw, "the new price changes the run after the fork");
-    let saved = std::fs::read_to_string(priced.join("config.toml")).unwrap();
+    let saved = run_file(&priced, "config.toml");
     assert!(saved.contains("comm_energy_price = [5.0, 5.0]"), "{saved}");
     let e = fork(parent.path(), &refused, &["train.hidden=128".into()]).unwrap_err();
     assert!(e.to_string().contains("train.hidden"), "{e}");
@@ -745,16 +755,11 @@ fn staged_run_is_its_chain_of_forks() {
     fork(&dir("c2"), &dir("c3"), eps, 20);
     let st = train_new(&staged, Algo::Maddpoc, 3, 20, 5, &dir("staged"));
     train_new(&cfg, Algo::Maddpoc, 3, 20, 5, &dir("plain"));
-    let read = |d: &str, f: &str| std::fs::read_to_string(dir(d).join(f)).unwrap();
-    let no_wall = |t: String| -> Vec<String> {
-        t.lines()
-            .map(|l| l.rsplit_once(',').unwrap().0.to_string())
-            .collect()
-    };
+    let read = |d: &str, f: &str| run_file(&dir(d), f);
     assert_eq!(read("staged", "metrics.csv"), read("c3", "metrics.csv"));
     assert_eq!(
-        no_wall(read("staged", "eval.csv")),
-        no_wall(read("c3", "eval.csv"))
+        without_wall(&read("staged", "eval.csv")),
+        without_wall(&read("c3", "eval.csv"))
     );
     assert_ne!(
         read("staged", "metrics.csv"),
@@ -870,7 +875,7 @@ fn periodic_evaluation_keeps_the_best_policy() {
         "wall {} s",
         st.wall_s
     );
-    let text = std::fs::read_to_string(dir.path().join("eval.csv")).unwrap();
+    let text = run_file(dir.path(), "eval.csv");
     let rows: Vec<Vec<&str>> = text
         .lines()
         .skip(1)
@@ -977,7 +982,7 @@ fn learner_view_reaches_replay_and_evaluation(head: &str, features: &str) {
         }
     }
     assert!(apart > 0, "the UAVs never separated");
-    let text = std::fs::read_to_string(dir.path().join("eval.csv")).unwrap();
+    let text = run_file(dir.path(), "eval.csv");
     let measured: Vec<(f32, bool)> = text
         .lines()
         .skip(1)
