@@ -258,7 +258,8 @@ fn run(cli: Cli) -> Result<()> {
                 &out.join("trajectory.csv"),
                 rollout::trajectory_csv(&res.trajectory).as_bytes(),
             )?;
-            let summary = rollout::Summary::new(&m, &res.episodes, policy.name(), &name);
+            let dt = cfg.scenario.slot as f32;
+            let summary = rollout::Summary::new(&res, dt, policy.name(), &name);
             io::write_atomic(
                 &out.join("summary.json"),
                 serde_json::to_string_pretty(&summary)?.as_bytes(),
@@ -341,7 +342,8 @@ fn run(cli: Cli) -> Result<()> {
                 &out.join("trajectory.csv"),
                 rollout::trajectory_csv(&res.trajectory).as_bytes(),
             )?;
-            let summary = rollout::Summary::new(&m, &res.episodes, ev.algo.name(), &ev.backend);
+            let dt = ev.config.scenario.slot as f32;
+            let summary = rollout::Summary::new(res, dt, ev.algo.name(), &ev.backend);
             io::write_atomic(
                 &out.join("summary.json"),
                 serde_json::to_string_pretty(&summary)?.as_bytes(),

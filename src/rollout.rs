@@ -66,6 +66,66 @@ pub struct Summary {
     pub backend: String,
     pub envs: usize,
     pub batch: BatchStats,
+    /// Env 0's episode leg by leg, one entry per linked GN in tour order (see [`GnVisit`]).
+    pub gn_visits: Vec<GnVisit>,
+}
+
+/// One leg of env 0's episode: the consecutive slots linked to one GN. Where a policy loses
+/// throughput shows up leg by leg, e.g. a leg of hovering (low speeds, the AUAV's battery gone
+/// before the tour's end) or of a lost formation (a large separation, few valid slots).
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct GnVisit {
+    /// The GN's position [m].
+    pub gn: [f32; 2],
+    pub first_slot: u32,
+    pub slots: u32,
+    /// Valid COMM slots among them.
+    pub valid: u32,
+    /// δ · Σ R over the valid slots [bit/Hz]; the legs add up to the episode's throughput.
+    pub throughput: f64,
+    /// Mean applied speeds of the MUAV and the AUAV [m/s].
+    pub v_m_mean: f64,
+    pub v_a_mean: f64,
+    /// Mean horizontal MUAV–AUAV distance at the slots' ends [m].
+    pub separation_mean: f64,
+}
+
+/// Splits a trajectory into its legs (a new leg wherever the linked GN changes); `dt` is the slot
+/// length δ [s].
+pub fn gn_visits(rows: &[TrajectoryRow], dt: f32) -> Vec<GnVisit> {
+    let mut legs: Vec<GnVisit> = Vec::new();
+    for r in rows {
+        if legs.last().is_none_or(|l| l.gn != r.gn) {
+            legs.push(GnVisit {
+                gn: r.gn,
+                first_slot: r.slot,
+                slots: 0,
+                valid: 0,
+                throughput: 0.0,
+                v_m_mean: 0.0,
+                v_a_mean: 0.0,
+                separation_mean: 0.0,
+            });
+        }
+        let leg = legs.last_mut().expect("pushed above");
+        let (a, e) = (r.trace.applied, r.trace.end);
+        leg.slots += 1;
+        if r.valid == 1 {
+            leg.valid += 1;
+            leg.throughput += (dt * r.rate) as f64;
+        }
+        // Sums for now; divided by the slot count below.
+        leg.v_m_mean += a[0] as f64;
+        leg.v_a_mean += a[3] as f64;
+        leg.separation_mean += ((e[0] - e[2]) as f64).hypot((e[1] - e[3]) as f64);
+    }
+    for leg in &mut legs {
+        let n = leg.slots as f64;
+        leg.v_m_mean /= n;
+        leg.v_a_mean /= n;
+        leg.separation_mean /= n;
+    }
+    legs
 }
 
 #[derive(Clone, Debug, Serialize, PartialEq)]
@@ -78,7 +138,10 @@ pub struct BatchStats {
 }
 
 impl Summary {
-    pub fn new(m: &EpisodeMetrics, all: &[EpisodeMetrics], policy: &str, backend: &str) -> Summary {
+    /// The summary of `res` (env 0's metrics and legs, every env's first episode), whose slots
+    /// last `dt` seconds.
+    pub fn new(res: &RolloutResult, dt: f32, policy: &str, backend: &str) -> Summary {
+        let (m, all) = (&res.episodes[0], &res.episodes[..]);
         let t: Vec<f64> = all.iter().map(|e| e.throughput as f64).collect();
         let n = all.len().max(1) as f64;
         Summary {
@@ -104,6 +167,7 @@ impl Summary {
                 crash_rate: all.iter().filter(|e| e.crashed != 0).count() as f64 / n,
                 n_tau_mean: all.iter().map(|e| e.n_tau as f64).sum::<f64>() / n,
             },
+            gn_visits: gn_visits(&res.trajectory, dt),
         }
     }
 }

@@ -62,6 +62,35 @@ fn rollout_writes_trajectory_summary_and_table_row() {
     assert!((thr - summary["throughput"].as_f64().unwrap()).abs() < 0.05 * 1e-2 * thr);
     assert_eq!(summary["crashed"], false);
     assert!(summary["throughput"].as_f64().unwrap() >= 4400.0);
+    // The legs partition the trajectory, a new one wherever the linked GN (columns 13, 14)
+    // changes, and each leg's throughput is its own valid slots'.
+    let legs = summary["gn_visits"].as_array().unwrap();
+    let mut starts: Vec<usize> = vec![0];
+    starts.extend((1..rows.len()).filter(|&k| rows[k][13..15] != rows[k - 1][13..15]));
+    assert_eq!(legs.len(), starts.len());
+    assert!(legs.len() >= 4, "{} legs", legs.len());
+    for (k, leg) in legs.iter().enumerate() {
+        let end = starts.get(k + 1).copied().unwrap_or(rows.len());
+        let own = &rows[starts[k]..end];
+        assert_eq!(leg["first_slot"].as_f64().unwrap(), own[0][0]);
+        assert_eq!(leg["slots"].as_u64().unwrap(), own.len() as u64);
+        assert_eq!(leg["gn"][0].as_f64().unwrap(), own[0][13]);
+        let valid = own.iter().filter(|r| r[16] == 1.0).count() as u64;
+        assert_eq!(leg["valid"].as_u64().unwrap(), valid);
+        let thr: f64 = own
+            .iter()
+            .filter(|r| r[16] == 1.0)
+            .map(|r| 0.5 * r[15])
+            .sum();
+        assert!((leg["throughput"].as_f64().unwrap() - thr).abs() < 1e-3 * (1.0 + thr));
+        let v_a: f64 = own.iter().map(|r| r[5]).sum::<f64>() / own.len() as f64;
+        assert!((leg["v_a_mean"].as_f64().unwrap() - v_a).abs() < 1e-3);
+        let sep = own
+            .iter()
+            .map(|r| (r[7] - r[9]).hypot(r[8] - r[10]))
+            .sum::<f64>();
+        assert!((leg["separation_mean"].as_f64().unwrap() - sep / own.len() as f64).abs() < 1e-3);
+    }
 }
 
 #[test]
