@@ -75,23 +75,23 @@ pub struct Summary {
 /// before the tour's end) or of a lost formation (a large separation, few valid slots).
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct GnVisit {
-    /// The GN's position [m].
+    /// The GN's position (m).
     pub gn: [f32; 2],
     pub first_slot: u32,
     pub slots: u32,
     /// Valid COMM slots among them.
     pub valid: u32,
-    /// δ · Σ R over the valid slots [bit/Hz]; the legs add up to the episode's throughput.
+    /// δ · Σ R over the valid slots (bit/Hz); the legs add up to the episode's throughput.
     pub throughput: f64,
-    /// Mean applied speeds of the MUAV and the AUAV [m/s].
+    /// Mean applied speeds of the MUAV and the AUAV (m/s).
     pub v_m_mean: f64,
     pub v_a_mean: f64,
-    /// Mean horizontal MUAV–AUAV distance at the slots' ends [m].
+    /// Mean horizontal MUAV–AUAV distance at the slots' ends (m).
     pub separation_mean: f64,
 }
 
 /// Splits a trajectory into its legs (a new leg wherever the linked GN changes); `dt` is the slot
-/// length δ [s].
+/// length δ (s).
 pub fn gn_visits(rows: &[TrajectoryRow], dt: f32) -> Vec<GnVisit> {
     let mut legs: Vec<GnVisit> = Vec::new();
     for r in rows {
