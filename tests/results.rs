@@ -93,7 +93,7 @@ fn committed_policies_reproduce_their_rows() {
             n_pure += 1;
         }
     }
-    assert_eq!(n_pure, 2 * 70);
+    assert_eq!(n_pure, 2 * 75);
     // The previous session's pure-RL runs with the paper's settings.
     for (run, throughput) in [("maddpoc-pure", 32.0), ("ct-maddpg-p1", 1624.0)] {
         let ev = eval(&root.join(run), 1, BackendKind::Cpu, false, 0).unwrap();
