@@ -17,7 +17,7 @@ struct LearnedCfg {
     // TERM is masked while E_M/E_Mmax > mask_frac (off for MADDPOC-NM).
     mask_on: u32,
     mask_frac: f32,
-    // 0 paper, 1 offset, 2 gn_offset.
+    // 0 paper, 1 offset, 2 gn_offset, 3 scenario.
     features: u32,
     // 0 polar, 1 xy, 2 gn_frame.
     head: u32,
@@ -26,7 +26,8 @@ struct LearnedCfg {
     off_beta: u32,
     off_m: u32,
     off_a: u32,
-    _pad0: u32,
+    // 1 / joules per unit of the `scenario` features' energies.
+    energy_unit_inv: f32,
     _pad1: u32,
 }
 
@@ -38,6 +39,7 @@ struct LearnedCfg {
 // `learned_probe_kernel` only: one row per observation, the decision written into the same row.
 struct Probe {
     obs: array<f32, 12>,
+    env: array<f32, 4>,
     prev_option: u32,
     returning: u32,
     option: u32,
@@ -119,8 +121,9 @@ fn lp_gn_frame(o: array<f32, 12>) -> vec4<f32> {
     return vec4<f32>(er.x, er.y, -er.y, er.x);
 }
 
-// Features::apply: the learners' view of a raw observation.
-fn lp_view(raw: array<f32, 12>) -> array<f32, 12> {
+// Features::apply: the learners' view of a raw observation. `env` is what the scenario features
+// read of the env: the next GN of the tour (observation units) and E_Mmax, E_Amax (J).
+fn lp_view(raw: array<f32, 12>, env: vec4<f32>) -> array<f32, 12> {
     var o = raw;
     if (lcfg.features == 0u) {
         return o;
@@ -130,14 +133,31 @@ fn lp_view(raw: array<f32, 12>) -> array<f32, 12> {
     let dy = (o[4] - o[1]) * 10.0;
     var a = dx;
     var b = dy;
-    if (lcfg.features == 2u) {
+    if (lcfg.features >= 2u) {
         let f = lp_gn_frame(o);
         a = dx * f.x + dy * f.y;
         b = dx * f.z + dy * f.w;
     }
     o[2] = clampf(a, -4.0, 4.0);
     o[5] = clampf(b, -4.0, 4.0);
+    if (lcfg.features == 3u) {
+        o[3] = env.x;
+        o[4] = env.y;
+        let um = env.z * lcfg.energy_unit_inv;
+        let ua = env.w * lcfg.energy_unit_inv;
+        o[8] = o[8] * um;
+        o[9] = o[9] * ua;
+        o[10] = o[10] * um;
+        o[11] = o[11] * ua;
+    }
     return o;
+}
+
+// What lp_view reads of env (p, s): the GN linked N_u slots after the observation's (the next of
+// the tour) and the batteries.
+fn lp_env(p: EnvParams, s: EnvState) -> vec4<f32> {
+    let g = linked(p.layout_id, s.slot + sc.n_u) * 0.01;
+    return vec4<f32>(g.x, g.y, p.e_mmax, p.e_amax);
 }
 
 // action_head::polar_of: speed and heading of a Cartesian unit velocity, its norm clipped to 1.
@@ -193,9 +213,10 @@ struct LearnedOut {
 // compile). With `all`, every network runs; without it only those the decision needs: β unless
 // returning, Q_Ω only when the option ends, the actors only for COMM, whose actions alone the
 // slot executes.
-fn lp_decide(raw: array<f32, 12>, prev: u32, returning: bool, all: bool) -> LearnedOut {
+fn lp_decide(raw: array<f32, 12>, env: vec4<f32>, prev: u32, returning: bool, all: bool)
+    -> LearnedOut {
     var out: LearnedOut;
-    let o = lp_view(raw);
+    let o = lp_view(raw, env);
     let x = array<vec4<f32>, 3>(vec4<f32>(o[0], o[1], o[2], o[3]),
                                 vec4<f32>(o[4], o[5], o[6], o[7]),
                                 vec4<f32>(o[8], o[9], o[10], o[11]));
@@ -255,7 +276,8 @@ fn lp_decide(raw: array<f32, 12>, prev: u32, returning: bool, all: bool) -> Lear
 }
 
 fn learned_act(p: EnvParams, s: EnvState) -> Decision {
-    let d = lp_decide(observe(p, s), s.prev_opt, (s.flags & FL_RETURNING) != 0u, false);
+    let d = lp_decide(observe(p, s), lp_env(p, s), s.prev_opt, (s.flags & FL_RETURNING) != 0u,
+                      false);
     return Decision(d.option, d.a);
 }
 
@@ -284,7 +306,8 @@ fn learned_probe_kernel(@builtin(global_invocation_id) gid: vec3<u32>) {
         return;
     }
     var p = probe[r];
-    let d = lp_decide(p.obs, p.prev_option, p.returning != 0u, true);
+    let e = vec4<f32>(p.env[0], p.env[1], p.env[2], p.env[3]);
+    let d = lp_decide(p.obs, e, p.prev_option, p.returning != 0u, true);
     p.option = d.option;
     p.units = d.u;
     p.actions = d.a;

@@ -45,6 +45,42 @@ pub struct Config {
     pub train: TrainCfg,
     /// `[run]`: where the environments run.
     pub run: RunCfg,
+    /// `[env_dist]`: a distribution of scenarios, one drawn for each environment at every reset
+    /// (MODEL.md §1.7). Off by default: every environment flies `[scenario]`.
+    pub env_dist: EnvDistCfg,
+}
+
+/// A distribution of scenarios around `[scenario]` (the base): each environment draws its GN
+/// layout, K and batteries from its own random stream at every reset (MODEL.md §1.7).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct EnvDistCfg {
+    /// Draw scenarios (true) or fly `[scenario]` in every environment (false). Default false.
+    pub enabled: bool,
+    /// Random layouts come from `scenario.gn_seed` values in [lo, hi) (half-open), drawn
+    /// uniformly, or taken in turn with `sequential`. Default [0, 1000000).
+    pub layout_seeds: [u64; 2],
+    /// K, drawn uniformly in lo..=hi (1..=32). Default [10, 10].
+    pub k: [u32; 2],
+    /// Probability of the base layout (`scenario.gn_layout`, or its seeded layout) instead of a
+    /// random one; it keeps the base's K. Default 0.
+    pub canonical: f64,
+    /// E_Mmax range [lo, hi] (J), drawn uniformly. Default [30000, 45000] (Table 4's).
+    pub e_mmax: [f64; 2],
+    /// E_Amax range [lo, hi] (J), drawn uniformly. Default [5000, 15000] (Table 4's).
+    pub e_amax: [f64; 2],
+    /// A list of [E_Mmax, E_Amax] pairs (J); when not empty it replaces both ranges, one pair
+    /// drawn uniformly (or taken in turn with `sequential`). Default [].
+    pub batteries: Vec<[f64; 2]>,
+    /// Environment i takes layout seed lo + i (mod the range) and pair i (mod the list) instead
+    /// of random ones: a fixed, enumerated benchmark. Default false.
+    pub sequential: bool,
+    /// Layout seeds reserved for evaluation, [lo, hi): a training distribution may not draw from
+    /// them, and a held-out one (`heldout`) only draws from them. Default [1000000, 2000000).
+    pub heldout_seeds: [u64; 2],
+    /// This distribution is a held-out benchmark: its layout seeds lie in `heldout_seeds`, and
+    /// `airis train` refuses it. Default false.
+    pub heldout: bool,
 }
 
 /// Scenario geometry, time and energy (paper Table 3; MODEL.md §1.1, §1.3).
@@ -294,6 +330,10 @@ pub struct TrainCfg {
     /// Greedy evaluation every this many finished episodes (0: off); writes `eval.csv` and keeps
     /// the best policy in `DIR/best/`. Default 0.
     pub eval_every: u32,
+    /// Scenarios of each periodic evaluation: 1 flies `[scenario]`; more, with `env_dist`
+    /// enabled, a fixed validation set of that many draws of the training distribution (never
+    /// held-out layouts), `best/` chosen by fewest crashes, then mean throughput. Default 1.
+    pub eval_envs: u32,
     /// Checkpoint period (s) of wall time (a checkpoint is also written at the end).
     /// Default 180.
     pub checkpoint_secs: f64,
@@ -322,6 +362,7 @@ pub const FORKABLE_KEYS: &[&str] = &[
     "train.comm_energy_price",
     "train.xi_reg",
     "train.eval_every",
+    "train.eval_envs",
     "train.checkpoint_secs",
     "run.backend",
 ];
@@ -427,6 +468,8 @@ crate::named_enum! {
         Offset = "offset",
         /// That offset in the linked GN's frame.
         GnOffset = "gn_offset",
+        /// For one policy over many scenarios: that offset, the next GN, energies in joules.
+        Scenario = "scenario",
     }
 }
 

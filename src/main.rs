@@ -96,7 +96,15 @@ enum Cmd {
         /// A training output folder (or its checkpoint/ folder).
         #[arg(long)]
         checkpoint: PathBuf,
-        #[arg(long, default_value_t = 1)]
+        /// Fly this config's scenario (and its `[env_dist]`) instead of the checkpoint's own
+        /// `[scenario]`; the policy keeps its checkpoint's `[train]`.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Override a scenario key of what is flown (repeatable; not `train.*`).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        sets: Vec<String>,
+        /// Environments, one greedy episode each; under `[env_dist]` each its own scenario.
+        #[arg(long, alias = "envs", default_value_t = 1)]
         episodes: usize,
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -327,14 +335,22 @@ fn run(cli: Cli) -> Result<()> {
         }
         Cmd::Eval {
             checkpoint,
+            config,
+            sets,
             episodes,
             seed,
             stochastic_beta,
             backend,
             out,
         } => {
+            ensure_batch_fits(episodes, false)?;
+            let req = airis::learn::eval::EvalRequest {
+                config: config.as_deref(),
+                sets: &sets,
+                envs: episodes,
+            };
             let ev =
-                airis::learn::eval::eval(&checkpoint, episodes, backend, stochastic_beta, seed)?;
+                airis::learn::eval::eval_with(&checkpoint, &req, backend, stochastic_beta, seed)?;
             let out = out.unwrap_or_else(|| checkpoint.join("eval"));
             let res = &ev.result;
             let m = res.episodes[0];
@@ -359,6 +375,31 @@ fn run(cli: Cli) -> Result<()> {
                 b.throughput_max,
                 b.crash_rate,
                 out.display()
+            );
+            let name = config
+                .as_ref()
+                .map(|c| c.display().to_string())
+                .unwrap_or_else(|| "the checkpoint's [scenario]".into());
+            let (rows, sum) = airis::learn::benchmark::compare(&ev, backend, &name)?;
+            io::write_atomic(
+                &out.join("scenarios.csv"),
+                airis::learn::benchmark::rows_csv(&rows).as_bytes(),
+            )?;
+            io::write_atomic(
+                &out.join("scenarios.json"),
+                serde_json::to_string_pretty(&sum)?.as_bytes(),
+            )?;
+            eprintln!(
+                "{} scenarios ({name}): {} crashed, throughput mean {:.1} min {:.1}; heuristic \
+                 mean {:.1} ({} crashed); mean ratio to the heuristic {:.3}, to the bound {:.3}",
+                sum.scenarios,
+                sum.crashes,
+                sum.throughput_mean,
+                sum.throughput_min,
+                sum.heuristic_mean,
+                sum.heuristic_crashes,
+                sum.ratio_heuristic_mean,
+                sum.ratio_bound_mean
             );
             eprintln!("{}", rollout::TABLE4_HEADER);
             println!("{}", rollout::table4_row(&m));

@@ -76,6 +76,8 @@ fn host_agent(dir: &Path) -> (Box<dyn Agent>, Algo, Config) {
 /// One host decision and what it was decided on.
 struct Row {
     raw: [f32; OBS_DIM],
+    /// What the `scenario` features read of the env (the probe's `env`).
+    env: [f32; 4],
     viewed: [f32; OBS_DIM],
     prev: u32,
     returning: bool,
@@ -97,19 +99,24 @@ struct Recorder<'a> {
 impl Policy for Recorder<'_> {
     fn act(
         &mut self,
-        _: &mut dyn StepBackend,
+        env: &mut dyn StepBackend,
         next: &Decision,
         input: &mut StepInput,
     ) -> anyhow::Result<()> {
         let mut obs = next.obs.clone();
-        self.features.apply_all(&mut obs);
+        let spec = env.spec();
+        self.features.apply_all(spec, 0, &mut obs);
         let (opts, units) = self.agent.act(&obs, &next.prev_option, None, &mut self.rng);
         for i in 0..obs.len() {
             let a = self.head.to_physical(&self.sc, units[i], &obs[i]);
             input.options[i] = opts[i];
             input.actions[i] = a;
+            let p = spec.params[i];
+            let tour = spec.layouts.tour(p.layout_id);
+            let [gx, gy] = airis::learn::features::next_gn(tour, [next.obs[i][6], next.obs[i][7]]);
             self.rows.push(Row {
                 raw: next.obs[i],
+                env: [gx, gy, p.e_mmax, p.e_amax],
                 viewed: obs[i],
                 prev: next.prev_option[i],
                 returning: next.returning[i],
@@ -198,7 +205,8 @@ fn decisions_match(
     let raw: Vec<_> = rows_.iter().map(|r| r.raw).collect();
     let prev: Vec<_> = rows_.iter().map(|r| r.prev).collect();
     let ret: Vec<_> = rows_.iter().map(|r| r.returning).collect();
-    let got: Vec<Probe> = lp.probe(g, &raw, &prev, &ret).unwrap();
+    let envs: Vec<_> = rows_.iter().map(|r| r.env).collect();
+    let got: Vec<Probe> = lp.probe(g, &raw, &envs, &prev, &ret).unwrap();
     assert_eq!(got.len(), rows_.len());
 
     let viewed: Vec<_> = rows_.iter().map(|r| r.viewed).collect();
@@ -213,7 +221,7 @@ fn decisions_match(
     } else {
         (Vec::new(), Vec::new())
     };
-    let frac = (cfg.scenario.e_th / cfg.scenario.e_mmax) as f32;
+    let frac = (cfg.scenario.e_th / Features::energy_units(&cfg)[0]) as f32;
     let masked = algo != Algo::MaddpocNm;
     let (mut wu, mut wa, mut wq, mut wb) = (
         Worst::default(),
@@ -344,7 +352,7 @@ fn fused_learned_slots_match_the_host_runner() {
     let mut policy = AgentPolicy::greedy(agent.as_mut(), &mut rng, &cfg.train, &spec.scenario);
     let mut runner = Runner::new(&mut cpu, false)
         .unwrap()
-        .with_view(acting::view(Features::of(&cfg.train)));
+        .with_view(&cpu, acting::view(Features::of(&cfg.train)));
     let (mut worst, mut at) = (0.0f32, String::new());
     let (mut slots, mut options, mut finished) = (0, [0usize; 3], 0);
     for slot in 0..400 {

@@ -74,7 +74,7 @@ pub fn run(
     let mut rng = Pcg32::for_env(0, 0);
     let mut policy = AgentPolicy::greedy(agent.as_mut(), &mut rng, &cfg.train, &spec.scenario);
     let mut runner =
-        Runner::new(&mut cpu, false)?.with_view(acting::view(Features::of(&cfg.train)));
+        Runner::new(&mut cpu, false)?.with_view(&cpu, acting::view(Features::of(&cfg.train)));
     runner.step(&mut cpu, &mut policy)?;
     let t0 = Instant::now();
     for _ in 0..steps {

@@ -106,6 +106,23 @@ fn type_name(v: &toml::Value) -> &'static str {
     }
 }
 
+/// Lists whose default is empty, so that the schema cannot show their element type: the key and
+/// an example element (any other empty default is a list of strings).
+const EMPTY_LIST_ELEMENTS: &[(&str, [f64; 2])] = &[("env_dist.batteries", [0.0, 0.0])];
+
+/// The schema value of `key`: `want`, or for an empty list of [`EMPTY_LIST_ELEMENTS`] a list of
+/// its element type.
+fn typed_schema(key: &str, want: &toml::Value) -> toml::Value {
+    match (want, EMPTY_LIST_ELEMENTS.iter().find(|(k, _)| *k == key)) {
+        (toml::Value::Array(w), Some((_, e))) if w.is_empty() => {
+            toml::Value::Array(vec![toml::Value::Array(
+                e.iter().map(|x| toml::Value::Float(*x)).collect(),
+            )])
+        }
+        _ => want.clone(),
+    }
+}
+
 /// Checks `value` against the schema value `want`; returns the value to store (integers are
 /// widened to floats where the schema has a float).
 fn conform(want: &toml::Value, value: &toml::Value) -> Option<toml::Value> {
@@ -197,6 +214,8 @@ fn merge_table(
             merge_table(schema, layered, sub, &key, source)?;
             continue;
         }
+        let typed = typed_schema(&key, want);
+        let want = &typed;
         let Some(conformed) = conform(want, v) else {
             return Err(err(
                 source,

@@ -180,6 +180,106 @@ fn stages_apply(c: &Config) -> Checked {
     Ok(())
 }
 
+/// A half-open seed range [lo, hi) that holds at least one seed.
+fn seed_range(r: [u64; 2]) -> Checked {
+    ensure(
+        r[0] < r[1],
+        format!("[{}, {}]", r[0], r[1]),
+        "must be [lo, hi) with lo < hi (an empty range holds no seed)",
+    )
+}
+
+/// A battery range [lo, hi] (J) with 0 < lo ≤ hi.
+fn battery_range(r: [f64; 2]) -> Checked {
+    ensure(
+        r.iter().all(|v| v.is_finite()) && r[0] > 0.0 && r[0] <= r[1],
+        fmt_pair(r),
+        "must be [lo, hi] (J) with 0 < lo ≤ hi",
+    )
+}
+
+/// Every [E_Mmax, E_Amax] pair of the list is positive.
+fn battery_pairs(c: &Config) -> Checked {
+    for (i, p) in c.env_dist.batteries.iter().enumerate() {
+        ensure(
+            p.iter().all(|v| v.is_finite() && *v > 0.0),
+            fmt_pair(*p),
+            "each [E_Mmax, E_Amax] must be finite and > 0 (J)",
+        )
+        .map_err(|b| Bad {
+            index: Some(i),
+            ..b
+        })?;
+    }
+    Ok(())
+}
+
+/// K in lo..=hi within 1..=[`MAX_GNS`].
+fn k_range(r: [u32; 2]) -> Checked {
+    ensure(
+        r[0] >= 1 && r[0] <= r[1] && r[1] <= MAX_GNS as u32,
+        format!("[{}, {}]", r[0], r[1]),
+        format!("must be [lo, hi] with 1 ≤ lo ≤ hi ≤ {MAX_GNS}"),
+    )
+}
+
+/// A training distribution never draws a held-out layout; a held-out one draws nothing else.
+fn layout_seeds_vs_heldout(c: &Config) -> Checked {
+    let d = &c.env_dist;
+    let ([lo, hi], [hlo, hhi]) = (d.layout_seeds, d.heldout_seeds);
+    let shown = format!("[{lo}, {hi}]");
+    if d.heldout {
+        ensure(
+            hlo <= lo && hi <= hhi,
+            shown,
+            format!(
+                "a held-out distribution (env_dist.heldout = true) draws only from \
+                 env_dist.heldout_seeds = [{hlo}, {hhi}]"
+            ),
+        )
+    } else {
+        ensure(
+            hi <= hlo || hhi <= lo,
+            shown,
+            format!(
+                "overlaps env_dist.heldout_seeds = [{hlo}, {hhi}], the layouts reserved for \
+                 evaluation: a training distribution never draws them"
+            ),
+        )
+    }
+}
+
+impl Config {
+    /// What `airis train` refuses beyond the rules: a held-out distribution, and a distribution
+    /// under features whose energies are fractions of one battery (the TERM mask and the
+    /// energy prices would read every env's fraction with the base's capacity).
+    pub fn check_trainable(&self, origin: &str) -> Result<(), ConfigError> {
+        let d = &self.env_dist;
+        if !d.enabled {
+            return Ok(());
+        }
+        if d.heldout {
+            return Err(err(
+                origin,
+                "env_dist.heldout",
+                true,
+                "a held-out distribution is for evaluation: training never draws its layouts",
+            ));
+        }
+        if self.train.features != "scenario" {
+            return Err(err(
+                origin,
+                "train.features",
+                format!("{:?}", self.train.features),
+                "a scenario distribution (env_dist.enabled = true) needs train.features = \
+                 \"scenario\": its energies are in joules, which the TERM mask and the energy \
+                 prices read for every env's own battery",
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// Keys without a rule: any value of the right type is meaningful.
 #[cfg(test)]
 pub(super) const FREE: &[&str] = &[
@@ -194,6 +294,9 @@ pub(super) const FREE: &[&str] = &[
     "train.twin_critic",
     "train.critic_layer_norm",
     "train.eval_every",
+    "env_dist.enabled",
+    "env_dist.sequential",
+    "env_dist.heldout",
 ];
 
 #[rustfmt::skip]
@@ -271,7 +374,15 @@ pub(super) const RULES: &[Rule] = &[
     ("train.bc_weight", |c| non_negative(&[c.train.bc_weight])),
     ("train.demo_margin", |c| non_negative(&[c.train.demo_margin])),
     ("train.checkpoint_secs", |c| non_negative(&[c.train.checkpoint_secs])),
+    ("train.eval_envs", |c| count(c.train.eval_envs)),
     ("run.backend", |c| choice(&c.run.backend, BackendKind::NAMES)),
+    ("env_dist.heldout_seeds", |c| seed_range(c.env_dist.heldout_seeds)),
+    ("env_dist.layout_seeds", |c| seed_range(c.env_dist.layout_seeds).and_then(|_| layout_seeds_vs_heldout(c))),
+    ("env_dist.k", |c| k_range(c.env_dist.k)),
+    ("env_dist.canonical", |c| unit(c.env_dist.canonical)),
+    ("env_dist.e_mmax", |c| battery_range(c.env_dist.e_mmax)),
+    ("env_dist.e_amax", |c| battery_range(c.env_dist.e_amax)),
+    ("env_dist.batteries", battery_pairs),
     // Last (after run.*): a stage's config is checked by all the rules above.
     ("train.stages", stages_apply),
 ];

@@ -5,9 +5,10 @@
 use super::lanes::{step_lanes, LANES};
 use super::slot::{observe, step};
 use super::{
-    flags, BatchSpec, BatchState, BatchView, OutputView, StepBackend, StepInput, StepOutput,
-    OBS_DIM,
+    flags, BatchSpec, BatchState, BatchView, EnvParams, EnvState, OutputView, StepBackend,
+    StepInput, StepOutput, OBS_DIM,
 };
+use crate::scenario::Layout;
 use std::borrow::Cow;
 
 pub struct CpuBackend {
@@ -261,6 +262,20 @@ impl StepBackend for CpuBackend {
         super::check_state_size(self.num_envs(), state)?;
         self.state = state.clone();
         Ok(())
+    }
+
+    fn set_scenario(&mut self, i: usize, params: EnvParams, layout: &Layout) -> anyhow::Result<()> {
+        self.spec.check_own_row(i, &params)?;
+        self.spec.layouts.set_row(params.layout_id, layout);
+        self.spec.params[i] = params;
+        Ok(())
+    }
+
+    fn reset_env(&mut self, i: usize) -> anyhow::Result<[f32; OBS_DIM]> {
+        let sp = &self.spec;
+        let s = EnvState::initial(&sp.scenario, &sp.params[i]);
+        self.state.store(i, &s);
+        Ok(observe(&sp.scenario, &sp.layouts, &sp.params[i], &s))
     }
 
     fn observe(&mut self) -> anyhow::Result<Vec<[f32; OBS_DIM]>> {

@@ -13,6 +13,7 @@
 //! Non-finite action components are replaced by 0 before they touch the state, and counted.
 
 pub mod cpu;
+pub mod dist;
 pub mod episode;
 pub mod lanes;
 pub mod runner;
@@ -32,8 +33,9 @@ pub const OBS_DIM: usize = 12;
 pub const ACT_DIM: usize = 5;
 
 crate::wgsl_record! {
-    /// Per-environment scenario parameters (sweeps give every environment its own).
-    #[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
+    /// Per-environment scenario parameters (sweeps and scenario distributions give every
+    /// environment its own).
+    #[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq, serde::Serialize, serde::Deserialize)]
     pub struct EnvParams {
         pub e_mmax: f32,
         pub e_amax: f32,
@@ -85,6 +87,15 @@ impl LayoutTable {
     pub fn is_empty(&self) -> bool {
         self.k.is_empty()
     }
+
+    /// Replaces row `id` with `layout`'s tour.
+    pub fn set_row(&mut self, id: u32, layout: &Layout) {
+        let (i, t) = (id as usize, &layout.tour);
+        assert!(!t.is_empty() && t.len() <= MAX_GNS);
+        self.tours[i] = [[0.0; 2]; MAX_GNS];
+        self.tours[i][..t.len()].copy_from_slice(t);
+        self.k[i] = t.len() as u32;
+    }
 }
 
 /// Everything that defines a batch: shared constants, layouts and per-env parameters.
@@ -98,6 +109,36 @@ pub struct BatchSpec {
 }
 
 impl BatchSpec {
+    /// The batch a config describes: N copies of its scenario, or with `env_dist.enabled` one
+    /// draw of the distribution per environment (env i from its own stream under `seed`).
+    pub fn of_config(cfg: &Config, n: usize, seed: u64) -> BatchSpec {
+        match dist::ScenarioDist::of(cfg) {
+            Some(d) => d.spec(cfg, n, seed).0,
+            None => BatchSpec::uniform(cfg, n, seed),
+        }
+    }
+
+    /// Refuses env `i`'s new params when its layout row is shared or missing (a distribution's
+    /// batch has one row per environment).
+    pub fn check_own_row(&self, i: usize, p: &EnvParams) -> anyhow::Result<()> {
+        let id = p.layout_id as usize;
+        anyhow::ensure!(
+            i < self.num_envs() && id < self.layouts.len(),
+            "env {i} / layout row {id} outside a batch of {} envs and {} layouts",
+            self.num_envs(),
+            self.layouts.len()
+        );
+        anyhow::ensure!(
+            self.params
+                .iter()
+                .enumerate()
+                .all(|(j, q)| j == i || q.layout_id != p.layout_id),
+            "layout row {id} is shared by other environments: a scenario can only be set on a \
+             batch with one layout row per environment"
+        );
+        Ok(())
+    }
+
     /// N copies of one config's scenario.
     pub fn uniform(cfg: &Config, n: usize, seed: u64) -> BatchSpec {
         let p = EnvParams {
@@ -394,6 +435,12 @@ pub trait StepBackend {
     /// Replaces the state of every environment (a resumed training run continues from the
     /// saved state). Refused when the sizes differ from the batch's.
     fn restore(&mut self, state: &BatchState) -> anyhow::Result<()>;
+    /// Gives env `i` new scenario parameters and writes `layout`'s tour into its layout row
+    /// (`params.layout_id`, which no other env may share); its state is left as it is.
+    fn set_scenario(&mut self, i: usize, params: EnvParams, layout: &Layout) -> anyhow::Result<()>;
+    /// Puts env `i` alone at the start of an episode under its current params and returns its
+    /// first observation (a distribution's redraw after the auto-reset).
+    fn reset_env(&mut self, i: usize) -> anyhow::Result<[f32; OBS_DIM]>;
     /// The state for reading between steps, with the spec (a policy that plans on the state
     /// needs both while the view borrows the backend): borrowed where the state already is host
     /// memory (CPU), otherwise a downloaded copy.

@@ -5,13 +5,18 @@
 //! * [`Runner`]: a [`Policy`] decides on each environment's observation, previous option and
 //!   returning flag, all read off the last step's output (no state download); an environment
 //!   that is returning executes TERM whatever its policy asks; the policies' view of the
-//!   observations (the learners' `train.features`) is applied to every observation once.
+//!   observations (the learners' `train.features`) is applied to every observation once; with a
+//!   scenario distribution ([`super::dist::Redraw`]) an environment that finishes an episode
+//!   draws its next scenario here, after its terminal observation was seen under the old one,
+//!   so the step contract holds: terminal observation and metrics describe the old scenario,
+//!   the next observation the new one.
 //! * [`FirstEpisodes`]: every environment runs to the end of its first episode, which is kept
 //!   (metrics, Σ r, the trajectory rows of traced environments); a batch whose episodes outlast
 //!   [`max_episode_slots`] is refused.
 
+use super::dist::Redraw;
 use super::episode::{ensure_finished_within, max_episode_slots, RolloutResult, TrajectoryRow};
-use super::{flags, EpisodeMetrics, StepBackend, StepInput, StepOutput, OBS_DIM, TERM};
+use super::{flags, BatchSpec, EpisodeMetrics, StepBackend, StepInput, StepOutput, OBS_DIM, TERM};
 use anyhow::{ensure, Result};
 
 /// What the policies decide on, per environment.
@@ -37,8 +42,10 @@ pub trait Policy {
     ) -> Result<()>;
 }
 
-/// How the policies of a run see observations, applied in place.
-pub type ObsView = Box<dyn Fn(&mut [[f32; OBS_DIM]])>;
+/// How the policies of a run see observations, applied in place: `view(spec, first, obs)` with
+/// `obs[j]` the observation of environment `first + j` of the batch `spec` (the learners'
+/// `scenario` features read that environment's layout and batteries).
+pub type ObsView = Box<dyn Fn(&BatchSpec, usize, &mut [[f32; OBS_DIM]])>;
 
 /// One executed slot: what was decided on, the step's input (as executed: TERM where
 /// returning) and its output.
@@ -51,6 +58,7 @@ pub struct Slot<'a> {
 /// Steps a backend slot by slot for a policy (see the module docs).
 pub struct Runner {
     view: Option<ObsView>,
+    redraw: Option<Redraw>,
     input: StepInput,
     out: StepOutput,
     decided: Decision,
@@ -75,6 +83,7 @@ impl Runner {
         };
         Ok(Runner {
             view: None,
+            redraw: None,
             input: StepInput::new(n),
             out: StepOutput::new(n, trace),
             decided: next.clone(),
@@ -82,11 +91,22 @@ impl Runner {
         })
     }
 
-    /// Shows the policies every observation through `view` from now on.
-    pub fn with_view(mut self, view: ObsView) -> Runner {
-        view(&mut self.next.obs);
+    /// Shows the policies every observation of `env` through `view` from now on.
+    pub fn with_view(mut self, env: &dyn StepBackend, view: ObsView) -> Runner {
+        view(env.spec(), 0, &mut self.next.obs);
         self.view = Some(view);
         self
+    }
+
+    /// Draws each environment's next scenario from `redraw` whenever it finishes an episode.
+    pub fn with_redraw(mut self, redraw: Redraw) -> Runner {
+        self.redraw = Some(redraw);
+        self
+    }
+
+    /// The scenario redraw, if any (its streams go into checkpoints).
+    pub fn redraw_mut(&mut self) -> Option<&mut Redraw> {
+        self.redraw.as_mut()
     }
 
     /// Replaces the next decision's observations (already viewed): a resumed training run
@@ -117,8 +137,22 @@ impl Runner {
         }
         env.step(&self.input, &mut self.out)?;
         if let Some(view) = &self.view {
-            view(&mut self.out.obs);
-            view(&mut self.out.terminal_obs);
+            view(env.spec(), 0, &mut self.out.obs);
+            view(env.spec(), 0, &mut self.out.terminal_obs);
+        }
+        if let Some(redraw) = &mut self.redraw {
+            for i in 0..self.out.done.len() {
+                if self.out.done[i] == 0 {
+                    continue;
+                }
+                let d = redraw.next(i);
+                env.set_scenario(i, d.params(i as u32), &d.layout)?;
+                let mut o = [env.reset_env(i)?];
+                if let Some(view) = &self.view {
+                    view(env.spec(), i, &mut o);
+                }
+                self.out.obs[i] = o[0];
+            }
         }
         std::mem::swap(&mut self.decided, &mut self.next);
         self.next.obs.clone_from(&self.out.obs);
@@ -197,7 +231,7 @@ impl FirstEpisodes {
         env.reset();
         let mut runner = Runner::new(env, !traced.is_empty())?;
         if let Some(view) = view {
-            runner = runner.with_view(view);
+            runner = runner.with_view(env, view);
         }
         Ok(FirstEpisodes {
             runner,

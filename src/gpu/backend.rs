@@ -6,11 +6,15 @@ use super::adapter::{
 };
 use super::buffers::{Buffers, Kernel};
 use super::fused::FUSED_INNER;
-use super::records::{Control, StepOut, TermRecord};
+use super::records::{Control, LayoutRow, StepOut, TermRecord};
 use super::{pack, shader_source, WG_SIZE};
 use crate::env::episode::max_episode_slots;
 use crate::env::slot::observe;
-use crate::env::{BatchSpec, BatchState, SlotTrace, StepBackend, StepInput, StepOutput, OBS_DIM};
+use crate::env::{
+    BatchSpec, BatchState, EnvParams, EnvState, SlotTrace, StepBackend, StepInput, StepOutput,
+    OBS_DIM,
+};
+use crate::scenario::Layout;
 use anyhow::{anyhow, ensure, Context, Result};
 use std::mem::size_of;
 
@@ -250,6 +254,41 @@ impl StepBackend for GpuBackend {
         crate::env::check_state_size(self.num_envs(), state)?;
         self.upload_state(state);
         Ok(())
+    }
+
+    fn set_scenario(&mut self, i: usize, params: EnvParams, layout: &Layout) -> Result<()> {
+        self.spec.check_own_row(i, &params)?;
+        let id = params.layout_id as usize;
+        self.spec.layouts.set_row(params.layout_id, layout);
+        self.spec.params[i] = params;
+        let row = super::buffers::layout_row(&self.spec, id);
+        let q = &self.queue;
+        q.write_buffer(
+            &self.buf.params,
+            (i * size_of::<EnvParams>()) as u64,
+            bytemuck::bytes_of(&params),
+        );
+        q.write_buffer(
+            &self.buf.layouts,
+            (id * size_of::<LayoutRow>()) as u64,
+            bytemuck::bytes_of(&row),
+        );
+        Ok(())
+    }
+
+    fn reset_env(&mut self, i: usize) -> Result<[f32; OBS_DIM]> {
+        // Word f of env i is at f·n + i (SoA); the policy stream words after them are kept.
+        let n = self.num_envs();
+        let sp = &self.spec;
+        let s = EnvState::initial(&sp.scenario, &sp.params[i]);
+        for (f, w) in s.words().iter().enumerate() {
+            self.queue.write_buffer(
+                &self.buf.state,
+                ((f * n + i) * 4) as u64,
+                bytemuck::bytes_of(w),
+            );
+        }
+        Ok(observe(&sp.scenario, &sp.layouts, &sp.params[i], &s))
     }
 
     fn observe(&mut self) -> Result<Vec<[f32; OBS_DIM]>> {

@@ -105,12 +105,13 @@ impl Buffers {
         let params = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("airis.params"),
             contents: bytemuck::cast_slice(&spec.params),
-            usage: wgpu::BufferUsages::STORAGE,
+            // COPY_DST: a scenario distribution rewrites an env's params at its reset.
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
         });
         let layouts = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("airis.layouts"),
             contents: bytemuck::cast_slice(&layout_rows(spec)),
-            usage: wgpu::BufferUsages::STORAGE,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
         });
         Ok(Buffers {
             scenario,
@@ -230,20 +231,22 @@ pub fn bind_buffers(
 /// The layout table's rows, with the heuristic's disc exit points computed here so that both
 /// backends use the same bits.
 fn layout_rows(spec: &BatchSpec) -> Vec<LayoutRow> {
-    let sc = &spec.scenario;
     (0..spec.layouts.len())
-        .map(|id| {
-            let mut row = LayoutRow::zeroed();
-            row.k = spec.layouts.k[id];
-            row.tour = spec.layouts.tours[id];
-            let k = row.k as usize;
-            for j in 0..k {
-                row.exit[j] =
-                    crate::policy::heuristic::exit_point(sc, row.tour[j], row.tour[(j + 1) % k]);
-            }
-            row
-        })
+        .map(|id| layout_row(spec, id))
         .collect()
+}
+
+/// Row `id` of the layout table as the device holds it.
+pub(super) fn layout_row(spec: &BatchSpec, id: usize) -> LayoutRow {
+    let sc = &spec.scenario;
+    let mut row = LayoutRow::zeroed();
+    row.k = spec.layouts.k[id];
+    row.tour = spec.layouts.tours[id];
+    let k = row.k as usize;
+    for j in 0..k {
+        row.exit[j] = crate::policy::heuristic::exit_point(sc, row.tour[j], row.tour[(j + 1) % k]);
+    }
+    row
 }
 
 /// How a kernel sees a binding: a uniform, or storage read-only (`true`) or read-write.

@@ -42,7 +42,9 @@ crate::wgsl_record! {
         pub off_beta: u32,
         pub off_m: u32,
         pub off_a: u32,
-        pub _pad0: u32,
+        /// 1 / joules per unit of the `scenario` features' energies (the host's f32 reciprocal,
+        /// so both sides multiply by the same bits).
+        pub energy_unit_inv: f32,
         pub _pad1: u32,
     }
 }
@@ -212,6 +214,7 @@ impl LearnedNets {
                 Features::Paper => 0,
                 Features::Offset => 1,
                 Features::GnOffset => 2,
+                Features::Scenario => 3,
             },
             head: match head {
                 ActionHead::Polar => 0,
@@ -222,7 +225,7 @@ impl LearnedNets {
             off_beta,
             off_m: actors[0],
             off_a: *actors.get(1).unwrap_or(&actors[0]),
-            _pad0: 0,
+            energy_unit_inv: 1.0 / crate::learn::features::ENERGY_UNIT_J,
             _pad1: 0,
         };
         Ok(LearnedNets {
@@ -257,6 +260,9 @@ crate::wgsl_record! {
     pub struct Probe {
         /// In: the raw observation.
         pub obs: [f32; OBS_DIM],
+        /// In: what the `scenario` features read of the env: the next GN (observation units)
+        /// and E_Mmax, E_Amax (J).
+        pub env: [f32; 4],
         /// In: the option of the previous slot.
         pub prev_option: u32,
         /// In: 1 while the env is returning (TERM forced).
@@ -416,17 +422,20 @@ impl LearnedPolicy {
 
     /// The decisions of the fused kernel at raw observations `obs` (the environment's, before
     /// `train.features`), previous options and returning flags, with every network evaluated.
+    /// `env[i]`: the next GN and batteries of row i's env (see [`Probe::env`]).
     pub fn probe(
         &self,
         g: &GpuBackend,
         obs: &[[f32; OBS_DIM]],
+        env: &[[f32; 4]],
         prev: &[u32],
         returning: &[bool],
     ) -> Result<Vec<Probe>> {
         let n = obs.len();
         ensure!(
-            prev.len() == n && returning.len() == n,
-            "probe: {n} observations, {} previous options, {} returning flags",
+            prev.len() == n && returning.len() == n && env.len() == n,
+            "probe: {n} observations, {} env rows, {} previous options, {} returning flags",
+            env.len(),
             prev.len(),
             returning.len()
         );
@@ -440,6 +449,7 @@ impl LearnedPolicy {
         let rows: Vec<Probe> = (0..n)
             .map(|i| Probe {
                 obs: obs[i],
+                env: env[i],
                 prev_option: prev[i],
                 returning: returning[i] as u32,
                 ..Probe::default()

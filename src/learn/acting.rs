@@ -13,7 +13,7 @@ use anyhow::Result;
 
 /// The learners' view of the observations, for [`crate::env::runner::Runner::with_view`].
 pub fn view(features: Features) -> ObsView {
-    Box::new(move |obs| features.apply_all(obs))
+    Box::new(move |spec, first, obs| features.apply_all(spec, first, obs))
 }
 
 /// Options and actor outputs u ∈ [−1, 1]^5 already chosen for `next`.

@@ -72,7 +72,7 @@ pub fn collect_demos(
         labels: Vec::with_capacity(n),
     };
     let mut rec = vec![Recorder::default(); n];
-    let ns = NStep::of(&cfg.train, cfg.scenario.e_mmax);
+    let ns = NStep::of(cfg);
     let view = super::acting::view(super::features::Features::of(&cfg.train));
     let mut episodes = FirstEpisodes::start(&mut env, &[], Some(view))?;
     while let Some(s) = episodes

@@ -22,7 +22,8 @@ pub struct Maddpoc<const H: usize, A: ActorSet = PairActors<H>> {
 pub fn mask_of(cfg: &Config, masked: bool) -> Mask {
     Mask {
         enabled: masked,
-        frac: (cfg.scenario.e_th / cfg.scenario.e_mmax) as f32,
+        // o[8] is E_M in these units (a fraction of E_Mmax, or joules / 10⁴ under `scenario`).
+        frac: (cfg.scenario.e_th / super::features::Features::energy_units(cfg)[0]) as f32,
     }
 }
 

@@ -13,6 +13,7 @@
 pub mod acting;
 pub mod action_head;
 pub mod aids;
+pub mod benchmark;
 pub mod ct_maddpg;
 pub mod ddpg;
 pub mod ddpoc;

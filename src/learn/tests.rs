@@ -973,7 +973,11 @@ fn learner_view_reaches_replay_and_evaluation(head: &str, features: &str) {
             // The environment's observation (constant heights), seen through the features.
             let mut want: [f32; OBS_DIM] = o.try_into().unwrap();
             (want[2], want[5]) = (1.0, 0.98);
-            view.apply(&mut want);
+            let info = super::features::EnvInfo {
+                tour: &[[0.0, 0.0]],
+                e_max: [35000.0, 15000.0],
+            };
+            view.apply(&mut want, &info);
             assert!(
                 (o[2] - want[2]).abs() < 1e-5 && (o[5] - want[5]).abs() < 1e-5,
                 "{head}/{features}: {o:?} vs {want:?}"
@@ -1036,6 +1040,17 @@ impl crate::env::StepBackend for CountingBackend {
     fn restore(&mut self, state: &crate::env::BatchState) -> anyhow::Result<()> {
         self.inner.restore(state)
     }
+    fn set_scenario(
+        &mut self,
+        i: usize,
+        params: crate::env::EnvParams,
+        layout: &crate::scenario::Layout,
+    ) -> anyhow::Result<()> {
+        self.inner.set_scenario(i, params, layout)
+    }
+    fn reset_env(&mut self, i: usize) -> anyhow::Result<[f32; OBS_DIM]> {
+        self.inner.reset_env(i)
+    }
     fn state_view(
         &mut self,
     ) -> anyhow::Result<(
@@ -1061,16 +1076,23 @@ fn learners_read_the_state_only_at_the_start() {
     for algo in [Algo::Maddpoc, Algo::CtMaddpg] {
         let cfg = super::train::effective_config(algo, &cfg);
         let mut agent = build_agent(algo, &cfg, &dev).unwrap();
-        let spec = crate::env::BatchSpec::uniform(&cfg, 3, 7);
+        let spec3 = crate::env::BatchSpec::uniform(&cfg, 3, 7);
         let mut env = CountingBackend {
-            inner: crate::env::cpu::CpuBackend::new(spec),
+            inner: crate::env::cpu::CpuBackend::new(spec3.clone()),
             reads: 0,
         };
         let res = super::eval::rollout_on(agent.as_mut(), &cfg, &mut env, false, 7).unwrap();
         assert!(res.trajectory.len() > 1, "{algo:?}");
         assert_eq!(env.reads, 2, "{algo:?}");
-        let (plain, _) =
-            super::eval::rollout(agent.as_mut(), &cfg, 3, BackendKind::Cpu, false, 7).unwrap();
+        let (plain, _) = super::eval::rollout(
+            agent.as_mut(),
+            &cfg,
+            spec3.clone(),
+            BackendKind::Cpu,
+            false,
+            7,
+        )
+        .unwrap();
         assert_eq!(plain.episodes, res.episodes, "{algo:?}");
         assert_eq!(plain.trajectory, res.trajectory, "{algo:?}");
     }

@@ -25,6 +25,7 @@ use super::transitions::{NStep, Recorder, Transition};
 use super::{build_agent, Agent, Algo, Explore, Losses};
 use crate::backend::{make_backend, BackendKind};
 use crate::config::{Config, TrainCfg};
+use crate::env::dist::{Redraw, RedrawState, ScenarioDist};
 use crate::env::runner::Runner;
 use crate::env::{BatchSpec, BatchState, EpisodeMetrics, StepBackend, ACT_DIM, COMM, OBS_DIM};
 use crate::io::write_atomic;
@@ -84,6 +85,9 @@ pub struct CheckpointState {
     /// is in `DIR/best/`).
     #[serde(default)]
     pub best_throughput: Option<f32>,
+    /// Crashed scenarios of the best evaluation (`train.eval_envs` > 1: fewest crashes first).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub best_crashes: Option<u32>,
     /// `episodes_done` when the policy started acting (warm-up over); schedules count from here.
     #[serde(default)]
     pub acting_from: Option<u64>,
@@ -113,6 +117,9 @@ struct LoopState {
 struct LoopFile {
     env: BatchState,
     obs: Vec<[f32; OBS_DIM]>,
+    /// The scenario redraw's streams and the scenarios being flown (`env_dist`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    scenarios: Option<RedrawState>,
     #[serde(flatten)]
     lp: LoopState,
 }
@@ -212,7 +219,6 @@ pub struct Run {
     lp: LoopState,
     mask: Mask,
     head: ActionHead,
-    features: Features,
     metrics: String,
     timing: String,
     evals: String,
@@ -223,8 +229,9 @@ impl Run {
     pub fn new(args: TrainArgs, cfg: &Config, kind: BackendKind, out: &Path) -> Result<Run> {
         ensure!(args.envs >= 1, "--envs must be at least 1");
         let cfg = effective_config(args.algo, cfg);
+        cfg.check_trainable("the training config")?;
         let t = &cfg.train;
-        let spec = BatchSpec::uniform(&cfg, args.envs, args.seed);
+        let spec = BatchSpec::of_config(&cfg, args.envs, args.seed);
         let mut env = make_backend(kind, spec.clone())?;
         env.reset();
         let dev = Dev::seed_from_u64(args.seed);
@@ -238,8 +245,7 @@ impl Run {
         } else {
             vec![1.0; args.envs]
         };
-        let features = Features::of(t);
-        let runner = Runner::new(env.as_mut(), false)?.with_view(acting::view(features));
+        let runner = training_runner(&cfg, &args, env.as_mut())?;
         let lp = LoopState {
             recorders: vec![Recorder::default(); args.envs],
             levels,
@@ -259,6 +265,7 @@ impl Run {
             update_credit: 0.0,
             nonfinite_updates: 0,
             best_throughput: None,
+            best_crashes: None,
             acting_from: None,
             forked_from: None,
             stages_done: 0,
@@ -266,7 +273,6 @@ impl Run {
         Ok(Run {
             mask: super::maddpoc::mask_of(&cfg, args.algo != Algo::MaddpocNm),
             head: ActionHead::of(&cfg.train),
-            features,
             buf_a: Replay::new(da::WIDTH, t.buffer as usize),
             buf_w: Replay::new(dw::WIDTH, t.buffer as usize),
             metrics: format!("{METRICS_HEADER}\n"),
@@ -325,10 +331,17 @@ impl Run {
                 .with_context(|| format!("reading {}", lp_path.display()))?,
         )
         .with_context(|| format!("parsing {}", lp_path.display()))?;
+        run.runner = training_runner(&run.cfg, &run.args, run.env.as_mut())?;
+        match (run.runner.redraw_mut(), &saved.scenarios) {
+            (Some(r), Some(s)) => r.restore(s, run.env.as_mut())?,
+            (None, None) => {}
+            _ => bail!(
+                "{}: the checkpoint and the config disagree on env_dist.enabled",
+                lp_path.display()
+            ),
+        }
         run.env.restore(&saved.env)?;
-        run.runner = Runner::new(run.env.as_mut(), false)?
-            .with_view(acting::view(run.features))
-            .with_obs(saved.obs)?;
+        run.runner = run.runner.with_obs(saved.obs)?;
         run.lp = saved.lp;
         run.rng = Pcg32 {
             state: st.rng.0,
@@ -363,6 +376,7 @@ impl Run {
                 args,
                 config_toml: run.cfg.to_toml(),
                 best_throughput: None,
+                best_crashes: None,
                 forked_from: Some((src.display().to_string(), st.episodes_done)),
                 ..st
             }
@@ -407,7 +421,7 @@ impl Run {
     }
 
     fn n_step(&self) -> NStep {
-        NStep::of(&self.cfg.train, self.cfg.scenario.e_mmax)
+        NStep::of(&self.cfg)
     }
 
     /// Options and unit actions of every environment for the runner's next decision.
@@ -521,9 +535,11 @@ impl Run {
         write_atomic(&self.out.join("metrics.csv"), self.metrics.as_bytes())?;
         write_atomic(&self.out.join("timing.csv"), self.timing.as_bytes())?;
         write_atomic(&self.out.join("eval.csv"), self.evals.as_bytes())?;
+        let scenarios = self.runner.redraw_mut().map(|r| r.save(self.env.spec()));
         let lp = serde_json::to_string(&LoopFile {
             env: self.env.state()?,
             obs: self.runner.next().obs.clone(),
+            scenarios,
             lp: self.lp.clone(),
         })?;
         save_checkpoint(
@@ -535,39 +551,68 @@ impl Run {
         )
     }
 
-    /// One greedy episode on the canonical layout (CPU); appends its row to `eval.csv` and, when
-    /// it is the best so far without a crash, saves the policy to `out/best/`.
+    /// One greedy episode on each scenario of the validation set (CPU): `[scenario]`, or with
+    /// `train.eval_envs` > 1 and `env_dist` that many fixed draws of the training distribution.
+    /// Appends the row to `eval.csv` (means over the set, `crashed` the number of crashed
+    /// scenarios) and, when it is the best so far, saves the policy to `out/best/`: one scenario
+    /// must fly crash-free and beat the best throughput; a set is ranked by fewest crashes, then
+    /// mean throughput.
     fn evaluate(&mut self, wall: f64) -> Result<Option<f32>> {
+        let n = self.cfg.train.eval_envs.max(1) as usize;
+        let spec = match ScenarioDist::of(&self.cfg) {
+            Some(d) if n > 1 => d.spec(&self.cfg, n, validation_seed(self.args.seed)).0,
+            _ => BatchSpec::uniform(&self.cfg, n, self.args.seed),
+        };
         let (res, _) = super::eval::rollout(
             self.agent.as_mut(),
             &self.cfg,
-            1,
+            spec,
             BackendKind::Cpu,
             false,
             self.args.seed,
         )?;
-        let m = &res.episodes[0];
+        let eps = &res.episodes;
+        let k = eps.len() as f64;
+        let mean = |f: &dyn Fn(&EpisodeMetrics) -> f64| eps.iter().map(f).sum::<f64>() / k;
+        let thr = mean(&|m| m.throughput as f64) as f32;
+        let crashes = eps.iter().filter(|m| m.crashed != 0).count() as u32;
         let st = &mut self.st;
+        let fmt = |v: f64| {
+            if n == 1 {
+                format!("{}", v as f32)
+            } else {
+                format!("{v:.3}")
+            }
+        };
         let _ = writeln!(
             self.evals,
             "{},{},{},{},{},{},{},{},{},{:.3}",
             st.episodes_done,
             st.env_steps,
             st.updates,
-            m.throughput,
-            m.n_tau,
-            m.charges,
-            m.crashed,
-            m.e_m_pct(),
-            m.e_a_pct(),
+            thr,
+            fmt(mean(&|m| m.n_tau as f64)),
+            fmt(mean(&|m| m.charges as f64)),
+            crashes,
+            mean(&|m| m.e_m_pct()),
+            mean(&|m| m.e_a_pct()),
             wall
         );
         write_atomic(&self.out.join("eval.csv"), self.evals.as_bytes())?;
-        if m.crashed == 0 && st.best_throughput.is_none_or(|b| m.throughput > b) {
-            st.best_throughput = Some(m.throughput);
+        let better = if n == 1 {
+            crashes == 0 && st.best_throughput.is_none_or(|b| thr > b)
+        } else {
+            match (st.best_crashes, st.best_throughput) {
+                (Some(c), Some(b)) => crashes < c || (crashes == c && thr > b),
+                _ => true,
+            }
+        };
+        if better {
+            st.best_throughput = Some(thr);
+            st.best_crashes = (n > 1).then_some(crashes);
             st.wall_s = wall;
             save_checkpoint(&self.out, "best", self.agent.as_mut(), st, None)?;
-            return Ok(Some(m.throughput));
+            return Ok(Some(thr));
         }
         Ok(None)
     }
@@ -773,6 +818,25 @@ pub fn train(
         b.finish();
     }
     Ok(run.st)
+}
+
+/// The episode runner of a training batch: the learners' view, and with `env_dist` the redraw of
+/// each environment's scenario at every reset (its streams continue after the batch's first
+/// draws, [`BatchSpec::of_config`]).
+fn training_runner(cfg: &Config, args: &TrainArgs, env: &mut dyn StepBackend) -> Result<Runner> {
+    let view = acting::view(Features::of(&cfg.train));
+    let runner = Runner::new(env, false)?.with_view(env, view);
+    Ok(match ScenarioDist::of(cfg) {
+        Some(d) => runner.with_redraw(Redraw::new(d, args.envs, args.seed)),
+        None => runner,
+    })
+}
+
+/// The seed of the periodic evaluation's scenarios: fixed per run, apart from the training
+/// batch's streams (which use the run's seed), and never a held-out layout (the draws come from
+/// the training distribution).
+pub fn validation_seed(seed: u64) -> u64 {
+    seed ^ 0x0a11_da7e
 }
 
 fn progress_bar(len: u64, pos: u64) -> indicatif::ProgressBar {

@@ -121,32 +121,33 @@ pub struct Recorder {
 pub struct NStep {
     pub n: usize,
     pub gamma: f32,
-    /// λ · E_Mmax: the reward deducted per unit of E_M/E_Mmax (obs\[8\]) spent.
+    /// λ × joules per unit of the learners' o\[8\] (E_M/E_Mmax, or E_M/10⁴ J under the
+    /// `scenario` features): the reward deducted per unit of it spent.
     pub price: f32,
 }
 
 impl NStep {
-    pub fn of(t: &crate::config::TrainCfg, e_mmax: f64) -> NStep {
+    pub fn of(cfg: &crate::config::Config) -> NStep {
+        let t = &cfg.train;
         NStep {
             n: t.n_step as usize,
             gamma: t.gamma as f32,
-            price: (t.energy_price * e_mmax) as f32,
+            price: (t.energy_price * super::features::Features::energy_units(cfg)[0]) as f32,
         }
     }
 }
 
-/// `train.comm_energy_price` [λ_M, λ_A] as λ_M E_Mmax and λ_A E_Amax: reward per unit of the
-/// observation's energy fractions o\[8\] = E_M/E_Mmax and o\[9\] = E_A/E_Amax.
+/// `train.comm_energy_price` [λ_M, λ_A] as reward per unit of the learners' o\[8\] (E_M) and
+/// o\[9\] (E_A): λ_M E_Mmax and λ_A E_Amax for fractions of the battery, λ × 10⁴ J under the
+/// `scenario` features (so rows of mixed batteries are each priced by their own joules).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct CommPrice(pub [f32; 2]);
 
 impl CommPrice {
     pub fn of(cfg: &crate::config::Config) -> CommPrice {
         let [lm, la] = cfg.train.comm_energy_price;
-        CommPrice([
-            (lm * cfg.scenario.e_mmax) as f32,
-            (la * cfg.scenario.e_amax) as f32,
-        ])
+        let [um, ua] = super::features::Features::energy_units(cfg);
+        CommPrice([(lm * um) as f32, (la * ua) as f32])
     }
 
     /// Sampled D_A rows: each r less the price of the energy spent from o to o' (the row's
