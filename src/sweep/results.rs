@@ -7,7 +7,7 @@ use crate::io::write_atomic;
 use crate::scenario::{Layout, Scenario};
 use anyhow::{bail, ensure, Context, Result};
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -211,15 +211,38 @@ fn copy_tree(src: &Path, dst: &Path) -> Result<()> {
 }
 
 /// Merges the shard directories of one sweep into `out`. Refuses shards of different sweeps,
-/// missing or duplicated jobs.
+/// missing or duplicated jobs, and directories whose shard has not finished (no
+/// `manifest.json`, which a run writes last), naming each.
 pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<Vec<ResultRow>> {
     ensure!(!dirs.is_empty(), "sweep merge: no directories given");
+    let unfinished: Vec<String> = dirs
+        .iter()
+        .filter(|d| !d.join("manifest.json").is_file())
+        .map(|d| {
+            if d.is_dir() {
+                format!(
+                    "{} has no manifest.json (its `airis sweep --shard` failed, was killed or is still running)",
+                    d.display()
+                )
+            } else {
+                format!("{} does not exist (its shard never ran)", d.display())
+            }
+        })
+        .collect();
+    ensure!(
+        unfinished.is_empty(),
+        "sweep merge: not every shard has finished: {}; run such a shard again (it resumes where \
+         it stopped) and merge then",
+        unfinished.join("; ")
+    );
     let mut rows: Vec<ResultRow> = Vec::new();
     let mut first: Option<(Manifest, String, Vec<u8>)> = None;
     let mut seen: BTreeMap<usize, String> = BTreeMap::new();
+    let mut counts: BTreeSet<usize> = BTreeSet::new();
     let mut wall = 0.0;
     for d in dirs {
         let m: Manifest = read_json(&d.join("manifest.json"))?;
+        counts.insert(m.shard.map_or(1, |s| s.count));
         let res: Results = read_json(&d.join("results.json"))?;
         let text = std::fs::read(d.join("sweep.toml"))
             .with_context(|| format!("reading {}", d.join("sweep.toml").display()))?;
@@ -263,11 +286,26 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<Vec<ResultRow>> {
     let missing: Vec<usize> = (0..m0.jobs_total)
         .filter(|j| !seen.contains_key(j))
         .collect();
+    // Shards of one count n: name the missing ones (job j belongs to shard j mod n).
+    let which = match counts.iter().collect::<Vec<_>>()[..] {
+        [&n] => {
+            let shards: BTreeSet<usize> = missing.iter().map(|j| j % n).collect();
+            let names: Vec<String> = shards.iter().map(|i| format!("{i}/{n}")).collect();
+            let (s, are) = if names.len() > 1 {
+                ("s", "are")
+            } else {
+                ("", "is")
+            };
+            format!(": shard{s} {} {are} missing", names.join(", "))
+        }
+        _ => " (a shard is missing)".to_string(),
+    };
     ensure!(
         missing.is_empty(),
-        "sweep {:?}: jobs {:?} are in none of the given directories (a shard is missing)",
+        "sweep {:?}: jobs {:?} are in none of the given directories{}",
         m0.sweep,
-        missing
+        missing,
+        which
     );
     for d in dirs {
         for sub in ["trajectories", "train", "configs"] {
@@ -294,4 +332,52 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<Vec<ResultRow>> {
         serde_json::to_string_pretty(&manifest)?.as_bytes(),
     )?;
     Ok(rows)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{run, spec::SweepSpec, Shard};
+    use super::*;
+
+    /// A failed or never-run shard stops the merge with its directory named, and a shard left
+    /// out is named as `i/n`; nothing is written.
+    #[test]
+    fn merge_names_unfinished_and_missing_shards() {
+        let spec = SweepSpec::parse(
+            "[sweep]\nname = \"m\"\nalgorithms = [\"heuristic\"]\n\
+             [grid]\nenergy = [[30000, 15000], [35000, 15000], [40000, 15000]]\n",
+            "m.toml",
+            Path::new("."),
+        )
+        .unwrap();
+        let d = tempfile::tempdir().unwrap();
+        let dirs: Vec<PathBuf> = (0..3)
+            .map(|i| {
+                let p = d.path().join(format!("shard-{i}"));
+                run(&spec, Shard { index: i, count: 3 }, &p).unwrap();
+                p
+            })
+            .collect();
+        assert_eq!(merge(&dirs, &d.path().join("all")).unwrap().len(), 3);
+        let out = d.path().join("merged");
+        let e = merge(&[dirs[2].clone(), dirs[0].clone()], &out)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("jobs [1] are in none") && e.contains("shard 1/3 is missing"),
+            "{e}"
+        );
+        std::fs::remove_file(dirs[1].join("manifest.json")).unwrap();
+        let never = d.path().join("shard-3");
+        let mut given = dirs.clone();
+        given.push(never.clone());
+        let e = merge(&given, &out).unwrap_err().to_string();
+        assert!(
+            e.contains(&format!("{} has no manifest.json", dirs[1].display()))
+                && e.contains(&format!("{} does not exist", never.display()))
+                && !e.contains(&format!("{} has", dirs[0].display())),
+            "{e}"
+        );
+        assert!(!out.exists(), "a refused merge writes nothing");
+    }
 }
