@@ -165,7 +165,8 @@ say "requeued ${ARRAY_JOB}_0 with ${keys[2]} at episode $killed_at of $episodes 
 # second as the revocation of the killed run's credential ("Job credential revoked"), and the
 # task would then fail instead of running again.
 t0=$SECONDS
-while pgrep -f -- "--out $W/train/shard-0" >/dev/null; do
+# (/proc read directly, with no procps on a bare machine; [0] keeps grep from finding itself.)
+while grep -qlsaE -- "$W/train/shard-[0]" /proc/[0-9]*/cmdline; do
   [ $((SECONDS - t0)) -le 60 ] || fail "the processes of ${ARRAY_JOB}_0 still run 60 s after the requeue"
   sleep 0.2
 done
