@@ -259,7 +259,7 @@ fn run(cli: Cli) -> Result<()> {
             let (cfg, kind) = common.load()?;
             anyhow::ensure!(envs >= 1, "--envs must be at least 1");
             ensure_batch_fits(envs, false)?;
-            let spec = BatchSpec::uniform(&cfg, envs, seed);
+            let spec = BatchSpec::of_config(&cfg, envs, seed);
             let (res, name) = rollout::run_first_episodes_on(kind, spec, policy, true)?;
             let m = res.episodes[0];
             io::write_atomic(

@@ -317,7 +317,7 @@ fn eval_over_scenarios_writes_rows_and_a_summary() {
     let ratio: f64 = rows
         .iter()
         .zip(&scored)
-        .map(|(r, t)| t / f(r, 9))
+        .map(|(r, t)| t / f(r, 11))
         .sum::<f64>()
         / 6.0;
     assert!((sum["ratio_heuristic_mean"].as_f64().unwrap() - ratio).abs() < 1e-6);

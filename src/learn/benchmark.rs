@@ -25,6 +25,9 @@ pub struct ScenarioRow {
     pub crashed: bool,
     pub n_tau: u32,
     pub charges: u32,
+    /// E_M and E_A at the end, % of the batteries (Table 4's columns).
+    pub e_m_pct: f64,
+    pub e_a_pct: f64,
     pub heuristic: f32,
     pub heuristic_crashed: bool,
     pub bound: f64,
@@ -46,6 +49,8 @@ impl ScenarioRow {
 pub struct ScenarioSummary {
     /// The config the scenarios came from (file, or the checkpoint's own).
     pub name: String,
+    /// The learner (`airis train --algo`).
+    pub algorithm: String,
     pub scenarios: usize,
     pub crashes: usize,
     pub throughput_mean: f64,
@@ -58,7 +63,7 @@ pub struct ScenarioSummary {
     pub ratio_bound_mean: f64,
 }
 
-pub const ROWS_HEADER: &str = "env,layout,k,e_mmax,e_amax,throughput,crashed,n_tau,charges,heuristic,heuristic_crashed,bound,ratio_heuristic,ratio_bound";
+pub const ROWS_HEADER: &str = "env,layout,k,e_mmax,e_amax,throughput,crashed,n_tau,charges,e_m_pct,e_a_pct,heuristic,heuristic_crashed,bound,ratio_heuristic,ratio_bound";
 
 /// The rows and summary of an evaluation `ev`, flying the heuristic on the same batch on `kind`.
 pub fn compare(
@@ -101,6 +106,8 @@ pub fn compare(
             crashed: m.crashed != 0,
             n_tau: m.n_tau,
             charges: m.charges,
+            e_m_pct: m.e_m_pct(),
+            e_a_pct: m.e_a_pct(),
             heuristic: h.throughput,
             heuristic_crashed: h.crashed != 0,
             bound,
@@ -110,6 +117,7 @@ pub fn compare(
     let ratio = |v: f64, of: f64| if of > 0.0 { v / of } else { 0.0 };
     let summary = ScenarioSummary {
         name: name.to_string(),
+        algorithm: ev.algo.name().to_string(),
         scenarios: n,
         crashes: rows.iter().filter(|r| r.crashed).count(),
         throughput_mean: rows.iter().map(ScenarioRow::scored).sum::<f64>() / k,
@@ -136,7 +144,7 @@ pub fn rows_csv(rows: &[ScenarioRow]) -> String {
         let ratio = |of: f64| if of > 0.0 { r.scored() / of } else { 0.0 };
         let _ = writeln!(
             s,
-            "{},{},{},{},{},{},{},{},{},{},{},{:.3},{:.4},{:.4}",
+            "{},{},{},{},{},{},{},{},{},{:.3},{:.3},{},{},{:.3},{:.4},{:.4}",
             r.env,
             r.layout,
             r.k,
@@ -146,6 +154,8 @@ pub fn rows_csv(rows: &[ScenarioRow]) -> String {
             r.crashed as u8,
             r.n_tau,
             r.charges,
+            r.e_m_pct,
+            r.e_a_pct,
             r.heuristic,
             r.heuristic_crashed as u8,
             r.bound,

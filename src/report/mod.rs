@@ -47,7 +47,8 @@ pub struct ReportOutput {
 /// Renders everything it has data for into `out`.
 pub fn render_all(dir: &Path, out: &Path) -> Result<ReportOutput> {
     let (sweeps, notes) = find_sweeps(dir)?;
-    let rows = load_rows(&sweeps)?;
+    let mut rows = load_rows(&sweeps)?;
+    rows.extend(rows::load_one_policy(dir)?);
     let mut rep = ReportOutput {
         notes,
         ..Default::default()

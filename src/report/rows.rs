@@ -52,6 +52,9 @@ pub enum Recipe {
     PureRlStaged,
     PureRl,
     TeacherAided,
+    /// One policy trained once over a scenario distribution, flown at each point (`airis eval
+    /// --config configs/heldout-table4.toml`), the mean over the seeds found.
+    OnePolicy,
 }
 
 impl Recipe {
@@ -73,6 +76,7 @@ impl Recipe {
             Recipe::PureRlStaged => "pure-rl-staged",
             Recipe::PureRl => "pure-rl",
             Recipe::TeacherAided => "teacher-aided",
+            Recipe::OnePolicy => "one-policy",
         }
     }
 
@@ -83,6 +87,7 @@ impl Recipe {
             Recipe::PureRlStaged => "pure RL, staged",
             Recipe::PureRl => "pure RL",
             Recipe::TeacherAided => "teacher-aided",
+            Recipe::OnePolicy => "one policy for every scenario",
         }
     }
 }
@@ -159,6 +164,118 @@ pub fn load_rows(sweeps: &[PathBuf]) -> Result<Vec<Located>> {
                 out.push(loc);
             }
         }
+    }
+    Ok(out)
+}
+
+/// The "one policy" rows: every `airis eval` output under `dir` (depth ≤ 4, a folder with
+/// `scenarios.json` and `scenarios.csv`) whose scenarios all fly the base layout (the Table-4
+/// benchmark, `configs/heldout-table4.toml`), averaged per algorithm and energy point over the
+/// evaluations found (one per seed): `episodes` is their count, `crashed` the crashed fraction.
+pub fn load_one_policy(dir: &Path) -> Result<Vec<Located>> {
+    fn walk(d: &Path, depth: u32, found: &mut Vec<PathBuf>) {
+        if d.join("scenarios.json").is_file() && d.join("scenarios.csv").is_file() {
+            found.push(d.to_path_buf());
+            return;
+        }
+        if depth == 0 {
+            return;
+        }
+        let mut subs: Vec<PathBuf> = std::fs::read_dir(d)
+            .map(|rd| {
+                rd.filter_map(|e| e.ok().map(|e| e.path()))
+                    .filter(|p| p.is_dir())
+                    .collect()
+            })
+            .unwrap_or_default();
+        subs.sort();
+        for s in subs {
+            walk(&s, depth - 1, found);
+        }
+    }
+    let mut found = Vec::new();
+    walk(dir, 4, &mut found);
+    // (algorithm, e_mmax bits, e_amax bits) -> sums of the columns and the count.
+    let mut acc: std::collections::BTreeMap<(String, u64, u64), (Vec<f64>, u32, PathBuf)> =
+        Default::default();
+    for d in found {
+        let summary: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(d.join("scenarios.json"))
+                .with_context(|| format!("reading {}", d.display()))?,
+        )
+        .with_context(|| format!("parsing {}/scenarios.json", d.display()))?;
+        let algo = summary["algorithm"]
+            .as_str()
+            .unwrap_or("maddpoc")
+            .to_string();
+        let text = std::fs::read_to_string(d.join("scenarios.csv"))?;
+        let mut lines = text.lines();
+        let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+        let col = |n: &str| header.iter().position(|h| *h == n);
+        let cols = [
+            "e_mmax",
+            "e_amax",
+            "throughput",
+            "n_tau",
+            "charges",
+            "e_m_pct",
+            "e_a_pct",
+            "crashed",
+        ];
+        let (Some(layout), Some(idx)) = (
+            col("layout"),
+            cols.iter().map(|c| col(c)).collect::<Option<Vec<usize>>>(),
+        ) else {
+            continue;
+        };
+        let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+        if rows.is_empty() || rows.iter().any(|r| r.get(layout) != Some(&"base")) {
+            continue;
+        }
+        for r in rows {
+            let v: Vec<f64> = idx
+                .iter()
+                .map(|&i| r[i].parse().unwrap_or(f64::NAN))
+                .collect();
+            let e = acc
+                .entry((algo.clone(), v[0].to_bits(), v[1].to_bits()))
+                .or_insert_with(|| (vec![0.0; v.len()], 0, d.clone()));
+            e.0.iter_mut().zip(&v).for_each(|(a, x)| *a += x);
+            e.1 += 1;
+        }
+    }
+    let mut out = Vec::new();
+    for ((algo, _, _), (sum, n, d)) in acc {
+        let m: Vec<f64> = sum.iter().map(|x| x / n as f64).collect();
+        let Some(algorithm) = crate::sweep::SweepAlgo::parse(&algo) else {
+            continue;
+        };
+        out.push(Located {
+            dir: d,
+            row: ResultRow {
+                job: 0,
+                algorithm,
+                scenario: "P2".into(),
+                e_mmax: m[0],
+                e_amax: m[1],
+                k: 0,
+                layout: "base".into(),
+                episodes: n,
+                n_tau: m[3],
+                charges: m[4],
+                e_m_pct: m[5],
+                e_a_pct: m[6],
+                throughput: m[2],
+                throughput_std: 0.0,
+                energy_efficiency: m[2] / (m[0] + m[1]),
+                crashed: m[7],
+                episode_return: None,
+                trajectory: String::new(),
+                run_dir: String::new(),
+            },
+            recipe: Recipe::OnePolicy,
+            flown: if algo == "ct-maddpg" { "P1" } else { "P2" }.into(),
+        });
     }
     Ok(out)
 }

@@ -97,7 +97,14 @@ pub fn table4_markdown(rows: &[Located]) -> String {
             } else {
                 format!(" ({flown} rules)")
             };
-            let src = if r.episodes > 1 {
+            let src = if recipe == Recipe::OnePolicy {
+                format!(
+                    "ours: {}, **one policy** for every scenario (mean of {} seed{})",
+                    r.algorithm,
+                    r.episodes,
+                    if r.episodes == 1 { "" } else { "s" }
+                )
+            } else if r.episodes > 1 {
                 format!("ours: {} (mean of {})", r.algorithm, r.episodes)
             } else if recipe == Recipe::Builtin {
                 format!("ours: {}", r.algorithm)
