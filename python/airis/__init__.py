@@ -21,12 +21,21 @@ from gymnasium.vector.utils import batch_space
 
 from . import _airis
 
-__all__ = ["VecEnv", "CHARGE", "COMM", "TERM", "OBS_DIM", "EPISODE_FIELDS"]
+__all__ = ["VecEnv", "CHARGE", "COMM", "TERM", "OBS_DIM", "EPISODE_FIELDS", "EPISODE_KEY",
+           "ACTION_HEADS", "FEATURES"]
 __version__ = _airis.__version__
 
 CHARGE, COMM, TERM = 0, 1, 2
 OBS_DIM = _airis.OBS_DIM
-#: The episode metrics (MODEL.md §5) reported in ``infos["episode"]`` for finished envs.
+#: The info key of airis's episode metrics (``infos["airis_episode"]``, masked by
+#: ``infos["_airis_episode"]``); ``infos["episode"]`` is left to Gymnasium's
+#: ``RecordEpisodeStatistics`` (``r``, ``l``, ``t``).
+EPISODE_KEY = "airis_episode"
+#: Action heads (``action_head=``): how the actors' [-1, 1] outputs become physical actions.
+ACTION_HEADS = ("polar", "xy", "gn_frame")
+#: Observation features (``features=``): what the agents see of the observation.
+FEATURES = ("paper", "offset", "gn_offset")
+#: The episode metrics (MODEL.md §5) reported in ``infos[EPISODE_KEY]`` for finished envs.
 EPISODE_FIELDS = (
     "n_tau", "charges", "crashed", "cross_border", "invalid", "nonfinite",
     "e_m", "e_a", "throughput", "e_mmax", "e_amax",
@@ -53,7 +62,10 @@ def _sets(set: Optional[Mapping[str, Any]]) -> list[str]:
 def _per_env(x: Any, n: int, name: str) -> Optional[np.ndarray]:
     if x is None:
         return None
-    a = np.asarray(x, dtype=np.float64)
+    try:
+        a = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise TypeError(f"{name} = {x!r}: expected numbers (an array of N or a scalar)") from e
     if a.ndim == 0:
         a = np.full(n, float(a))
     if a.shape != (n,):
@@ -61,8 +73,41 @@ def _per_env(x: Any, n: int, name: str) -> Optional[np.ndarray]:
     return np.ascontiguousarray(a)
 
 
+_MODES = {m.name.lower(): m for m in AutoresetMode}
+
+
+def _autoreset_mode(mode: Any) -> AutoresetMode:
+    """``AutoresetMode.NEXT_STEP`` or its name in any case (``"next_step"``)."""
+    if isinstance(mode, AutoresetMode):
+        return mode
+    if isinstance(mode, str) and mode.lower() in _MODES:
+        return _MODES[mode.lower()]
+    raise ValueError(
+        f"autoreset_mode = {mode!r}: expected AutoresetMode.NEXT_STEP, SAME_STEP or DISABLED "
+        "(or its name)"
+    )
+
+
+def _seed(seed: Any, name: str = "seed") -> Optional[int]:
+    if seed is None:
+        return None
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**64:
+        raise ValueError(f"{name} = {seed!r}: expected an integer from 0 to 2**64 - 1, or None")
+    return int(seed)
+
+
+def _array(x: Any, name: str) -> np.ndarray:
+    """``x`` as a numpy array (lists, scalars, CPU tensors), refused with its name otherwise."""
+    if type(x) is np.ndarray:
+        return x
+    try:
+        return np.asarray(x)
+    except Exception as e:  # e.g. a ragged list, a CUDA tensor
+        raise TypeError(f"{name}: {type(x).__name__} is not an array ({e})") from e
+
+
 class VecEnv(_GymVectorEnv):
-    """N environments of one config as a Gymnasium vector env (same-step auto-reset).
+    """N environments of one config as a Gymnasium vector env.
 
     Args:
         num_envs: N.
@@ -75,22 +120,41 @@ class VecEnv(_GymVectorEnv):
         layouts: GN layouts, each a (K, 2) array [m]; ``layout_index`` (N,) picks each env's.
         physical_actions: actions in physical units (v [m/s], azimuth [rad], p_t [W]) instead
             of the actors' [-1, 1] (MODEL.md §4.4).
+        autoreset_mode: Gymnasium 1.x's ``AutoresetMode`` (or its name); default NEXT_STEP,
+            as Gymnasium's own vector envs.
+        action_head: how [-1, 1] actions become physical ones, as ``train.action_head`` of the
+            Rust learners (src/learn/action_head.rs): ``"polar"`` (the paper: speed and
+            heading), ``"xy"`` (each UAV's velocity as a vector, norm clipped to 1) or
+            ``"gn_frame"`` (that vector in the linked GN's frame at the MUAV: (radial, tangential),
+            flying to the GN is u_r = -1). Ignored with ``physical_actions``.
+        features: what the observation shows, as ``train.features`` (src/learn/features.rs):
+            ``"paper"`` (MODEL.md §4.3), ``"offset"`` (entries 2 and 5, the constant heights,
+            replaced by the AUAV's offset from the MUAV in units of 10 m, clamped to ±4) or
+            ``"gn_offset"`` (that offset in the GN frame).
 
     Spaces: observation Box(12,) (MODEL.md §4.3); action Dict(option: Discrete(3)
     {0 CHARGE, 1 COMM, 2 TERM}, muav: Box(3,) (v_M, az_M, p_t), auav: Box(2,) (v_A, az_A)).
-    Reward: the agents' shared reward r (§4.1); ``infos["reward_option"]`` is the option
-    reward r_ω (§4.2). Episodes always terminate (no time limit: every episode ends within
-    ``max_episode_slots`` slots), so ``truncated`` is always False.
+    ``option`` may also be (N, 1), and any integer dtype or floats with integer values;
+    ``muav``/``auav`` float32 or float64. Reward: the agents' shared reward r (§4.1);
+    ``infos["reward_option"]`` is the option reward r_ω (§4.2). Episodes always terminate (no
+    time limit: every episode ends within ``max_episode_slots`` slots), so ``truncated`` is
+    always False.
 
-    Auto-reset: ``AutoresetMode.SAME_STEP``. An env whose episode ends in this step is already
-    reset: ``obs[i]`` is the first observation of its next episode, ``infos["final_obs"][i]``
-    the observation of the end state (where ``infos["_final_obs"][i]``), and
-    ``infos["episode"][name][i]`` its metrics (where ``infos["_episode"][i]``). Unlike
-    Gymnasium's SyncVectorEnv, ``final_obs`` is an (N, 12) float array, not an object array;
-    rows outside the mask are stale.
+    Auto-reset (``metadata["autoreset_mode"]``), as ``gymnasium.vector.SyncVectorEnv``:
+
+    - NEXT_STEP (default): the step that ends an episode returns its end state in ``obs``; the
+      next step ignores that env's action and returns the first observation of the next
+      episode with reward 0 and ``terminated`` False.
+    - SAME_STEP: the step that ends an episode returns the next episode's first observation;
+      the end state's is ``infos["final_obs"][i]`` (where ``infos["_final_obs"][i]``). Unlike
+      SyncVectorEnv, ``final_obs`` is an (N, 12) float array, not an object array; rows
+      outside the mask are stale.
+    - DISABLED: as NEXT_STEP, but the env waits for ``reset(options={"reset_mask": mask})``;
+      stepping it before is refused.
+
+    ``infos["airis_episode"][name][i]`` are the metrics of the episode that ended (where
+    ``infos["_airis_episode"][i]``, on the step that returns ``terminated``).
     """
-
-    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP}
 
     def __init__(
         self,
@@ -104,35 +168,61 @@ class VecEnv(_GymVectorEnv):
         layouts: Optional[Sequence[np.ndarray]] = None,
         layout_index: Optional[Sequence[int]] = None,
         physical_actions: bool = False,
+        autoreset_mode: Union[AutoresetMode, str] = AutoresetMode.NEXT_STEP,
+        action_head: str = "polar",
+        features: str = "paper",
     ):
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs = {num_envs!r}: expected an integer >= 1")
+        if num_envs >= 2**63:
+            raise MemoryError(f"num_envs = {num_envs}: more environments than any memory holds")
         n = int(num_envs)
+        mode = _autoreset_mode(autoreset_mode)
+        seed = _seed(seed)
+        for name, v in (("config", config), ("backend", backend), ("action_head", action_head),
+                        ("features", features)):
+            if not isinstance(v, str) and not (name == "config" and (v is None or hasattr(v, "__fspath__"))):
+                raise TypeError(f"{name} = {v!r}: expected a string")
+        if set is not None and not isinstance(set, Mapping):
+            raise TypeError(f"set = {set!r}: expected a dict of 'section.key': value")
         lays = None
         if layouts is not None:
-            lays = [np.ascontiguousarray(np.asarray(l, dtype=np.float64)) for l in layouts]
+            if isinstance(layouts, np.ndarray) and layouts.ndim == 2:
+                layouts = [layouts]
+            try:
+                lays = [np.ascontiguousarray(np.asarray(l, dtype=np.float64)) for l in layouts]
+            except (TypeError, ValueError) as e:
+                raise TypeError(f"layouts: expected a list of (K, 2) arrays of numbers ({e})") from e
             for j, l in enumerate(lays):
                 if l.ndim != 2:
                     raise ValueError(f"layouts[{j}]: shape {l.shape}, expected (K, 2)")
         idx = None
         if layout_index is not None:
-            idx = np.asarray(layout_index)
+            idx = _array(layout_index, "layout_index")
             if idx.dtype.kind not in "iu":
                 raise TypeError(f"layout_index: dtype {idx.dtype}, expected an integer dtype")
+            if idx.dtype.kind == "u" and idx.size and idx.max() > np.iinfo(np.int64).max:
+                raise ValueError(f"layout_index: {idx.max()} is not a layout index")
             idx = np.ascontiguousarray(idx, dtype=np.int64)
         self._batch = _airis.Batch(
             n,
             config=None if config is None else str(config),
             sets=_sets(set),
             backend=backend,
-            seed=0 if seed is None else int(seed),
+            seed=0 if seed is None else seed,
             e_mmax=_per_env(e_mmax, n, "e_mmax"),
             e_amax=_per_env(e_amax, n, "e_amax"),
             layouts=lays,
             layout_index=idx,
+            autoreset=mode.name.lower(),
+            action_head=action_head,
+            features=features,
         )
         self.num_envs = n
+        self.metadata = {"autoreset_mode": mode}
+        self.render_mode = None
         self.physical_actions = bool(physical_actions)
+        self.action_head, self.features = action_head, features
         v_max, p_tmax = self._batch.action_scale
         self.single_observation_space = spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32)
         if self.physical_actions:
@@ -152,11 +242,24 @@ class VecEnv(_GymVectorEnv):
         )
         self.observation_space = batch_space(self.single_observation_space, n)
         self.action_space = batch_space(self.single_action_space, n)
-        self._views = self._batch.views()
-        self._episode = {f: self._views["episode_" + f] for f in EPISODE_FIELDS}
+        self._views = v = self._batch.views()
+        self._episode = {f: v["episode_" + f] for f in EPISODE_FIELDS}
+        # The infos of every step: the same views, in a new dict each step (wrappers add keys).
+        self._info = {
+            "reward_option": v["reward_option"],
+            "rate": v["rate"],
+            "valid": v["valid"],
+            "option": v["option"],
+            "prev_option": v["prev_option"],
+            "returning": v["returning"],
+            EPISODE_KEY: self._episode,
+            "_" + EPISODE_KEY: v["terminated"],
+        }
+        if mode == AutoresetMode.SAME_STEP:
+            self._info.update({"final_obs": v["final_obs"], "_final_obs": v["terminated"]})
         if seed is not None:
-            self.action_space.seed(int(seed))
-            self.single_action_space.seed(int(seed))
+            self.action_space.seed(seed)
+            self.single_action_space.seed(seed)
 
     # -- what the buffers are --------------------------------------------------------------
     @property
@@ -199,70 +302,56 @@ class VecEnv(_GymVectorEnv):
         """P1 (no CHARGE option; only the safety rule terminates) rather than P2."""
         return self._batch.charging == 0
 
-    def _infos(self) -> dict:
-        v = self._views
-        done = v["terminated"]
-        return {
-            "reward_option": v["reward_option"],
-            "rate": v["rate"],
-            "valid": v["valid"],
-            "option": v["option"],
-            "prev_option": v["prev_option"],
-            "returning": v["returning"],
-            "final_obs": v["final_obs"],
-            "_final_obs": done,
-            "episode": self._episode,
-            "_episode": done,
-        }
+    @property
+    def autoreset_mode(self) -> AutoresetMode:
+        return self.metadata["autoreset_mode"]
 
     # -- the Gymnasium vector API ----------------------------------------------------------
     def reset(self, *, seed: Optional[Union[int, Sequence[int]]] = None, options: Optional[dict] = None):
-        """Every env to the start of an episode. ``seed`` reseeds the action spaces."""
+        """Every env to the start of an episode, or with ``options={"reset_mask": mask}`` (a
+        bool array of N) those where ``mask`` is true. ``seed`` (an int, or one per env: the
+        first is used) reseeds the action spaces."""
         if seed is not None:
-            s = int(seed if np.ndim(seed) == 0 else np.asarray(seed).ravel()[0])
+            s = _seed(seed if np.ndim(seed) == 0 else np.asarray(seed).ravel()[0], "seed")
             self.action_space.seed(s)
             self.single_action_space.seed(s)
-        self._batch.reset()
+        if options is not None and not isinstance(options, Mapping):
+            raise TypeError(f"options = {options!r}: expected a dict or None")
+        mask = None if options is None else options.get("reset_mask")
+        if mask is None:
+            self._batch.reset()
+        else:
+            mask = _array(mask, "reset_mask")
+            if mask.dtype != np.bool_:
+                raise TypeError(f"reset_mask: dtype {mask.dtype}, expected bool")
+            if mask.shape != (self.num_envs,):
+                raise ValueError(f"reset_mask: shape {mask.shape}, expected ({self.num_envs},)")
+            self._batch.reset_envs(np.ascontiguousarray(mask))
         return self._views["obs"], {}
 
     def step(self, actions: Mapping[str, np.ndarray]):
         """One slot of every env; ``actions`` is a dict of batched arrays like ``action_space``
         samples. Returns (obs, reward, terminated, truncated, infos), all views of the
         simulator's buffers. Non-finite action components are counted (``nonfinite`` in the
-        episode metrics) and replaced by 0; they never reach the state."""
-        if not isinstance(actions, Mapping):
+        episode metrics) and replaced by 0; they never reach the state. Refused actions
+        (a ``TypeError`` / ``ValueError`` / ``KeyError`` naming the entry) change nothing."""
+        try:
+            opt, m, a = actions["option"], actions["muav"], actions["auav"]
+            keys = actions.keys()
+        except KeyError:
+            missing = [k for k in ("option", "muav", "auav") if k not in actions]
+            raise KeyError(f"actions: missing {', '.join(missing)} (expected option, muav, auav)") from None
+        except (TypeError, IndexError, ValueError, AttributeError):
             raise TypeError(
                 f"actions: {type(actions).__name__}, expected a dict with 'option', 'muav' and 'auav'"
-            )
-        missing = [k for k in ("option", "muav", "auav") if k not in actions]
-        if missing:
-            raise KeyError(f"actions: missing {', '.join(missing)} (expected option, muav, auav)")
-        extra = sorted(set(actions) - {"option", "muav", "auav"})
-        if extra:
+            ) from None
+        if len(keys) != 3:
+            extra = sorted(map(str, set(keys) - {"option", "muav", "auav"}))
             raise KeyError(f"actions: unknown key {extra[0]!r} (expected option, muav, auav)")
-        opt = np.asarray(actions["option"])
-        if opt.dtype.kind not in "iu":
-            raise TypeError(f"option: dtype {opt.dtype}, expected an integer dtype")
-        if opt.shape != (self.num_envs,):
-            raise ValueError(f"option: shape {opt.shape}, expected ({self.num_envs},)")
-        if opt.dtype != np.uint32:
-            if opt.size and (opt.min() < 0 or opt.max() > TERM):
-                i = int(np.flatnonzero((opt < 0) | (opt > TERM))[0])
-                raise ValueError(f"option[{i}] = {opt[i]}: expected 0 (CHARGE), 1 (COMM) or 2 (TERM)")
-            opt = opt.astype(np.uint32)
-        m = self._actor(actions["muav"], "muav", 3)
-        a = self._actor(actions["auav"], "auav", 2)
-        self._batch.step(opt, m, a, self.physical_actions)
+        self._batch.step(_array(opt, "option"), _array(m, "muav"), _array(a, "auav"),
+                         self.physical_actions)
         v = self._views
-        return v["obs"], v["reward"], v["terminated"], v["truncated"], self._infos()
-
-    def _actor(self, x: Any, name: str, width: int) -> np.ndarray:
-        x = np.asarray(x)
-        if x.dtype.kind != "f":
-            raise TypeError(f"{name}: dtype {x.dtype}, expected float32 (or another float dtype)")
-        if x.shape != (self.num_envs, width):
-            raise ValueError(f"{name}: shape {x.shape}, expected ({self.num_envs}, {width})")
-        return x if x.dtype == np.float32 else x.astype(np.float32)
+        return v["obs"], v["reward"], v["terminated"], v["truncated"], dict(self._info)
 
     def close_extras(self, **kwargs):
         self._batch = None

@@ -22,7 +22,7 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from . import VecEnv, EPISODE_FIELDS
+from . import VecEnv, EPISODE_FIELDS, EPISODE_KEY
 
 __all__ = ["AirisParallelEnv", "parallel_env"]
 
@@ -36,7 +36,9 @@ class AirisParallelEnv(ParallelEnv):
 
     def __init__(self, **kwargs: Any):
         kwargs.pop("num_envs", None)
-        self._env = VecEnv(1, **kwargs)
+        kwargs.pop("autoreset_mode", None)
+        # DISABLED: the end state's observation in `obs`, and `reset` starts the next episode.
+        self._env = VecEnv(1, autoreset_mode="disabled", **kwargs)
         self.render_mode = None
         self.possible_agents = ["muav", "auav"]
         self.agents: list[str] = []
@@ -46,6 +48,9 @@ class AirisParallelEnv(ParallelEnv):
             "auav": act["auav"],
         }
         self._obs_space = self._env.single_observation_space
+        # The dict attributes of PettingZoo's own environments (skrl and others read them).
+        self.observation_spaces = {a: self._obs_space for a in self.possible_agents}
+        self.action_spaces = dict(self._spaces)
 
     @functools.lru_cache(maxsize=None)
     def observation_space(self, agent: str) -> spaces.Space:
@@ -89,15 +94,14 @@ class AirisParallelEnv(ParallelEnv):
         }
         obs, reward, terminated, truncated, infos = self._env.step(batched)
         done = bool(terminated[0])
-        row = infos["final_obs"][0] if done else obs[0]
-        observations = self._obs(row)
+        observations = self._obs(obs[0])
         r = float(reward[0])
         rewards = {a: r for a in self.agents}
         terminations = {a: done for a in self.agents}
         truncations = {a: False for a in self.agents}
         info = {"reward_option": float(infos["reward_option"][0]), "rate": float(infos["rate"][0])}
         if done:
-            info["episode"] = {f: infos["episode"][f][0].item() for f in EPISODE_FIELDS}
+            info[EPISODE_KEY] = {f: infos[EPISODE_KEY][f][0].item() for f in EPISODE_FIELDS}
         infos_out = {a: dict(info) for a in self.agents}
         if done:
             self.agents = []

@@ -7,17 +7,50 @@ use airis::backend::make_gpu_backend;
 use airis::config::{BackendKind, Config};
 use airis::env::cpu::CpuBackend;
 use airis::env::episode::max_episode_slots;
+use airis::env::slot::observe;
 use airis::env::{
-    actions_from_unit, BatchSpec, EnvParams, EpisodeMetrics, LayoutTable, StepBackend, StepInput,
-    StepOutput, ACT_DIM, OBS_DIM, TERM,
+    batch_bytes, BatchSpec, EnvParams, EnvState, EpisodeMetrics, LayoutTable, StepBackend,
+    StepInput, StepOutput, ACT_DIM, COMM, OBS_DIM, TERM,
 };
+use airis::learn::action_head::ActionHead;
+use airis::learn::features::Features;
 use airis::scenario::{Layout, Scenario, MAX_GNS};
-use numpy::ndarray::{ArrayView1, ArrayView2, ShapeBuilder};
-use numpy::{Element, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
-use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use numpy::ndarray::{ArrayView1, ArrayView2, ArrayViewD, ShapeBuilder};
+use numpy::{
+    Element, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArrayDyn,
+    PyUntypedArray, PyUntypedArrayMethods,
+};
+use pyo3::exceptions::{PyMemoryError, PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
+
+/// When an env whose episode ended starts its next one (Gymnasium 1.x's `AutoresetMode`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Autoreset {
+    /// The step that ends an episode returns the next episode's first observation (the end
+    /// state's is `final_obs`): what the backends do.
+    SameStep,
+    /// The step that ends an episode returns the end state's observation; the next step ignores
+    /// that env's action and returns the first observation of the next episode, reward 0.
+    NextStep,
+    /// The step that ends an episode returns the end state's observation; the env waits for a
+    /// `reset` that names it.
+    Disabled,
+}
+
+impl Autoreset {
+    fn parse(s: &str) -> PyResult<Autoreset> {
+        match s {
+            "same_step" => Ok(Autoreset::SameStep),
+            "next_step" => Ok(Autoreset::NextStep),
+            "disabled" => Ok(Autoreset::Disabled),
+            _ => Err(value_err(format!(
+                "autoreset_mode = {s:?}: expected \"next_step\", \"same_step\" or \"disabled\""
+            ))),
+        }
+    }
+}
 
 /// N environments of one config, stepped as one batch.
 #[pyclass(module = "airis._airis")]
@@ -37,6 +70,186 @@ struct Batch {
     config_toml: String,
     backend_name: String,
     max_episode_slots: u64,
+    autoreset: Autoreset,
+    head: ActionHead,
+    features: Features,
+    /// Envs whose episode ended in the last step and that the backend has already put at the
+    /// start of the next one, while `obs` still shows the end state (NEXT_STEP, DISABLED);
+    /// `pending_list` holds the same envs in order, `first_obs` their next first observation.
+    pending: Vec<bool>,
+    pending_list: Vec<usize>,
+    first_obs: Vec<[f32; OBS_DIM]>,
+}
+
+/// Host bytes per env that this crate adds to the backend's [`batch_bytes`]: the flags and the
+/// first observations of the autoreset modes.
+const PY_BYTES_PER_ENV: u128 =
+    (3 * std::mem::size_of::<bool>() + std::mem::size_of::<usize>() + 4 * OBS_DIM) as u128;
+
+/// Refuses (before anything is allocated) a batch that cannot fit in this machine's available
+/// memory, with the CLI's message (`MemAvailable` of /proc/meminfo, where there is one).
+fn ensure_batch_fits(n: usize) -> PyResult<()> {
+    let need = batch_bytes(n, false) + n as u128 * PY_BYTES_PER_ENV;
+    let avail = std::fs::read_to_string("/proc/meminfo").ok().and_then(|t| {
+        let line = t.lines().find(|l| l.starts_with("MemAvailable:"))?;
+        let kib: u128 = line.split_whitespace().nth(1)?.parse().ok()?;
+        Some(kib * 1024)
+    });
+    // Without /proc/meminfo, at least what no address space holds.
+    let avail_or_max = avail.unwrap_or(isize::MAX as u128);
+    if need > avail_or_max {
+        let gib = |b: u128| b as f64 / (1u64 << 30) as f64;
+        return Err(PyMemoryError::new_err(format!(
+            "num_envs = {n}: a batch this large needs at least {need} bytes ({:.1} GiB) of host \
+             memory; {avail_or_max} bytes ({:.1} GiB) are available",
+            gib(need),
+            gib(avail_or_max)
+        )));
+    }
+    Ok(())
+}
+
+/// A numpy shape as Python prints it: `(8,)`, `(8, 1)`.
+fn py_shape(s: &[usize]) -> String {
+    match s {
+        [a] => format!("({a},)"),
+        _ => format!(
+            "({})",
+            s.iter()
+                .map(|d| d.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    }
+}
+
+/// The dtype of a numpy array as numpy names it (`float32`), or the Python type's name.
+fn dtype_name(x: &Bound<'_, PyAny>) -> String {
+    match x.cast::<PyUntypedArray>() {
+        Ok(a) => a
+            .dtype()
+            .str()
+            .map(|s| s.to_string())
+            .unwrap_or_else(|_| "?".into()),
+        Err(_) => x
+            .get_type()
+            .name()
+            .map(|s| s.to_string())
+            .unwrap_or_else(|_| "?".into()),
+    }
+}
+
+/// An option value as an integer in {CHARGE, COMM, TERM}, or None.
+trait OptionValue: Element + Copy + std::fmt::Display {
+    fn option(self) -> Option<u32>;
+}
+
+macro_rules! int_option {
+    ($($t:ty),*) => {$(
+        impl OptionValue for $t {
+            #[inline(always)]
+            fn option(self) -> Option<u32> {
+                #[allow(unused_comparisons)]
+                if self >= 0 as $t && (self as u64) <= TERM as u64 { Some(self as u32) } else { None }
+            }
+        }
+    )*};
+}
+int_option!(u8, u16, u32, u64, i8, i16, i32, i64);
+
+macro_rules! float_option {
+    ($($t:ty),*) => {$(
+        impl OptionValue for $t {
+            #[inline(always)]
+            fn option(self) -> Option<u32> {
+                // Exact integers only: 1.0 is COMM, 0.5 and NaN are refused.
+                (self == 0.0 || self == 1.0 || self == 2.0).then_some(self as u32)
+            }
+        }
+    )*};
+}
+float_option!(f32, f64);
+
+/// Options of shape (N,) or (N, 1) into `dst`; refused (naming the first bad entry) otherwise.
+fn read_options<T: OptionValue>(v: ArrayViewD<'_, T>, dst: &mut [u32]) -> PyResult<()> {
+    let n = dst.len();
+    if !(v.shape() == [n] || v.shape() == [n, 1]) {
+        return Err(value_err(format!(
+            "option: shape {}, expected ({n},) or ({n}, 1)",
+            py_shape(v.shape())
+        )));
+    }
+    let bad = |i: usize, x: T| {
+        value_err(format!(
+            "option[{i}] = {x}: expected 0 (CHARGE), 1 (COMM) or 2 (TERM)"
+        ))
+    };
+    match v.as_slice() {
+        Some(s) => {
+            for (i, (d, &x)) in dst.iter_mut().zip(s).enumerate() {
+                *d = x.option().ok_or_else(|| bad(i, x))?;
+            }
+        }
+        None => {
+            for (i, (d, &x)) in dst.iter_mut().zip(v.iter()).enumerate() {
+                *d = x.option().ok_or_else(|| bad(i, x))?;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// An actor's (N, width) float32 or float64 array into components `at..at + width` of each
+/// env's action row.
+fn write_actor(
+    x: &Bound<'_, PyAny>,
+    name: &str,
+    dst: &mut [[f32; ACT_DIM]],
+    at: usize,
+    width: usize,
+) -> PyResult<()> {
+    fn rows<T: Element + Copy + Into<f64>>(
+        v: ArrayViewD<'_, T>,
+        name: &str,
+        dst: &mut [[f32; ACT_DIM]],
+        at: usize,
+        width: usize,
+    ) -> PyResult<()> {
+        let n = dst.len();
+        if v.shape() != [n, width] {
+            return Err(value_err(format!(
+                "{name}: shape {}, expected ({n}, {width})",
+                py_shape(v.shape())
+            )));
+        }
+        match v.as_slice() {
+            Some(s) => {
+                for (d, r) in dst.iter_mut().zip(s.chunks_exact(width)) {
+                    for (k, &x) in r.iter().enumerate() {
+                        d[at + k] = x.into() as f32;
+                    }
+                }
+            }
+            None => {
+                for (i, d) in dst.iter_mut().enumerate() {
+                    for k in 0..width {
+                        d[at + k] = v[[i, k]].into() as f32;
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+    if let Ok(a) = x.extract::<PyReadonlyArrayDyn<'_, f32>>() {
+        return rows(a.as_array(), name, dst, at, width);
+    }
+    if let Ok(a) = x.extract::<PyReadonlyArrayDyn<'_, f64>>() {
+        return rows(a.as_array(), name, dst, at, width);
+    }
+    Err(PyTypeError::new_err(format!(
+        "{name}: dtype {}, expected float32 (or float64)",
+        dtype_name(x)
+    )))
 }
 
 fn value_err(msg: impl std::fmt::Display) -> PyErr {
@@ -104,9 +317,10 @@ impl Batch {
     /// `config`: a TOML path or None (the embedded default); `sets`: "section.key=value"
     /// overrides; `e_mmax`/`e_amax`: per-env batteries [J] or None (the config's);
     /// `layouts`: GN layouts, each a (K, 2) array [m], with `layout_index` (N,) naming each env's
-    /// layout, or None (the config's layout for all).
+    /// layout, or None (the config's layout for all); `autoreset`: "next_step", "same_step" or
+    /// "disabled"; `action_head`, `features`: as `train.action_head` / `train.features`.
     #[new]
-    #[pyo3(signature = (num_envs, config=None, sets=Vec::new(), backend="cpu", seed=0, e_mmax=None, e_amax=None, layouts=None, layout_index=None))]
+    #[pyo3(signature = (num_envs, config=None, sets=Vec::new(), backend="cpu", seed=0, e_mmax=None, e_amax=None, layouts=None, layout_index=None, autoreset="next_step", action_head="polar", features="paper"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         num_envs: usize,
@@ -118,10 +332,22 @@ impl Batch {
         e_amax: Option<PyReadonlyArray1<f64>>,
         layouts: Option<Vec<PyReadonlyArray2<f64>>>,
         layout_index: Option<PyReadonlyArray1<i64>>,
+        autoreset: &str,
+        action_head: &str,
+        features: &str,
     ) -> PyResult<Batch> {
         if num_envs == 0 {
             return Err(value_err("num_envs = 0: must be at least 1"));
         }
+        let autoreset = Autoreset::parse(autoreset)?;
+        let head: ActionHead = action_head
+            .parse()
+            .map_err(|e: String| value_err(format!("action_head = {action_head:?}: {e}")))?;
+        let features: Features = features
+            .parse()
+            .map_err(|e: String| value_err(format!("features = {features:?}: {e}")))?;
+        // Before any per-env buffer: a batch that cannot fit is refused, not aborted on.
+        ensure_batch_fits(num_envs)?;
         let cfg = Config::load(config.as_deref(), &sets).map_err(value_err)?;
         let kind: BackendKind = backend
             .parse()
@@ -265,6 +491,12 @@ impl Batch {
             truncated: vec![false; num_envs],
             config_toml: cfg.to_toml(),
             max_episode_slots: max_slots,
+            autoreset,
+            head,
+            features,
+            pending: vec![false; num_envs],
+            pending_list: Vec::new(),
+            first_obs: vec![[0.0; OBS_DIM]; num_envs],
         };
         b.backend_name = b.backend.name();
         b.reset_all()?;
@@ -277,67 +509,126 @@ impl Batch {
         py.detach(|| self.reset_all())
     }
 
-    /// One slot of every env. `options` (N,) u32 in {0 CHARGE, 1 COMM, 2 TERM}; `muav` (N, 3)
-    /// and `auav` (N, 2) f32, in [-1, 1] (`physical = False`, the actors' tanh outputs, mapped
-    /// as MODEL.md §4.4) or in physical units (v [m/s], azimuth [rad], p_t [W]). Non-finite
-    /// components become 0 and are counted in the episode's `nonfinite`; they never reach the
-    /// state. The GIL is released while the batch steps.
+    /// The envs where `mask` (N,) is true to the start of an episode, the others as they are
+    /// (Gymnasium's `options={"reset_mask": mask}`).
+    fn reset_envs(&mut self, py: Python<'_>, mask: PyReadonlyArray1<bool>) -> PyResult<()> {
+        let m = mask.as_array();
+        if m.len() != self.n {
+            return Err(value_err(format!(
+                "reset_mask: shape ({},), expected ({},)",
+                m.len(),
+                self.n
+            )));
+        }
+        let mut restart = Vec::new();
+        for (i, &r) in m.iter().enumerate() {
+            if !r {
+                continue;
+            }
+            if self.pending[i] {
+                // Already at the start of its next episode in the backend.
+                self.out.obs[i] = self.first_obs[i];
+                self.pending[i] = false;
+            } else {
+                restart.push(i);
+            }
+            self.terminated[i] = false;
+            self.out.prev_option[i] = COMM;
+            self.out.returning[i] = false;
+        }
+        self.pending_list.retain(|&i| !m[i]);
+        py.detach(|| self.restart(&restart))?;
+        let spec = self.backend.spec();
+        for &i in &restart {
+            let s0 = EnvState::initial(&spec.scenario, &spec.params[i]);
+            let mut o = observe(&spec.scenario, &spec.layouts, &spec.params[i], &s0);
+            self.features.apply(&mut o);
+            self.out.obs[i] = o;
+        }
+        Ok(())
+    }
+
+    /// One slot of every env. `options` (N,) or (N, 1), any integer dtype or floats with
+    /// integer values, in {0 CHARGE, 1 COMM, 2 TERM}; `muav` (N, 3) and `auav` (N, 2) float32
+    /// or float64, in [-1, 1] (`physical = False`: the actors' tanh outputs, mapped by the
+    /// action head, MODEL.md §4.4 for the default) or in physical units (v [m/s], azimuth [rad],
+    /// p_t [W]). Non-finite components become 0 and are counted in the episode's `nonfinite`;
+    /// they never reach the state. Refused input changes nothing. The GIL is released while
+    /// the batch steps.
     #[pyo3(signature = (options, muav, auav, physical=false))]
     fn step(
         &mut self,
         py: Python<'_>,
-        options: PyReadonlyArray1<u32>,
-        muav: PyReadonlyArray2<f32>,
-        auav: PyReadonlyArray2<f32>,
+        options: &Bound<'_, PyAny>,
+        muav: &Bound<'_, PyAny>,
+        auav: &Bound<'_, PyAny>,
         physical: bool,
     ) -> PyResult<()> {
-        let n = self.n;
-        let (o, m, a) = (options.as_array(), muav.as_array(), auav.as_array());
-        if o.len() != n {
-            return Err(value_err(format!(
-                "option: shape ({},), expected ({n},)",
-                o.len()
-            )));
+        if self.autoreset == Autoreset::Disabled {
+            if let Some(&i) = self.pending_list.first() {
+                return Err(value_err(format!(
+                    "env {i} ended its episode and autoreset_mode is DISABLED: reset it first \
+                     (reset(options={{\"reset_mask\": mask}}))"
+                )));
+            }
         }
-        if m.dim() != (n, 3) {
-            return Err(value_err(format!(
-                "muav: shape {:?}, expected ({n}, 3)",
-                m.dim()
-            )));
+        self.read_options(options)?;
+        let acts = &mut self.input.actions;
+        write_actor(muav, "muav", acts, 0, 3)?;
+        write_actor(auav, "auav", acts, 3, 2)?;
+        if !physical {
+            let (sc, head) = (&self.scenario, self.head);
+            // The head reads the observation the agents decided at (GN-frame: positions only,
+            // which the features leave as they are).
+            for (u, o) in acts.iter_mut().zip(&self.out.obs) {
+                *u = head.to_physical(sc, *u, o);
+            }
         }
-        if a.dim() != (n, 2) {
-            return Err(value_err(format!(
-                "auav: shape {:?}, expected ({n}, 2)",
-                a.dim()
-            )));
-        }
-        // Checked before anything is written: a refused step changes nothing.
-        if let Some((i, &x)) = o.iter().enumerate().find(|(_, &x)| x > TERM) {
-            return Err(value_err(format!(
-                "option[{i}] = {x}: expected 0 (CHARGE), 1 (COMM) or 2 (TERM)"
-            )));
-        }
-        let sc = &self.scenario;
-        for (i, (dst, opt)) in self
-            .input
-            .actions
-            .iter_mut()
-            .zip(self.input.options.iter_mut())
-            .enumerate()
-        {
-            *opt = o[i];
-            let u: [f32; ACT_DIM] = [m[(i, 0)], m[(i, 1)], m[(i, 2)], a[(i, 0)], a[(i, 1)]];
-            *dst = if physical {
-                u
-            } else {
-                actions_from_unit(sc, u)
-            };
+        // NEXT_STEP: an env whose episode ended last step ignores its action. The backend has
+        // it at the start of its next episode already; TERM there (both UAVs at the station)
+        // lands at once and auto-resets it to that same start, where the option is honoured.
+        for &i in &self.pending_list {
+            self.input.options[i] = TERM;
+            self.input.actions[i] = [0.0; ACT_DIM];
         }
         let (backend, input, out) = (&mut self.backend, &self.input, &mut self.out);
         py.detach(|| backend.step(input, out))
             .map_err(|e| PyRuntimeError::new_err(format!("{e:#}")))?;
-        for (t, &d) in self.terminated.iter_mut().zip(&self.out.done) {
+        if self.features != Features::Paper {
+            self.features.apply_step(&mut self.out);
+        }
+        let out = &mut self.out;
+        // The envs that did not land (P1 ignores TERM until its safety rule): back to the start.
+        let mut restart = Vec::new();
+        for &i in &self.pending_list {
+            if out.done[i] == 0 {
+                restart.push(i);
+            }
+            out.obs[i] = self.first_obs[i];
+            out.reward[i] = 0.0;
+            out.reward_option[i] = 0.0;
+            out.rate[i] = 0.0;
+            out.valid[i] = 0;
+            out.option[i] = COMM;
+            out.prev_option[i] = COMM;
+            out.returning[i] = false;
+            out.done[i] = 0;
+            self.pending[i] = false;
+        }
+        self.pending_list.clear();
+        if !restart.is_empty() {
+            py.detach(|| self.restart(&restart))?;
+        }
+        let out = &mut self.out;
+        let hold = self.autoreset != Autoreset::SameStep;
+        for (i, (t, &d)) in self.terminated.iter_mut().zip(&out.done).enumerate() {
             *t = d != 0;
+            if *t && hold {
+                self.first_obs[i] = out.obs[i];
+                out.obs[i] = out.terminal_obs[i];
+                self.pending[i] = true;
+                self.pending_list.push(i);
+            }
         }
         Ok(())
     }
@@ -439,15 +730,50 @@ impl Batch {
     fn reset_all(&mut self) -> PyResult<()> {
         let b = &mut self.backend;
         b.reset();
-        let obs = b
+        let mut obs = b
             .observe()
             .map_err(|e| PyRuntimeError::new_err(format!("{e:#}")))?;
+        self.features.apply_all(&mut obs);
         // Copied into the existing buffer: the numpy views must keep pointing at it.
         self.out.obs.copy_from_slice(&obs);
-        self.out.prev_option.fill(airis::env::COMM);
+        self.out.prev_option.fill(COMM);
         self.out.returning.fill(false);
         self.terminated.fill(false);
+        self.pending.fill(false);
+        self.pending_list.clear();
         Ok(())
+    }
+
+    /// Puts the envs `envs` at the start of an episode in the backend (a copy of the whole
+    /// state: the backends offer no per-env reset), the others untouched.
+    fn restart(&mut self, envs: &[usize]) -> PyResult<()> {
+        if envs.is_empty() {
+            return Ok(());
+        }
+        let err = |e: anyhow::Error| PyRuntimeError::new_err(format!("{e:#}"));
+        let mut st = self.backend.state().map_err(err)?;
+        let spec = self.backend.spec();
+        for &i in envs {
+            st.store(i, &EnvState::initial(&spec.scenario, &spec.params[i]));
+        }
+        self.backend.restore(&st).map_err(err)
+    }
+
+    /// The step's options into the input buffer, from any integer or integral-float array.
+    fn read_options(&mut self, o: &Bound<'_, PyAny>) -> PyResult<()> {
+        let dst = &mut self.input.options;
+        macro_rules! try_dtypes {
+            ($($t:ty),*) => {$(
+                if let Ok(a) = o.extract::<PyReadonlyArrayDyn<'_, $t>>() {
+                    return read_options(a.as_array(), dst);
+                }
+            )*};
+        }
+        try_dtypes!(u32, i64, i32, f32, f64, u8, i8, u16, i16, u64);
+        Err(PyTypeError::new_err(format!(
+            "option: dtype {}, expected an integer dtype (or floats with integer values)",
+            dtype_name(o)
+        )))
     }
 }
 

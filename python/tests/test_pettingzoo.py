@@ -25,4 +25,14 @@ def test_episode_ends_with_metrics_and_both_agents_leave():
         steps += 1
         assert rewards["muav"] == rewards["auav"]
     assert all(terms.values()) and not any(truncs.values())
-    assert infos["muav"]["episode"]["n_tau"] == steps
+    assert infos["muav"]["airis_episode"]["n_tau"] == steps
+
+
+def test_space_dicts_are_the_space_methods():
+    """skrl's PettingZoo wrapper (and others) read the dict attributes that PettingZoo's own
+    environments have."""
+    env = parallel_env()
+    assert set(env.observation_spaces) == set(env.action_spaces) == set(env.possible_agents)
+    for a in env.possible_agents:
+        assert env.observation_spaces[a] is env.observation_space(a)
+        assert env.action_spaces[a] is env.action_space(a)

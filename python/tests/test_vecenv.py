@@ -27,7 +27,8 @@ def test_spaces_and_step_contract():
     n = 8
     env = airis.VecEnv(n, seed=3)
     assert isinstance(env, gym.vector.VectorEnv)
-    assert env.metadata["autoreset_mode"] == gym.vector.AutoresetMode.SAME_STEP
+    # Gymnasium's own default, which its wrappers expect (NormalizeObservation refuses others).
+    assert env.metadata["autoreset_mode"] == gym.vector.AutoresetMode.NEXT_STEP
     assert env.single_observation_space.shape == (12,)
     assert set(env.single_action_space.spaces) == {"option", "muav", "auav"}
     obs, info = env.reset(seed=3)
@@ -40,16 +41,18 @@ def test_spaces_and_step_contract():
         assert obs.shape == (n, 12) and rew.shape == (n,) and rew.dtype == np.float32
         assert term.dtype == np.bool_ and trunc.dtype == np.bool_ and not trunc.any()
         assert np.isfinite(obs).all()
-        for k in ("final_obs", "_final_obs", "episode", "_episode", "reward_option"):
+        for k in ("airis_episode", "_airis_episode", "reward_option"):
             assert k in infos
-        assert (infos["_episode"] == term).all()
+        # `episode` is RecordEpisodeStatistics's; `final_obs` belongs to SAME_STEP only.
+        assert "episode" not in infos and "final_obs" not in infos
+        assert (infos["_airis_episode"] == term).all()
 
 
 def test_episodes_end_and_report_metrics_and_reset_same_step():
     """Every env finishes within max_episode_slots, reports its metrics on the finishing step,
     and its obs that step is the start observation again (same-step auto-reset)."""
     n = 16
-    env = airis.VecEnv(n, seed=0)
+    env = airis.VecEnv(n, seed=0, autoreset_mode="same_step")
     obs0 = env.reset()[0].copy()
     rng = np.random.default_rng(0)
     finished = np.zeros(n, bool)
@@ -58,9 +61,9 @@ def test_episodes_end_and_report_metrics_and_reset_same_step():
         if term.any():
             i = np.flatnonzero(term)
             np.testing.assert_array_equal(obs[i], obs0[i])
-            assert (infos["episode"]["n_tau"][i] >= 1).all()
-            assert (infos["episode"]["e_mmax"][i] == 35000).all()
-            flew = i[infos["episode"]["n_tau"][i] >= 2]
+            assert (infos["airis_episode"]["n_tau"][i] >= 1).all()
+            assert (infos["airis_episode"]["e_mmax"][i] == 35000).all()
+            flew = i[infos["airis_episode"]["n_tau"][i] >= 2]
             assert (infos["final_obs"][flew, 8] < 1).all(), "the end state has spent energy"
             finished[i] = True
         if finished.all():
@@ -75,7 +78,7 @@ def rollout(seed, steps=120, n=32, **kw):
     out = []
     for _ in range(steps):
         obs, rew, term, _, infos = env.step(env.action_space.sample())
-        out.append((obs.copy(), rew.copy(), term.copy(), infos["episode"]["throughput"].copy()))
+        out.append((obs.copy(), rew.copy(), term.copy(), infos["airis_episode"]["throughput"].copy()))
     return out
 
 
@@ -123,7 +126,7 @@ def test_replaying_the_cli_heuristic_rollout_gives_its_trajectory(airis_bin, tmp
         assert rew[0] == f32("reward"), t
         assert infos["reward_option"][0] == f32("reward_option"), t
         assert bool(term[0]) == (t == len(rows) - 1), t
-    ep = infos["episode"]
+    ep = infos["airis_episode"]
     assert ep["n_tau"][0] == summary["n_tau"] == len(rows)
     assert ep["charges"][0] == summary["charges"]
     assert np.float32(ep["throughput"][0]) == np.float32(summary["throughput"])
@@ -133,14 +136,15 @@ def test_replaying_the_cli_heuristic_rollout_gives_its_trajectory(airis_bin, tmp
 # -- zero copy ------------------------------------------------------------------------------
 def test_step_returns_the_same_buffers_rewritten_in_place():
     n = 64
-    env = airis.VecEnv(n)
+    env = airis.VecEnv(n, autoreset_mode="same_step")
     obs0, _ = env.reset()
     rng = np.random.default_rng(1)
     o1, r1, t1, tr1, i1 = env.step(random_actions(rng, n))
     first = o1.copy()
     o2, r2, t2, tr2, i2 = env.step(random_actions(rng, n))
     assert o1 is o2 is obs0 and r1 is r2 and t1 is t2 and tr1 is tr2
-    assert i1["final_obs"] is i2["final_obs"] and i1["episode"]["throughput"] is i2["episode"]["throughput"]
+    assert i1["final_obs"] is i2["final_obs"] and i1["airis_episode"]["throughput"] is i2["airis_episode"]["throughput"]
+    assert i1 is not i2, "a new infos dict each step (wrappers add their keys to it)"
     assert o2.ctypes.data == obs0.ctypes.data and not o2.flags.owndata
     assert not np.array_equal(first, o2), "the buffer is rewritten by the next step"
     # The views keep the simulator alive after the env object goes.
@@ -187,7 +191,10 @@ def test_bad_actions_are_refused_and_change_nothing():
         (dict(good, muav=good["muav"][:, :2]), ValueError, r"muav: shape \(4, 2\), expected \(4, 3\)"),
         (dict(good, auav=good["auav"][:3]), ValueError, r"auav: shape \(3, 2\), expected \(4, 2\)"),
         (dict(good, option=good["option"][:2]), ValueError, r"option: shape \(2,\), expected \(4,\)"),
-        (dict(good, option=good["option"].astype(np.float32)), TypeError, r"option: dtype float32"),
+        (dict(good, option=np.array([0.0, 1.0, 0.5, 2.0])), ValueError, r"option\[2\] = 0.5: expected 0"),
+        (dict(good, option=np.array([0, 1, np.nan, 2])), ValueError, r"option\[2\] = NaN"),
+        (dict(good, option=good["option"].astype(str)), TypeError, r"option: dtype <U"),
+        (dict(good, option=np.ones((4, 2), np.int64)), ValueError, r"option: shape \(4, 2\)"),
         (dict(good, muav=good["muav"].astype(np.int64)), TypeError, r"muav: dtype int64"),
         (dict(good, option=np.array([0, 1, 7, 2])), ValueError, r"option\[2\] = 7"),
         (dict(good, option=np.array([0, 1, 3, 2], np.uint32)), ValueError, r"option\[2\] = 3"),
@@ -215,7 +222,7 @@ def test_nan_actions_are_counted_and_never_reach_the_state():
         a["auav"][::2, 1] = np.inf
         obs, rew, term, _, infos = env.step(a)
         assert np.isfinite(obs).all() and np.isfinite(rew).all()
-        counted[term & ~finished] = infos["episode"]["nonfinite"][term & ~finished]
+        counted[term & ~finished] = infos["airis_episode"]["nonfinite"][term & ~finished]
         finished |= term
         if finished.all():
             break
@@ -239,7 +246,7 @@ def test_per_env_batteries_and_layouts():
     while not done.all():
         _, _, term, _, infos = env.step(random_actions(rng, n))
         new = term & ~done
-        em[new] = infos["episode"]["e_mmax"][new]
+        em[new] = infos["airis_episode"]["e_mmax"][new]
         done |= term
     np.testing.assert_array_equal(em, [30000, 35000, 40000, 45000])
 
