@@ -5,9 +5,10 @@
 of one environment with the two agents ``muav`` and ``auav``. The model (every equation,
 unit and default) is ``docs/MODEL.md`` of the airis repository.
 
-Buffers are shared, not copied: ``step`` returns the same numpy arrays every time, viewing the
-simulator's output buffers, and the next ``step`` overwrites them. Copy what you keep
-(``obs.copy()``), as with any in-place vector env.
+``step`` and ``reset`` return copies by default (``copy=True``, as Gymnasium's own vector
+envs): a library may keep what it is given. With ``copy=False`` they return the same numpy
+arrays every time, viewing the simulator's output buffers (no copy), and the next ``step``
+overwrites them: copy what you keep (``obs.copy()``).
 """
 
 from __future__ import annotations
@@ -131,6 +132,8 @@ class VecEnv(_GymVectorEnv):
             ``"paper"`` (MODEL.md §4.3), ``"offset"`` (entries 2 and 5, the constant heights,
             replaced by the AUAV's offset from the MUAV in units of 10 m, clamped to ±4) or
             ``"gn_offset"`` (that offset in the GN frame).
+        copy: return copies (default, as Gymnasium's vector envs; a caller may keep them), or,
+            with False, the simulator's buffers themselves, rewritten by the next step.
 
     Spaces: observation Box(12,) (MODEL.md §4.3); action Dict(option: Discrete(3)
     {0 CHARGE, 1 COMM, 2 TERM}, muav: Box(3,) (v_M, az_M, p_t), auav: Box(2,) (v_A, az_A)).
@@ -171,6 +174,7 @@ class VecEnv(_GymVectorEnv):
         autoreset_mode: Union[AutoresetMode, str] = AutoresetMode.NEXT_STEP,
         action_head: str = "polar",
         features: str = "paper",
+        copy: bool = True,
     ):
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs = {num_envs!r}: expected an integer >= 1")
@@ -222,6 +226,7 @@ class VecEnv(_GymVectorEnv):
         self.metadata = {"autoreset_mode": mode}
         self.render_mode = None
         self.physical_actions = bool(physical_actions)
+        self.copy = bool(copy)
         self.action_head, self.features = action_head, features
         v_max, p_tmax = self._batch.action_scale
         self.single_observation_space = spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32)
@@ -327,7 +332,8 @@ class VecEnv(_GymVectorEnv):
             if mask.shape != (self.num_envs,):
                 raise ValueError(f"reset_mask: shape {mask.shape}, expected ({self.num_envs},)")
             self._batch.reset_envs(np.ascontiguousarray(mask))
-        return self._views["obs"], {}
+        obs = self._views["obs"]
+        return (obs.copy() if self.copy else obs), {}
 
     def step(self, actions: Mapping[str, np.ndarray]):
         """One slot of every env; ``actions`` is a dict of batched arrays like ``action_space``
@@ -351,7 +357,11 @@ class VecEnv(_GymVectorEnv):
         self._batch.step(_array(opt, "option"), _array(m, "muav"), _array(a, "auav"),
                          self.physical_actions)
         v = self._views
-        return v["obs"], v["reward"], v["terminated"], v["truncated"], dict(self._info)
+        if not self.copy:
+            return v["obs"], v["reward"], v["terminated"], v["truncated"], dict(self._info)
+        info = {k: ({f: x.copy() for f, x in a.items()} if isinstance(a, dict) else a.copy())
+                for k, a in self._info.items()}
+        return v["obs"].copy(), v["reward"].copy(), v["terminated"].copy(), v["truncated"].copy(), info
 
     def close_extras(self, **kwargs):
         self._batch = None

@@ -136,7 +136,7 @@ def test_replaying_the_cli_heuristic_rollout_gives_its_trajectory(airis_bin, tmp
 # -- zero copy ------------------------------------------------------------------------------
 def test_step_returns_the_same_buffers_rewritten_in_place():
     n = 64
-    env = airis.VecEnv(n, autoreset_mode="same_step")
+    env = airis.VecEnv(n, autoreset_mode="same_step", copy=False)
     obs0, _ = env.reset()
     rng = np.random.default_rng(1)
     o1, r1, t1, tr1, i1 = env.step(random_actions(rng, n))
@@ -150,6 +150,25 @@ def test_step_returns_the_same_buffers_rewritten_in_place():
     # The views keep the simulator alive after the env object goes.
     del env
     assert np.isfinite(o2).all()
+
+
+def test_by_default_step_returns_copies_that_the_next_step_leaves_alone():
+    """As Gymnasium's vector envs (copy=True): a client may keep what a step returned (TorchRL
+    does, as tensors that share the arrays' memory)."""
+    n = 16
+    env = airis.VecEnv(n, autoreset_mode="same_step")
+    env.reset()
+    rng = np.random.default_rng(1)
+    kept, snap = [], []
+    for _ in range(300):
+        out = env.step(random_actions(rng, n))
+        kept.append(out)
+        snap.append([x.copy() for x in out[:4]] + [out[4]["airis_episode"]["n_tau"].copy(),
+                                                    out[4]["final_obs"].copy()])
+    for out, s in zip(kept, snap):
+        for x, y in zip(list(out[:4]) + [out[4]["airis_episode"]["n_tau"], out[4]["final_obs"]], s):
+            np.testing.assert_array_equal(x, y)
+    assert not np.array_equal(snap[0][0], snap[-1][0])
 
 
 # -- bad input ------------------------------------------------------------------------------
