@@ -71,6 +71,11 @@ def _per_env(x: Any, n: int, name: str) -> Optional[np.ndarray]:
         a = np.full(n, float(a))
     if a.shape != (n,):
         raise ValueError(f"{name}: shape {a.shape}, expected ({n},) or a scalar")
+    # The simulator keeps batteries as float32: beyond its range they would become inf.
+    big = np.isfinite(a) & (np.abs(a) > np.finfo(np.float32).max)
+    if big.any():
+        i = int(np.flatnonzero(big)[0])
+        raise ValueError(f"{name}[{i}] = {a[i]}: beyond float32's range")
     return np.ascontiguousarray(a)
 
 
@@ -208,20 +213,29 @@ class VecEnv(_GymVectorEnv):
             if idx.dtype.kind == "u" and idx.size and idx.max() > np.iinfo(np.int64).max:
                 raise ValueError(f"layout_index: {idx.max()} is not a layout index")
             idx = np.ascontiguousarray(idx, dtype=np.int64)
-        self._batch = _airis.Batch(
-            n,
-            config=None if config is None else str(config),
-            sets=_sets(set),
-            backend=backend,
-            seed=0 if seed is None else seed,
-            e_mmax=_per_env(e_mmax, n, "e_mmax"),
-            e_amax=_per_env(e_amax, n, "e_amax"),
-            layouts=lays,
-            layout_index=idx,
-            autoreset=mode.name.lower(),
-            action_head=action_head,
-            features=features,
-        )
+        if idx is not None and idx.shape != (n,):
+            raise ValueError(f"layout_index: shape {idx.shape}, expected ({n},)")
+        try:
+            self._batch = _airis.Batch(
+                n,
+                config=None if config is None else str(config),
+                sets=_sets(set),
+                backend=backend,
+                seed=0 if seed is None else seed,
+                e_mmax=_per_env(e_mmax, n, "e_mmax"),
+                e_amax=_per_env(e_amax, n, "e_amax"),
+                layouts=lays,
+                layout_index=idx,
+                autoreset=mode.name.lower(),
+                action_head=action_head,
+                features=features,
+            )
+        except ValueError as e:
+            # A config file that cannot be read or parsed is named by its path: say which
+            # argument the path came from.
+            if config is not None and str(e).startswith(str(config)):
+                raise ValueError(f"config = {e}") from None
+            raise
         self.num_envs = n
         self.metadata = {"autoreset_mode": mode}
         self.render_mode = None
@@ -317,7 +331,12 @@ class VecEnv(_GymVectorEnv):
         bool array of N) those where ``mask`` is true. ``seed`` (an int, or one per env: the
         first is used) reseeds the action spaces."""
         if seed is not None:
-            s = _seed(seed if np.ndim(seed) == 0 else np.asarray(seed).ravel()[0], "seed")
+            if np.ndim(seed) != 0:  # one per env (SyncVectorEnv's form): the first
+                seeds = np.asarray(seed, dtype=object).ravel()
+                if seeds.size == 0:
+                    raise ValueError(f"seed = {seed!r}: an empty list of seeds")
+                seed = seeds[0]
+            s = _seed(seed, "seed")
             self.action_space.seed(s)
             self.single_action_space.seed(s)
         if options is not None and not isinstance(options, Mapping):

@@ -81,17 +81,22 @@ class AirisParallelEnv(ParallelEnv):
     def step(self, actions: dict):
         if not self.agents:
             raise RuntimeError("step() after the episode ended: call reset()")
+        if not isinstance(actions, dict):
+            raise TypeError(f"actions: {type(actions).__name__}, expected a dict of the agents' actions")
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise KeyError(f"actions: missing agent {missing[0]!r}")
         m = actions["muav"]
         if not isinstance(m, dict) or "option" not in m or "action" not in m:
             raise TypeError("actions['muav']: expected a dict with 'option' and 'action'")
-        batched = {
-            "option": np.asarray([m["option"]]).reshape(1),
-            "muav": np.asarray(m["action"]).reshape(1, -1),
-            "auav": np.asarray(actions["auav"]).reshape(1, -1),
-        }
+        batched = {}
+        for key, name, x, shape in [("option", "actions['muav']['option']", m["option"], (1,)),
+                                    ("muav", "actions['muav']['action']", m["action"], (1, 3)),
+                                    ("auav", "actions['auav']", actions["auav"], (1, 2))]:
+            a = np.asarray(x)
+            if a.size != int(np.prod(shape)):
+                raise ValueError(f"{name}: shape {a.shape}, expected {shape[1:] or '()'}")
+            batched[key] = a.reshape(shape)
         obs, reward, terminated, truncated, infos = self._env.step(batched)
         done = bool(terminated[0])
         observations = self._obs(obs[0])

@@ -200,6 +200,28 @@ def test_bad_config_values_name_key_and_value(airis_bin, tmp_path):
         airis.VecEnv(2, layouts=[np.ones((3, 2)) * 10], layout_index=[0, 5])
 
 
+def test_a_batch_too_large_for_memory_is_refused_with_the_cli_message(airis_bin, tmp_path):
+    """`airis.VecEnv(num_envs=2**40)` used to abort the interpreter (a failed allocation in
+    Rust). Now a MemoryError with the CLI's message; the Python batch's own buffers make its
+    byte count a little larger. Run in a child interpreter: a regression kills it, not pytest."""
+    import re
+    import subprocess
+    import sys
+
+    n = 2**40
+    r = run_cli(airis_bin, "rollout", "--envs", n, "--out", tmp_path)
+    assert r.returncode == 2
+    code = f"import airis\ntry:\n    airis.VecEnv({n})\nexcept MemoryError as e:\n    print(e)"
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr[-500:]
+    shape = lambda m: re.sub(r"[0-9.]+", "#", m.strip())
+    cli = "num_envs" + r.stderr.strip().removeprefix("error: command line: --envs")
+    assert shape(p.stdout) == shape(cli), (p.stdout, r.stderr)
+    need_py = int(re.search(r"at least (\d+) bytes", p.stdout).group(1))
+    need_cli = int(re.search(r"at least (\d+) bytes", r.stderr).group(1))
+    assert need_cli < need_py < 1.5 * need_cli
+
+
 def test_bad_actions_are_refused_and_change_nothing():
     n = 4
     env = airis.VecEnv(n)
