@@ -41,7 +41,7 @@ torch.manual_seed(args.seed)
 torch.set_num_threads(args.threads)
 rng = np.random.default_rng(args.seed)
 N = args.num_envs
-env = airis.VecEnv(N, set={"scenario.charging": False}, seed=args.seed)
+env = airis.VecEnv(N, set={"scenario.charging": False}, seed=args.seed, autoreset_mode="same_step")
 OBS, ACT_M, ACT_A = 12, 3, 2
 
 
@@ -86,7 +86,7 @@ for it in range(args.steps // N):
         buf[k][idx] = v
     ptr, size = (ptr + N) % cap, min(size + N, cap)
     for i in np.flatnonzero(term):
-        episodes.append(float(infos["episode"]["throughput"][i]))
+        episodes.append(float(infos["airis_episode"]["throughput"][i]))
 
     if step >= args.learning_starts:
         j = rng.integers(0, size, args.batch_size)

@@ -42,7 +42,7 @@ while not done.all():
     }
     obs, reward, term, trunc, infos = env.step(actions)
     first = term & ~done  # each env's first episode
-    throughput[first] = infos["episode"]["throughput"][first]
+    throughput[first] = infos["airis_episode"]["throughput"][first]
     done |= term
     steps += 1
 

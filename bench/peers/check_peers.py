@@ -86,7 +86,7 @@ def check(scenario: str = "P2", envs: int = 256, slots: int = 200, ports=("numpy
           seed: int = 0) -> dict:
     import airis
     sets = SCENARIOS[scenario]
-    env = airis.VecEnv(envs, set=sets, physical_actions=True, seed=seed)
+    env = airis.VecEnv(envs, set=sets, physical_actions=True, seed=seed, autoreset_mode="same_step")
     model = Model.from_toml(env.config_toml)  # exactly the config airis resolved
     adapters = {}
     for name in ports:
@@ -116,7 +116,7 @@ def check(scenario: str = "P2", envs: int = 256, slots: int = 200, ports=("numpy
         ref = dict(obs=obs_a, final_obs=info["final_obs"], reward=rew_a,
                    reward_option=info["reward_option"], rate=info["rate"],
                    done=term_a.astype(bool), valid=info["valid"].astype(bool),
-                   option=info["option"].astype(np.int64), episode=info["episode"])
+                   option=info["option"].astype(np.int64), episode=info["airis_episode"])
         options_seen += np.bincount(np.minimum(ref["option"], TERM), minlength=3)
         for name, ad in adapters.items():
             got = ad.step(opt, act)
