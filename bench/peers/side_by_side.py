@@ -7,7 +7,10 @@ Rows, for each N and IRS mode (closed form, 2-bit explicit):
 - airis CLI: `airis bench --backend cpu --threads T --envs N --irs-bits B --json` (the Rust
   batch; `step_env_steps_per_s` = step only, `full_env_steps_per_s` = its random policy + step);
 - airis VecEnv: `airis.VecEnv.step` from Python, random actions drawn in NumPy every step
-  (issue #11's measurement); step = time inside `VecEnv.step` only;
+  (issue #11's measurement); step = time inside `VecEnv.step` only. Like for like with the Rust
+  batch, which auto-resets in the step that ends an episode and writes into its own buffers:
+  `autoreset_mode="same_step", copy=False`; the row "defaults" is what `airis.VecEnv(n)` gives
+  (NEXT_STEP, as Gymnasium; copies of everything it returns, as Gymnasium);
 - NumPy port (`step_numpy.py`): the same loop; step = time inside `NumpyEnv.step`;
 - JAX port (`step_jax.py`): jit of `lax.scan` over chunks of slots; random + step draws the
   uniforms with jax.random inside the scan, step scans over pre-drawn uniforms.
@@ -168,12 +171,13 @@ class PyLoopRow:
         return dict(step=work / step_s, full=work / m.wall, cores=m.cores)
 
 
-def vecenv_row(n, bits, seconds):
+def vecenv_row(n, bits, seconds, defaults=False):
     import airis
     e_mmax = [None]
+    kw = {} if defaults else dict(autoreset_mode="same_step", copy=False)
 
     def make():
-        env = airis.VecEnv(n, set={"irs.phase_bits": bits}, physical_actions=True, seed=0)
+        env = airis.VecEnv(n, set={"irs.phase_bits": bits}, physical_actions=True, seed=0, **kw)
         env.reset()
         model = Model.from_toml(env.config_toml)
         e_mmax[0] = np.float32(model.e_mmax)
@@ -187,7 +191,7 @@ def vecenv_row(n, bits, seconds):
                  "auav": np.ascontiguousarray(act[:, 3:])},)
 
     row = PyLoopRow(n, seconds, make, em_of, prep, lambda e, d: e.step(d),
-                    "airis VecEnv (Python)")
+                    "airis VecEnv (Python)" + (", defaults (NEXT_STEP, copies)" if defaults else ""))
     row.backend = row.obj.backend
     return row
 
@@ -268,7 +272,8 @@ def run(a):
             me0 = _self_cpu()
             impls = [CliRow(n, bits, seconds, a.threads, a.airis)]
             impls += [CliRow(n, bits, seconds, a.threads, a.airis, k) for k in a.kernels]
-            impls += [vecenv_row(n, bits, seconds), numpy_row(n, bits, seconds)]
+            impls += [vecenv_row(n, bits, seconds), vecenv_row(n, bits, seconds, defaults=True),
+                      numpy_row(n, bits, seconds)]
             if not a.no_jax:
                 impls.append(JaxRow(n, bits, seconds))
             got = {r.name: [] for r in impls}

@@ -348,3 +348,63 @@ def test_the_step_releases_the_gil():
         lo, hi = t0 + 0.3 * (t1 - t0), t1 - 0.3 * (t1 - t0)
         inside = sum(lo < x < hi for x in stamps)
         assert inside > 10, (inside, t1 - t0)
+
+
+# -- the Rust learners' action heads and features, as options --------------------------------
+def test_features_show_the_auav_offset_in_place_of_the_heights():
+    """`features="offset"`: entries 2 and 5 are the AUAV's offset from the MUAV in units of
+    10 m, clamped to ±4 (src/learn/features.rs); the other entries are the paper's. In
+    "gn_offset" the same offset in the linked GN's frame (the same length)."""
+    n = 16
+    envs = {f: airis.VecEnv(n, features=f) for f in ("paper", "offset", "gn_offset")}
+    for e in envs.values():
+        e.reset()
+    rng = np.random.default_rng(6)
+    for _ in range(60):
+        a = random_actions(rng, n)
+        a["option"][:] = COMM
+        out = {f: e.step(a)[0] for f, e in envs.items()}
+        paper, off, gn = out["paper"], out["offset"], out["gn_offset"]
+        rest = [0, 1, 3, 4, 6, 7, 8, 9, 10, 11]
+        np.testing.assert_array_equal(off[:, rest], paper[:, rest])
+        np.testing.assert_array_equal(gn[:, rest], paper[:, rest])
+        d = np.clip((paper[:, [3, 4]] - paper[:, [0, 1]]) * 10, -4, 4)
+        np.testing.assert_allclose(off[:, [2, 5]], d, rtol=1e-5, atol=1e-6)
+        far = (np.abs(d) < 4).all(1) & (np.abs(gn[:, [2, 5]]) < 4).all(1)  # unclamped: a rotation keeps the length
+        np.testing.assert_allclose(np.hypot(gn[far, 2], gn[far, 5]), np.hypot(d[far, 0], d[far, 1]),
+                                   rtol=1e-4, atol=1e-5)
+    assert (np.abs(off[:, [2, 5]]) > 0).any()
+
+
+@pytest.mark.parametrize("head", ["xy", "gn_frame"])
+def test_action_heads_fly_the_vector_they_name(head):
+    """`action_head="xy"`: u = (1, 0) flies east at v_max; "gn_frame": u = (-1, 0) flies
+    straight at the linked GN. Each against the same flight asked for in physical units."""
+    n = 4
+    env = airis.VecEnv(n, action_head=head)
+    ref = airis.VecEnv(n, physical_actions=True)
+    obs, _ = env.reset()
+    ref.reset()
+    v_max, p_tmax = env.action_scale
+    for _ in range(10):
+        u = {"option": np.full(n, COMM), "muav": np.tile(np.float32([1, 0, 1]), (n, 1)),
+             "auav": np.tile(np.float32([1, 0]), (n, 1))}
+        if head == "xy":
+            az_m = az_a = np.zeros(n)
+        else:
+            u["muav"][:, 0] = u["auav"][:, 0] = -1
+            az_m = np.arctan2(obs[:, 7] - obs[:, 1], obs[:, 6] - obs[:, 0])
+            az_a = az_m  # both in the MUAV's frame
+        phys = {"option": u["option"],
+                "muav": np.stack([np.full(n, v_max), az_m, np.full(n, p_tmax)], 1).astype(np.float32),
+                "auav": np.stack([np.full(n, v_max), az_a], 1).astype(np.float32)}
+        obs, *_ = env.step(u)
+        obs_ref, *_ = ref.step(phys)
+        np.testing.assert_allclose(obs, obs_ref, rtol=1e-4, atol=1e-5)
+
+
+def test_unknown_head_and_features_are_refused_by_name():
+    with pytest.raises(ValueError, match=r'action_head = "polarx": unknown action head'):
+        airis.VecEnv(2, action_head="polarx")
+    with pytest.raises(ValueError, match=r'features = "pixels": unknown features'):
+        airis.VecEnv(2, features="pixels")
