@@ -79,6 +79,14 @@ def _per_env(x: Any, n: int, name: str) -> Optional[np.ndarray]:
     return np.ascontiguousarray(a)
 
 
+# One EpisodeMetrics record (src/env/mod.rs) as a numpy structured dtype.
+_EPISODE_DTYPE = np.dtype({
+    "names": [f for f, _, _ in _airis.EPISODE_LAYOUT],
+    "formats": [k for _, _, k in _airis.EPISODE_LAYOUT],
+    "offsets": [o for _, o, _ in _airis.EPISODE_LAYOUT],
+    "itemsize": _airis.EPISODE_BYTES,
+})
+assert tuple(_EPISODE_DTYPE.names) == EPISODE_FIELDS
 _MODES = {m.name.lower(): m for m in AutoresetMode}
 
 
@@ -378,8 +386,10 @@ class VecEnv(_GymVectorEnv):
         v = self._views
         if not self.copy:
             return v["obs"], v["reward"], v["terminated"], v["truncated"], dict(self._info)
-        info = {k: ({f: x.copy() for f, x in a.items()} if isinstance(a, dict) else a.copy())
-                for k, a in self._info.items()}
+        info = {k: a.copy() for k, a in self._info.items() if k != EPISODE_KEY}
+        # The metrics: one contiguous copy of the records, then a field view of it per metric.
+        rec = v["episode_rows"].copy().view(_EPISODE_DTYPE)[:, 0]
+        info[EPISODE_KEY] = {f: rec[f] for f in EPISODE_FIELDS}
         return v["obs"].copy(), v["reward"].copy(), v["terminated"].copy(), v["truncated"].copy(), info
 
     def close_extras(self, **kwargs):

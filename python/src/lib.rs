@@ -668,6 +668,12 @@ impl Batch {
             }
             metric!(n_tau: u32, charges: u32, crashed: u32, cross_border: u32, invalid: u32,
                     nonfinite: u32, e_m: f32, e_a: f32, throughput: f32, e_mmax: f32, e_amax: f32);
+            // The whole record as (N, words) u32, for one contiguous copy (`copy=True`).
+            let rows = ArrayView2::from_shape_ptr((n, stride), base as *const u32);
+            d.set_item(
+                "episode_rows",
+                PyArray2::borrow_from_array(&rows, slf.clone().into_any()),
+            )?;
         }
         Ok(d)
     }
@@ -783,6 +789,17 @@ fn _airis(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("OBS_DIM", OBS_DIM)?;
     m.add("ACT_DIM", ACT_DIM)?;
     m.add("MAX_GNS", MAX_GNS)?;
+    // (name, byte offset, numpy kind) of each episode metric in one `episode_rows` row.
+    macro_rules! layout {
+        ($($f:ident: $k:literal),*) => {
+            vec![$((stringify!($f), std::mem::offset_of!(EpisodeMetrics, $f), $k)),*]
+        };
+    }
+    let episode_layout: Vec<(&str, usize, &str)> = layout!(n_tau: "u4", charges: "u4",
+        crashed: "u4", cross_border: "u4", invalid: "u4", nonfinite: "u4", e_m: "f4", e_a: "f4",
+        throughput: "f4", e_mmax: "f4", e_amax: "f4");
+    m.add("EPISODE_LAYOUT", episode_layout)?;
+    m.add("EPISODE_BYTES", std::mem::size_of::<EpisodeMetrics>())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }
