@@ -408,3 +408,38 @@ def test_unknown_head_and_features_are_refused_by_name():
         airis.VecEnv(2, action_head="polarx")
     with pytest.raises(ValueError, match=r'features = "pixels": unknown features'):
         airis.VecEnv(2, features="pixels")
+
+
+# -- the calls that failed in issue #28, as a new user made them ------------------------------
+def test_record_episode_statistics_wraps_the_default_env():
+    """It raised "Attempted to add episode stats with key 'episode' but this key already
+    exists in info" at the first step."""
+    env = gym.wrappers.vector.RecordEpisodeStatistics(airis.VecEnv(8))
+    env.reset(seed=0)
+    a = {"option": np.full(8, TERM), "muav": np.zeros((8, 3), np.float32),
+         "auav": np.zeros((8, 2), np.float32)}
+    _, _, term, _, infos = env.step(a)  # TERM at the station: every episode ends at once
+    assert term.all() and (infos["episode"]["l"] == 1).all() and infos["_episode"].all()
+
+
+def test_normalize_observation_wraps_the_default_env():
+    """It refused: "Expected autoreset_mode to be NEXT_STEP or DISABLED, got SAME_STEP"."""
+    env = gym.wrappers.vector.NormalizeObservation(airis.VecEnv(8))
+    env.reset(seed=0)
+    obs, *_ = env.step(env.action_space.sample())
+    assert np.isfinite(obs).all()
+
+
+def test_a_discrete_option_of_shape_n_by_1_and_integral_floats_are_taken():
+    """skrl sends the option as (N, 1); it was refused ("option: shape (8, 1), expected (8,)")."""
+    rng = np.random.default_rng(9)
+    a = random_actions(rng, 8)
+    runs = []
+    for opt in (a["option"], a["option"][:, None], a["option"].astype(np.float32)[:, None],
+                a["option"].astype(np.uint8)):
+        env = airis.VecEnv(8)
+        env.reset()
+        runs.append(env.step(dict(a, option=opt))[:4])
+    for r in runs[1:]:
+        for x, y in zip(r, runs[0]):
+            np.testing.assert_array_equal(x, y)
