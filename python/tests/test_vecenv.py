@@ -27,7 +27,8 @@ def test_spaces_and_step_contract():
     n = 8
     env = airis.VecEnv(n, seed=3)
     assert isinstance(env, gym.vector.VectorEnv)
-    assert env.metadata["autoreset_mode"] == gym.vector.AutoresetMode.SAME_STEP
+    # Gymnasium's own default, which its wrappers expect (NormalizeObservation refuses others).
+    assert env.metadata["autoreset_mode"] == gym.vector.AutoresetMode.NEXT_STEP
     assert env.single_observation_space.shape == (12,)
     assert set(env.single_action_space.spaces) == {"option", "muav", "auav"}
     obs, info = env.reset(seed=3)
@@ -40,16 +41,18 @@ def test_spaces_and_step_contract():
         assert obs.shape == (n, 12) and rew.shape == (n,) and rew.dtype == np.float32
         assert term.dtype == np.bool_ and trunc.dtype == np.bool_ and not trunc.any()
         assert np.isfinite(obs).all()
-        for k in ("final_obs", "_final_obs", "episode", "_episode", "reward_option"):
+        for k in ("airis_episode", "_airis_episode", "reward_option"):
             assert k in infos
-        assert (infos["_episode"] == term).all()
+        # `episode` is RecordEpisodeStatistics's; `final_obs` belongs to SAME_STEP only.
+        assert "episode" not in infos and "final_obs" not in infos
+        assert (infos["_airis_episode"] == term).all()
 
 
 def test_episodes_end_and_report_metrics_and_reset_same_step():
     """Every env finishes within max_episode_slots, reports its metrics on the finishing step,
     and its obs that step is the start observation again (same-step auto-reset)."""
     n = 16
-    env = airis.VecEnv(n, seed=0)
+    env = airis.VecEnv(n, seed=0, autoreset_mode="same_step")
     obs0 = env.reset()[0].copy()
     rng = np.random.default_rng(0)
     finished = np.zeros(n, bool)
@@ -58,9 +61,9 @@ def test_episodes_end_and_report_metrics_and_reset_same_step():
         if term.any():
             i = np.flatnonzero(term)
             np.testing.assert_array_equal(obs[i], obs0[i])
-            assert (infos["episode"]["n_tau"][i] >= 1).all()
-            assert (infos["episode"]["e_mmax"][i] == 35000).all()
-            flew = i[infos["episode"]["n_tau"][i] >= 2]
+            assert (infos["airis_episode"]["n_tau"][i] >= 1).all()
+            assert (infos["airis_episode"]["e_mmax"][i] == 35000).all()
+            flew = i[infos["airis_episode"]["n_tau"][i] >= 2]
             assert (infos["final_obs"][flew, 8] < 1).all(), "the end state has spent energy"
             finished[i] = True
         if finished.all():
@@ -75,7 +78,7 @@ def rollout(seed, steps=120, n=32, **kw):
     out = []
     for _ in range(steps):
         obs, rew, term, _, infos = env.step(env.action_space.sample())
-        out.append((obs.copy(), rew.copy(), term.copy(), infos["episode"]["throughput"].copy()))
+        out.append((obs.copy(), rew.copy(), term.copy(), infos["airis_episode"]["throughput"].copy()))
     return out
 
 
@@ -123,7 +126,7 @@ def test_replaying_the_cli_heuristic_rollout_gives_its_trajectory(airis_bin, tmp
         assert rew[0] == f32("reward"), t
         assert infos["reward_option"][0] == f32("reward_option"), t
         assert bool(term[0]) == (t == len(rows) - 1), t
-    ep = infos["episode"]
+    ep = infos["airis_episode"]
     assert ep["n_tau"][0] == summary["n_tau"] == len(rows)
     assert ep["charges"][0] == summary["charges"]
     assert np.float32(ep["throughput"][0]) == np.float32(summary["throughput"])
@@ -133,19 +136,39 @@ def test_replaying_the_cli_heuristic_rollout_gives_its_trajectory(airis_bin, tmp
 # -- zero copy ------------------------------------------------------------------------------
 def test_step_returns_the_same_buffers_rewritten_in_place():
     n = 64
-    env = airis.VecEnv(n)
+    env = airis.VecEnv(n, autoreset_mode="same_step", copy=False)
     obs0, _ = env.reset()
     rng = np.random.default_rng(1)
     o1, r1, t1, tr1, i1 = env.step(random_actions(rng, n))
     first = o1.copy()
     o2, r2, t2, tr2, i2 = env.step(random_actions(rng, n))
     assert o1 is o2 is obs0 and r1 is r2 and t1 is t2 and tr1 is tr2
-    assert i1["final_obs"] is i2["final_obs"] and i1["episode"]["throughput"] is i2["episode"]["throughput"]
+    assert i1["final_obs"] is i2["final_obs"] and i1["airis_episode"]["throughput"] is i2["airis_episode"]["throughput"]
+    assert i1 is not i2, "a new infos dict each step (wrappers add their keys to it)"
     assert o2.ctypes.data == obs0.ctypes.data and not o2.flags.owndata
     assert not np.array_equal(first, o2), "the buffer is rewritten by the next step"
     # The views keep the simulator alive after the env object goes.
     del env
     assert np.isfinite(o2).all()
+
+
+def test_by_default_step_returns_copies_that_the_next_step_leaves_alone():
+    """As Gymnasium's vector envs (copy=True): a client may keep what a step returned (TorchRL
+    does, as tensors that share the arrays' memory)."""
+    n = 16
+    env = airis.VecEnv(n, autoreset_mode="same_step")
+    env.reset()
+    rng = np.random.default_rng(1)
+    kept, snap = [], []
+    for _ in range(300):
+        out = env.step(random_actions(rng, n))
+        kept.append(out)
+        snap.append([x.copy() for x in out[:4]] + [out[4]["airis_episode"]["n_tau"].copy(),
+                                                    out[4]["final_obs"].copy()])
+    for out, s in zip(kept, snap):
+        for x, y in zip(list(out[:4]) + [out[4]["airis_episode"]["n_tau"], out[4]["final_obs"]], s):
+            np.testing.assert_array_equal(x, y)
+    assert not np.array_equal(snap[0][0], snap[-1][0])
 
 
 # -- bad input ------------------------------------------------------------------------------
@@ -177,6 +200,28 @@ def test_bad_config_values_name_key_and_value(airis_bin, tmp_path):
         airis.VecEnv(2, layouts=[np.ones((3, 2)) * 10], layout_index=[0, 5])
 
 
+def test_a_batch_too_large_for_memory_is_refused_with_the_cli_message(airis_bin, tmp_path):
+    """`airis.VecEnv(num_envs=2**40)` used to abort the interpreter (a failed allocation in
+    Rust). Now a MemoryError with the CLI's message; the Python batch's own buffers make its
+    byte count a little larger. Run in a child interpreter: a regression kills it, not pytest."""
+    import re
+    import subprocess
+    import sys
+
+    n = 2**40
+    r = run_cli(airis_bin, "rollout", "--envs", n, "--out", tmp_path)
+    assert r.returncode == 2
+    code = f"import airis\ntry:\n    airis.VecEnv({n})\nexcept MemoryError as e:\n    print(e)"
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr[-500:]
+    shape = lambda m: re.sub(r"[0-9.]+", "#", m.strip())
+    cli = "num_envs" + r.stderr.strip().removeprefix("error: command line: --envs")
+    assert shape(p.stdout) == shape(cli), (p.stdout, r.stderr)
+    need_py = int(re.search(r"at least (\d+) bytes", p.stdout).group(1))
+    need_cli = int(re.search(r"at least (\d+) bytes", r.stderr).group(1))
+    assert need_cli < need_py < 1.5 * need_cli
+
+
 def test_bad_actions_are_refused_and_change_nothing():
     n = 4
     env = airis.VecEnv(n)
@@ -187,7 +232,10 @@ def test_bad_actions_are_refused_and_change_nothing():
         (dict(good, muav=good["muav"][:, :2]), ValueError, r"muav: shape \(4, 2\), expected \(4, 3\)"),
         (dict(good, auav=good["auav"][:3]), ValueError, r"auav: shape \(3, 2\), expected \(4, 2\)"),
         (dict(good, option=good["option"][:2]), ValueError, r"option: shape \(2,\), expected \(4,\)"),
-        (dict(good, option=good["option"].astype(np.float32)), TypeError, r"option: dtype float32"),
+        (dict(good, option=np.array([0.0, 1.0, 0.5, 2.0])), ValueError, r"option\[2\] = 0.5: expected 0"),
+        (dict(good, option=np.array([0, 1, np.nan, 2])), ValueError, r"option\[2\] = NaN"),
+        (dict(good, option=good["option"].astype(str)), TypeError, r"option: dtype <U"),
+        (dict(good, option=np.ones((4, 2), np.int64)), ValueError, r"option: shape \(4, 2\)"),
         (dict(good, muav=good["muav"].astype(np.int64)), TypeError, r"muav: dtype int64"),
         (dict(good, option=np.array([0, 1, 7, 2])), ValueError, r"option\[2\] = 7"),
         (dict(good, option=np.array([0, 1, 3, 2], np.uint32)), ValueError, r"option\[2\] = 3"),
@@ -215,7 +263,7 @@ def test_nan_actions_are_counted_and_never_reach_the_state():
         a["auav"][::2, 1] = np.inf
         obs, rew, term, _, infos = env.step(a)
         assert np.isfinite(obs).all() and np.isfinite(rew).all()
-        counted[term & ~finished] = infos["episode"]["nonfinite"][term & ~finished]
+        counted[term & ~finished] = infos["airis_episode"]["nonfinite"][term & ~finished]
         finished |= term
         if finished.all():
             break
@@ -239,7 +287,7 @@ def test_per_env_batteries_and_layouts():
     while not done.all():
         _, _, term, _, infos = env.step(random_actions(rng, n))
         new = term & ~done
-        em[new] = infos["episode"]["e_mmax"][new]
+        em[new] = infos["airis_episode"]["e_mmax"][new]
         done |= term
     np.testing.assert_array_equal(em, [30000, 35000, 40000, 45000])
 
@@ -300,3 +348,98 @@ def test_the_step_releases_the_gil():
         lo, hi = t0 + 0.3 * (t1 - t0), t1 - 0.3 * (t1 - t0)
         inside = sum(lo < x < hi for x in stamps)
         assert inside > 10, (inside, t1 - t0)
+
+
+# -- the Rust learners' action heads and features, as options --------------------------------
+def test_features_show_the_auav_offset_in_place_of_the_heights():
+    """`features="offset"`: entries 2 and 5 are the AUAV's offset from the MUAV in units of
+    10 m, clamped to ±4 (src/learn/features.rs); the other entries are the paper's. In
+    "gn_offset" the same offset in the linked GN's frame (the same length)."""
+    n = 16
+    envs = {f: airis.VecEnv(n, features=f) for f in ("paper", "offset", "gn_offset")}
+    for e in envs.values():
+        e.reset()
+    rng = np.random.default_rng(6)
+    for _ in range(60):
+        a = random_actions(rng, n)
+        a["option"][:] = COMM
+        out = {f: e.step(a)[0] for f, e in envs.items()}
+        paper, off, gn = out["paper"], out["offset"], out["gn_offset"]
+        rest = [0, 1, 3, 4, 6, 7, 8, 9, 10, 11]
+        np.testing.assert_array_equal(off[:, rest], paper[:, rest])
+        np.testing.assert_array_equal(gn[:, rest], paper[:, rest])
+        d = np.clip((paper[:, [3, 4]] - paper[:, [0, 1]]) * 10, -4, 4)
+        np.testing.assert_allclose(off[:, [2, 5]], d, rtol=1e-5, atol=1e-6)
+        far = (np.abs(d) < 4).all(1) & (np.abs(gn[:, [2, 5]]) < 4).all(1)  # unclamped: a rotation keeps the length
+        np.testing.assert_allclose(np.hypot(gn[far, 2], gn[far, 5]), np.hypot(d[far, 0], d[far, 1]),
+                                   rtol=1e-4, atol=1e-5)
+    assert (np.abs(off[:, [2, 5]]) > 0).any()
+
+
+@pytest.mark.parametrize("head", ["xy", "gn_frame"])
+def test_action_heads_fly_the_vector_they_name(head):
+    """`action_head="xy"`: u = (1, 0) flies east at v_max; "gn_frame": u = (-1, 0) flies
+    straight at the linked GN. Each against the same flight asked for in physical units."""
+    n = 4
+    env = airis.VecEnv(n, action_head=head)
+    ref = airis.VecEnv(n, physical_actions=True)
+    obs, _ = env.reset()
+    ref.reset()
+    v_max, p_tmax = env.action_scale
+    for _ in range(10):
+        u = {"option": np.full(n, COMM), "muav": np.tile(np.float32([1, 0, 1]), (n, 1)),
+             "auav": np.tile(np.float32([1, 0]), (n, 1))}
+        if head == "xy":
+            az_m = az_a = np.zeros(n)
+        else:
+            u["muav"][:, 0] = u["auav"][:, 0] = -1
+            az_m = np.arctan2(obs[:, 7] - obs[:, 1], obs[:, 6] - obs[:, 0])
+            az_a = az_m  # both in the MUAV's frame
+        phys = {"option": u["option"],
+                "muav": np.stack([np.full(n, v_max), az_m, np.full(n, p_tmax)], 1).astype(np.float32),
+                "auav": np.stack([np.full(n, v_max), az_a], 1).astype(np.float32)}
+        obs, *_ = env.step(u)
+        obs_ref, *_ = ref.step(phys)
+        np.testing.assert_allclose(obs, obs_ref, rtol=1e-4, atol=1e-5)
+
+
+def test_unknown_head_and_features_are_refused_by_name():
+    with pytest.raises(ValueError, match=r'action_head = "polarx": unknown action head'):
+        airis.VecEnv(2, action_head="polarx")
+    with pytest.raises(ValueError, match=r'features = "pixels": unknown features'):
+        airis.VecEnv(2, features="pixels")
+
+
+# -- the calls that failed in issue #28, as a new user made them ------------------------------
+def test_record_episode_statistics_wraps_the_default_env():
+    """It raised "Attempted to add episode stats with key 'episode' but this key already
+    exists in info" at the first step."""
+    env = gym.wrappers.vector.RecordEpisodeStatistics(airis.VecEnv(8))
+    env.reset(seed=0)
+    a = {"option": np.full(8, TERM), "muav": np.zeros((8, 3), np.float32),
+         "auav": np.zeros((8, 2), np.float32)}
+    _, _, term, _, infos = env.step(a)  # TERM at the station: every episode ends at once
+    assert term.all() and (infos["episode"]["l"] == 1).all() and infos["_episode"].all()
+
+
+def test_normalize_observation_wraps_the_default_env():
+    """It refused: "Expected autoreset_mode to be NEXT_STEP or DISABLED, got SAME_STEP"."""
+    env = gym.wrappers.vector.NormalizeObservation(airis.VecEnv(8))
+    env.reset(seed=0)
+    obs, *_ = env.step(env.action_space.sample())
+    assert np.isfinite(obs).all()
+
+
+def test_a_discrete_option_of_shape_n_by_1_and_integral_floats_are_taken():
+    """skrl sends the option as (N, 1); it was refused ("option: shape (8, 1), expected (8,)")."""
+    rng = np.random.default_rng(9)
+    a = random_actions(rng, 8)
+    runs = []
+    for opt in (a["option"], a["option"][:, None], a["option"].astype(np.float32)[:, None],
+                a["option"].astype(np.uint8)):
+        env = airis.VecEnv(8)
+        env.reset()
+        runs.append(env.step(dict(a, option=opt))[:4])
+    for r in runs[1:]:
+        for x, y in zip(r, runs[0]):
+            np.testing.assert_array_equal(x, y)
