@@ -102,3 +102,55 @@ fn committed_policies_reproduce_their_rows() {
         assert_eq!(m.crashed, 0, "{run}");
     }
 }
+
+/// The committed generalists (results/generalist/NAME/{best,final}, one policy trained once over
+/// configs/generalist.toml): pure RL, and each flies on the current simulator exactly the rows of
+/// its committed benchmark files: the whole Table-4 grid, and the first 24 held-out scenarios
+/// (env i's scenario depends on i alone, so a shorter run flies the same first rows).
+#[test]
+fn committed_generalists_reproduce_their_benchmark_rows() {
+    use airis::learn::eval::{eval_with, EvalRequest};
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("results/generalist");
+    let mut checked = 0;
+    for run in std::fs::read_dir(&root).unwrap() {
+        let run = run.unwrap().path();
+        if !run.join("best").is_dir() {
+            continue; // results/generalist/specialists: evaluations of other runs
+        }
+        for which in ["best", "final"] {
+            let dir = run.join(which);
+            flies_its_summary(&dir, &dir.join("eval/summary.json"));
+            let st: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(dir.join("state.json")).unwrap())
+                    .unwrap();
+            let cfg: toml::Table = st["config_toml"].as_str().unwrap().parse().unwrap();
+            let t = &cfg["train"];
+            assert_eq!(t["demo_episodes"].as_integer(), Some(0));
+            assert_eq!(t["bc_weight"].as_float(), Some(0.0));
+            assert_eq!(t["dagger"].as_bool(), Some(false));
+            assert_eq!(cfg["env_dist"]["enabled"].as_bool(), Some(true));
+            for (bench, envs) in [("heldout-table4", 11), ("heldout", 24)] {
+                let config = Path::new(env!("CARGO_MANIFEST_DIR"))
+                    .join("configs")
+                    .join(format!("{bench}.toml"));
+                let req = EvalRequest {
+                    config: Some(&config),
+                    sets: &[],
+                    envs,
+                };
+                let ev = eval_with(&dir, &req, BackendKind::Cpu, false, 0).unwrap();
+                let text = std::fs::read_to_string(dir.join(bench).join("scenarios.csv")).unwrap();
+                for (i, line) in text.lines().skip(1).take(envs).enumerate() {
+                    let c: Vec<&str> = line.split(',').collect();
+                    let m = &ev.result.episodes[i];
+                    let what = format!("{}/{bench} env {i}", dir.display());
+                    assert_eq!(m.throughput.to_string(), c[5], "{what}");
+                    assert_eq!((m.crashed != 0) as u8, c[6].parse::<u8>().unwrap(), "{what}");
+                    assert_eq!(m.n_tau.to_string(), c[7], "{what}");
+                }
+                checked += 1;
+            }
+        }
+    }
+    assert!(checked >= 2 * 2 * 2, "{checked} benchmark files checked");
+}

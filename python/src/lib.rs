@@ -349,6 +349,14 @@ impl Batch {
         // Before any per-env buffer: a batch that cannot fit is refused, not aborted on.
         ensure_batch_fits(num_envs)?;
         let cfg = Config::load(config.as_deref(), &sets).map_err(value_err)?;
+        if cfg.env_dist.enabled {
+            // The per-env arrays below are VecEnv's way to a batch of scenarios; a redraw at
+            // every reset is the Rust episode runner's (airis train), not yet this class's.
+            return Err(value_err(
+                "env_dist.enabled = true: VecEnv flies fixed per-env scenarios; pass e_mmax=, \
+                 e_amax= and layouts= (airis train draws from [env_dist] at every reset)",
+            ));
+        }
         let kind: BackendKind = backend
             .parse()
             .map_err(|e: String| value_err(format!("backend: {e}")))?;
@@ -542,7 +550,8 @@ impl Batch {
         for &i in &restart {
             let s0 = EnvState::initial(&spec.scenario, &spec.params[i]);
             let mut o = observe(&spec.scenario, &spec.layouts, &spec.params[i], &s0);
-            self.features.apply(&mut o);
+            self.features
+                .apply(&mut o, &airis::learn::features::EnvInfo::of(spec, i));
             self.out.obs[i] = o;
         }
         Ok(())
@@ -595,7 +604,7 @@ impl Batch {
         py.detach(|| backend.step(input, out))
             .map_err(|e| PyRuntimeError::new_err(format!("{e:#}")))?;
         if self.features != Features::Paper {
-            self.features.apply_step(&mut self.out);
+            self.features.apply_step(self.backend.spec(), &mut self.out);
         }
         let out = &mut self.out;
         // The envs that did not land (P1 ignores TERM until its safety rule): back to the start.
@@ -739,7 +748,7 @@ impl Batch {
         let mut obs = b
             .observe()
             .map_err(|e| PyRuntimeError::new_err(format!("{e:#}")))?;
-        self.features.apply_all(&mut obs);
+        self.features.apply_all(b.spec(), 0, &mut obs);
         // Copied into the existing buffer: the numpy views must keep pointing at it.
         self.out.obs.copy_from_slice(&obs);
         self.out.prev_option.fill(COMM);

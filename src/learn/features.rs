@@ -115,6 +115,12 @@ impl Features {
         }
     }
 
+    /// The learners' view of a step's observations (next and terminal) of the batch `spec`.
+    pub fn apply_step(self, spec: &BatchSpec, out: &mut crate::env::StepOutput) {
+        self.apply_all(spec, 0, &mut out.obs);
+        self.apply_all(spec, 0, &mut out.terminal_obs);
+    }
+
     /// Joules per unit of the learners' o\[8\] (E_M) and o\[9\] (E_A) entries, which the TERM mask
     /// and the energy prices read: the config's E_Mmax and E_Amax where they are fractions of
     /// the battery, [`ENERGY_UNIT_J`] under `scenario`.
