@@ -36,10 +36,17 @@ use std::path::{Path, PathBuf};
 const TOL: f32 = 1e-4;
 const TIE: f32 = 1e-5;
 
+/// `results/pure/RUN/best`, or `results/RUN/best` for a run named with its folder
+/// (`generalist/maddpoc-s1`).
 fn checkpoint(run: &str) -> PathBuf {
+    let rel = if run.contains('/') {
+        run.to_string()
+    } else {
+        format!("pure/{run}")
+    };
     Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("results/pure")
-        .join(run)
+        .join("results")
+        .join(rel)
         .join("best")
 }
 
@@ -302,7 +309,8 @@ fn decisions_match(
 }
 
 /// Every algorithm, head and feature set: the paper's polar head (maddpoc-s0), xy with offset
-/// features, gn_frame with gn_offset for MADDPOC, MADDPOC-NM, DDPOC, OC and CT-MADDPG (P1).
+/// features, gn_frame with gn_offset for MADDPOC, MADDPOC-NM, DDPOC, OC and CT-MADDPG (P1), and
+/// the `scenario` features of a policy trained over a scenario distribution.
 #[test]
 fn learned_decisions_match_the_dfdx_forward() {
     if !have_adapter() {
@@ -316,6 +324,7 @@ fn learned_decisions_match_the_dfdx_forward() {
         "ddpoc-gn-s0",
         "oc-gn-s0",
         "ct-maddpg-p1-gn-s0",
+        "generalist/maddpoc-s1",
     ];
     let mut total = (0, 0, 0);
     let mut lp = None;
@@ -339,7 +348,14 @@ fn fused_learned_slots_match_the_host_runner() {
     if !have_adapter() {
         return;
     }
-    let run = "maddpoc-gn-s0";
+    // gn_offset features, and the scenario features (next GN, energies in joules) of the
+    // generalist, on envs of varied layouts, K and batteries.
+    for run in ["maddpoc-gn-s0", "generalist/maddpoc-s1"] {
+        fused_slots_match(run);
+    }
+}
+
+fn fused_slots_match(run: &str) {
     let dir = checkpoint(run);
     let (mut agent, _, cfg) = host_agent(&dir);
     let n = 8;

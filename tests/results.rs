@@ -145,7 +145,11 @@ fn committed_generalists_reproduce_their_benchmark_rows() {
                     let m = &ev.result.episodes[i];
                     let what = format!("{}/{bench} env {i}", dir.display());
                     assert_eq!(m.throughput.to_string(), c[5], "{what}");
-                    assert_eq!((m.crashed != 0) as u8, c[6].parse::<u8>().unwrap(), "{what}");
+                    assert_eq!(
+                        (m.crashed != 0) as u8,
+                        c[6].parse::<u8>().unwrap(),
+                        "{what}"
+                    );
                     assert_eq!(m.n_tau.to_string(), c[7], "{what}");
                 }
                 checked += 1;

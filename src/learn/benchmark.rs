@@ -51,6 +51,10 @@ pub struct ScenarioSummary {
     pub name: String,
     /// The learner (`airis train --algo`).
     pub algorithm: String,
+    /// The scenarios were drawn from a distribution (`[env_dist]` of the config flown).
+    pub distribution: bool,
+    /// The policy was trained over a scenario distribution (one policy for every scenario).
+    pub one_policy: bool,
     pub scenarios: usize,
     pub crashes: usize,
     pub throughput_mean: f64,
@@ -118,6 +122,8 @@ pub fn compare(
     let summary = ScenarioSummary {
         name: name.to_string(),
         algorithm: ev.algo.name().to_string(),
+        distribution: ev.drawn.is_some(),
+        one_policy: ev.one_policy,
         scenarios: n,
         crashes: rows.iter().filter(|r| r.crashed).count(),
         throughput_mean: rows.iter().map(ScenarioRow::scored).sum::<f64>() / k,

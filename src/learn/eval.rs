@@ -32,6 +32,9 @@ pub struct Evaluated {
     pub spec: BatchSpec,
     /// Env i's drawn scenario, where a distribution drew them.
     pub drawn: Option<Vec<Drawn>>,
+    /// The policy was trained over a scenario distribution (`env_dist`): one policy for every
+    /// scenario, not a specialist of its `[scenario]`.
+    pub one_policy: bool,
 }
 
 /// What `airis eval` flies. The scenario given is the scenario flown: without `config` the
@@ -100,6 +103,7 @@ pub fn eval_with(
 ) -> Result<Evaluated> {
     let (dir, st) = load_state(checkpoint)?;
     let cfg = eval_config(&st, req)?;
+    let one_policy = config_from_state(&st)?.env_dist.enabled;
     let n = req.envs.max(1);
     let (spec, drawn) = match ScenarioDist::of(&cfg) {
         Some(d) => {
@@ -119,6 +123,7 @@ pub fn eval_with(
                 backend: format!("{} (fused)", g.name()),
                 spec,
                 drawn,
+                one_policy,
             });
         }
     }
@@ -140,6 +145,7 @@ pub fn eval_with(
         backend,
         spec,
         drawn,
+        one_policy,
     })
 }
 

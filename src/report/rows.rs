@@ -169,8 +169,9 @@ pub fn load_rows(sweeps: &[PathBuf]) -> Result<Vec<Located>> {
 }
 
 /// The "one policy" rows: every `airis eval` output under `dir` (depth ≤ 4, a folder with
-/// `scenarios.json` and `scenarios.csv`) whose scenarios all fly the base layout (the Table-4
-/// benchmark, `configs/heldout-table4.toml`), averaged per algorithm and energy point over the
+/// `scenarios.json` and `scenarios.csv`) of a policy trained over a scenario distribution, flown
+/// over a distribution whose scenarios all have the base layout (the Table-4 benchmark,
+/// `configs/heldout-table4.toml`; a specialist flown there is no such row), averaged per algorithm and energy point over the
 /// evaluations found (one per seed): `episodes` is their count, `crashed` the crashed fraction.
 pub fn load_one_policy(dir: &Path) -> Result<Vec<Located>> {
     fn walk(d: &Path, depth: u32, found: &mut Vec<PathBuf>) {
@@ -195,9 +196,9 @@ pub fn load_one_policy(dir: &Path) -> Result<Vec<Located>> {
     }
     let mut found = Vec::new();
     walk(dir, 4, &mut found);
-    // (algorithm, e_mmax bits, e_amax bits) -> sums of the columns and the count.
-    let mut acc: std::collections::BTreeMap<(String, u64, u64), (Vec<f64>, u32, PathBuf)> =
-        Default::default();
+    // (algorithm, e_mmax bits, e_amax bits) -> sums of the columns, the count, the first folder.
+    type Point = (String, u64, u64);
+    let mut acc: std::collections::BTreeMap<Point, (Vec<f64>, u32, PathBuf)> = Default::default();
     for d in found {
         let summary: serde_json::Value = serde_json::from_str(
             &std::fs::read_to_string(d.join("scenarios.json"))
