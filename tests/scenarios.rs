@@ -328,7 +328,7 @@ fn eval_over_scenarios_writes_rows_and_a_summary() {
         assert!((6..=14).contains(&k));
         assert!((30000.0..=45000.0).contains(&f(r, 3)) && (5000.0..=15000.0).contains(&f(r, 4)));
         assert!(
-            f(r, 9) > 0.0 && f(r, 11) >= f(r, 9),
+            f(r, 11) > 0.0 && f(r, 13) >= f(r, 11),
             "the heuristic within the bound: {r:?}"
         );
     }

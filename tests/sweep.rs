@@ -43,7 +43,8 @@ mkdir -p "$out"
 case $cmd in
   train)
     [ "$algo" = "oc" ] && { echo "oc diverged" >&2; exit 3; }
-    em=$(sed -n 's/^e_mmax = //p' "$cfg")
+    # [scenario]'s e_mmax, the first (env_dist has a range of its own further down)
+    em=$(sed -n 's/^e_mmax = //p' "$cfg" | head -n 1)
     echo "episode,return,option_return,throughput" > "$out/metrics.csv"
     i=1
     while [ $i -le "$episodes" ]; do echo "$i,$((i * 10)),$i,$((i * 100))" >> "$out/metrics.csv"; i=$((i + 1)); done

@@ -181,6 +181,13 @@ def test_unknown_config_key_has_the_cli_message(airis_bin, tmp_path):
     assert str(e.value) == cli
 
 
+def test_a_scenario_distribution_is_refused_not_ignored():
+    # VecEnv flies fixed per-env scenarios; silently flying [scenario] instead of the asked-for
+    # distribution would be wrong, so it says so.
+    with pytest.raises(ValueError, match=r"env_dist.enabled = true"):
+        airis.VecEnv(2, set={"env_dist.enabled": True})
+
+
 def test_bad_config_values_name_key_and_value(airis_bin, tmp_path):
     r = run_cli(airis_bin, "rollout", "--set", "scenario.e_mmax=-5", "--out", tmp_path)
     with pytest.raises(ValueError) as e:
