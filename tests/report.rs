@@ -298,3 +298,49 @@ fn learned_trajectories_of_two_recipes_are_two_figures() {
         assert!(svg.contains(words), "{slug}");
     }
 }
+
+/// `airis report` gives Table 4 a "one policy" row at every point: the mean over the committed
+/// generalists' best/ policies flown on the Table-4 benchmark (specialists flown there, final/
+/// policies and single-scenario evaluations are not such rows).
+#[test]
+fn report_has_one_policy_rows_from_the_table4_benchmark() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("rep");
+    let o = airis(&["report", "results/generalist", "--out", s(&out)]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let md = std::fs::read_to_string(out.join("table4.md")).unwrap();
+    let rows: Vec<&str> = md
+        .lines()
+        .filter(|l| l.contains("**one policy**"))
+        .collect();
+    let runs: Vec<_> = std::fs::read_dir("results/generalist")
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.join("best/heldout-table4/scenarios.csv").is_file())
+        .collect();
+    assert!(runs.len() >= 2, "{runs:?}");
+    // Table 4 lists 37500 J twice (two paper runs); ours is printed once per point.
+    assert_eq!(rows.len(), 11, "{md}");
+    for r in &rows {
+        assert!(r.contains(&format!("best/ of {} runs", runs.len())), "{r}");
+    }
+    // The row at 35000 / 15000: the mean of the runs' best/ throughputs there.
+    let mean = runs
+        .iter()
+        .map(|p| {
+            let csv = std::fs::read_to_string(p.join("best/heldout-table4/scenarios.csv")).unwrap();
+            let row = csv
+                .lines()
+                .find(|l| l.split(',').nth(3) == Some("35000"))
+                .unwrap();
+            row.split(',').nth(5).unwrap().parse::<f64>().unwrap()
+        })
+        .sum::<f64>()
+        / runs.len() as f64;
+    let at = rows
+        .iter()
+        .find(|r| r.contains("| 35000 | 15000 |"))
+        .unwrap();
+    let cells: Vec<&str> = at.split('|').map(str::trim).collect();
+    assert_eq!(cells[9], format!("{mean:.0}"), "{at}");
+}

@@ -169,9 +169,10 @@ pub fn load_rows(sweeps: &[PathBuf]) -> Result<Vec<Located>> {
 }
 
 /// The "one policy" rows: every `airis eval` output under `dir` (depth ≤ 4, a folder with
-/// `scenarios.json` and `scenarios.csv`) of a policy trained over a scenario distribution, flown
-/// over a distribution whose scenarios all have the base layout (the Table-4 benchmark,
-/// `configs/heldout-table4.toml`; a specialist flown there is no such row), averaged per algorithm and energy point over the
+/// `scenarios.json` and `scenarios.csv`) of a run's `best/` policy trained over a scenario
+/// distribution, flown over a distribution whose scenarios all have the base layout (the Table-4
+/// benchmark, `configs/heldout-table4.toml`, in `RUN/best/heldout-table4/`; a specialist flown
+/// there is no such row), averaged per algorithm and energy point over the
 /// evaluations found (one per seed): `episodes` is their count, `crashed` the crashed fraction.
 pub fn load_one_policy(dir: &Path) -> Result<Vec<Located>> {
     fn walk(d: &Path, depth: u32, found: &mut Vec<PathBuf>) {
@@ -205,6 +206,18 @@ pub fn load_one_policy(dir: &Path) -> Result<Vec<Located>> {
                 .with_context(|| format!("reading {}", d.display()))?,
         )
         .with_context(|| format!("parsing {}/scenarios.json", d.display()))?;
+        // Policies trained over a distribution, flown over one; the best/ policy of each run
+        // (as the sweeps score their learned points), so a run counts once.
+        let of_best = d
+            .parent()
+            .and_then(|p| p.file_name())
+            .is_some_and(|n| n == "best");
+        if summary["one_policy"].as_bool() != Some(true)
+            || summary["distribution"].as_bool() != Some(true)
+            || !of_best
+        {
+            continue;
+        }
         let algo = summary["algorithm"]
             .as_str()
             .unwrap_or("maddpoc")

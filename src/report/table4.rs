@@ -99,7 +99,7 @@ pub fn table4_markdown(rows: &[Located]) -> String {
             };
             let src = if recipe == Recipe::OnePolicy {
                 format!(
-                    "ours: {}, **one policy** for every scenario (mean of {} seed{})",
+                    "ours: {}, **one policy** for every scenario (best/ of {} run{})",
                     r.algorithm,
                     r.episodes,
                     if r.episodes == 1 { "" } else { "s" }
