@@ -40,6 +40,9 @@ pub fn color_of(name: &str, i: usize) -> RGBColor {
     };
     if name.contains("teacher-aided") {
         lighten(c, 55)
+    } else if name.contains("one policy") {
+        // Orange-shifted: one policy for every scenario beside the per-point specialists.
+        RGBColor(c.0.max(230), c.1 / 2 + 100, c.2 / 4)
     } else if name.contains("staged") {
         // Darker: the staged recipe beside the same algorithm's one-stage run.
         RGBColor(c.0 / 5 * 3, c.1 / 5 * 3, c.2 / 5 * 3)
