@@ -157,17 +157,6 @@ impl ScenarioDist {
         }
     }
 
-    /// The largest E_Mmax and E_Amax the distribution can draw (what sizes episode bounds).
-    pub fn max_batteries(&self) -> [f32; 2] {
-        if self.batteries.is_empty() {
-            [self.e_mmax[1], self.e_amax[1]]
-        } else {
-            self.batteries
-                .iter()
-                .fold([0.0f32; 2], |m, p| [m[0].max(p[0]), m[1].max(p[1])])
-        }
-    }
-
     /// A batch of `n` environments, env i flying the first draw of its stream under `seed`
     /// (one row of the layout table each), and those draws.
     pub fn spec(&self, cfg: &Config, n: usize, seed: u64) -> (BatchSpec, Vec<Drawn>) {
@@ -205,7 +194,7 @@ pub struct RedrawState {
     pub streams: Vec<(u32, u32)>,
     pub episodes: Vec<u64>,
     pub params: Vec<EnvParams>,
-    /// Each env's GN points in config order (its tour is recomputed from them).
+    /// Each env's GN tour (in link order).
     pub points: Vec<Vec<[f32; 2]>>,
 }
 
@@ -264,10 +253,13 @@ impl Redraw {
             *s = Pcg32 { state, inc };
         }
         self.episodes.clone_from(&saved.episodes);
-        let station = [env.spec().scenario.station_x, env.spec().scenario.station_y];
         for i in 0..n {
-            // The saved points are in tour order; the tour of a tour is itself.
-            let layout = Layout::new(saved.points[i].clone(), station);
+            // The saved tour is set as it is: no nearest-neighbour pass to recompute it.
+            let tour = saved.points[i].clone();
+            let layout = Layout {
+                points: tour.clone(),
+                tour,
+            };
             env.set_scenario(i, saved.params[i], &layout)?;
         }
         Ok(())

@@ -118,23 +118,16 @@ impl BatchSpec {
         }
     }
 
-    /// Refuses env `i`'s new params when its layout row is shared or missing (a distribution's
-    /// batch has one row per environment).
+    /// Refuses env `i`'s new params unless they point at its own layout row, row i: a
+    /// distribution's batch ([`dist::ScenarioDist::spec`]) has one row per environment.
     pub fn check_own_row(&self, i: usize, p: &EnvParams) -> anyhow::Result<()> {
-        let id = p.layout_id as usize;
         anyhow::ensure!(
-            i < self.num_envs() && id < self.layouts.len(),
-            "env {i} / layout row {id} outside a batch of {} envs and {} layouts",
-            self.num_envs(),
-            self.layouts.len()
-        );
-        anyhow::ensure!(
-            self.params
-                .iter()
-                .enumerate()
-                .all(|(j, q)| j == i || q.layout_id != p.layout_id),
-            "layout row {id} is shared by other environments: a scenario can only be set on a \
-             batch with one layout row per environment"
+            i < self.num_envs() && p.layout_id as usize == i && i < self.layouts.len(),
+            "env {i}: a scenario can only be set on a batch with one layout row per environment \
+             (env i on row i), not on row {} of {} layouts for {} envs",
+            p.layout_id,
+            self.layouts.len(),
+            self.num_envs()
         );
         Ok(())
     }
