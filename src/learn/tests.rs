@@ -778,6 +778,32 @@ fn staged_run_is_its_chain_of_forks() {
     assert_eq!(read("resumed", "metrics.csv"), read("c3", "metrics.csv"));
 }
 
+/// Regression (a killed sweep's job resumed with another `metrics.csv`, now and then): a resumed
+/// run built its episode runner before restoring the envs' state, so an env checkpointed in the
+/// middle of an option or of its return home went on from a fresh env's option and flag. Stages
+/// that change nothing enter mid-episode through the same resume, so they must change nothing.
+#[test]
+fn stages_that_change_nothing_change_nothing() {
+    let mut cfg = small_cfg();
+    cfg.train.checkpoint_secs = 1e9;
+    cfg.train.option_eps = 0.1;
+    // Acting from the first episodes on, so that the envs' options and flags matter.
+    cfg.train.warmup = 40;
+    let noop = Config::load_text(
+        Some(("test", &cfg.to_toml())),
+        &[r#"train.stages=["4 train.option_eps=0.1", "6 train.option_eps=0.1", "8 train.option_eps=0.1", "10 train.option_eps=0.1", "12 train.option_eps=0.1"]"#.into()],
+    )
+    .unwrap();
+    let [a, b] = tempdirs();
+    train_new(&cfg, Algo::Maddpoc, 3, 14, 7, a.path());
+    let st = train_new(&noop, Algo::Maddpoc, 3, 14, 7, b.path());
+    assert_eq!(st.stages_done, 5);
+    assert_eq!(
+        run_file(a.path(), "metrics.csv"),
+        run_file(b.path(), "metrics.csv")
+    );
+}
+
 #[test]
 fn demonstrations_are_protected_and_flagged() {
     let cfg = small_cfg();

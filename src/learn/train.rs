@@ -245,7 +245,7 @@ impl Run {
         } else {
             vec![1.0; args.envs]
         };
-        let runner = training_runner(&cfg, &args, env.as_mut())?;
+        let runner = training_runner(&cfg, env.as_mut(), training_redraw(&cfg, &args))?;
         let lp = LoopState {
             recorders: vec![Recorder::default(); args.envs],
             levels,
@@ -331,8 +331,10 @@ impl Run {
                 .with_context(|| format!("reading {}", lp_path.display()))?,
         )
         .with_context(|| format!("parsing {}", lp_path.display()))?;
-        run.runner = training_runner(&run.cfg, &run.args, run.env.as_mut())?;
-        match (run.runner.redraw_mut(), &saved.scenarios) {
+        // The scenarios and the env state first: the runner reads each env's option and
+        // return flag from the state it is built over.
+        let mut redraw = training_redraw(&run.cfg, &run.args);
+        match (&mut redraw, &saved.scenarios) {
             (Some(r), Some(s)) => r.restore(s, run.env.as_mut())?,
             (None, None) => {}
             _ => bail!(
@@ -341,7 +343,7 @@ impl Run {
             ),
         }
         run.env.restore(&saved.env)?;
-        run.runner = run.runner.with_obs(saved.obs)?;
+        run.runner = training_runner(&run.cfg, run.env.as_mut(), redraw)?.with_obs(saved.obs)?;
         run.lp = saved.lp;
         run.rng = Pcg32 {
             state: st.rng.0,
@@ -820,14 +822,24 @@ pub fn train(
     Ok(run.st)
 }
 
-/// The episode runner of a training batch: the learners' view, and with `env_dist` the redraw of
-/// each environment's scenario at every reset (its streams continue after the batch's first
-/// draws, [`BatchSpec::of_config`]).
-fn training_runner(cfg: &Config, args: &TrainArgs, env: &mut dyn StepBackend) -> Result<Runner> {
+/// The training batch's scenario redraw at every reset, when the config has an `env_dist` (its
+/// streams continue after the batch's first draws, [`BatchSpec::of_config`]).
+fn training_redraw(cfg: &Config, args: &TrainArgs) -> Option<Redraw> {
+    ScenarioDist::of(cfg).map(|d| Redraw::new(d, args.envs, args.seed))
+}
+
+/// The episode runner of a training batch over `env` as it is now: the learners' view and the
+/// redraw. It reads each env's option and return flag from the env's state, so a resumed run
+/// builds it after restoring that state.
+fn training_runner(
+    cfg: &Config,
+    env: &mut dyn StepBackend,
+    redraw: Option<Redraw>,
+) -> Result<Runner> {
     let view = acting::view(Features::of(&cfg.train));
     let runner = Runner::new(env, false)?.with_view(env, view);
-    Ok(match ScenarioDist::of(cfg) {
-        Some(d) => runner.with_redraw(Redraw::new(d, args.envs, args.seed)),
+    Ok(match redraw {
+        Some(r) => runner.with_redraw(r),
         None => runner,
     })
 }
