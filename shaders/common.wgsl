@@ -15,7 +15,7 @@ struct Scenario {
     p_c3: f32, p_c4: f32, v_mee: f32, step_mee: f32,
     v_eco: f32, e_step_mee: f32, kappa_th: f32, kappa_cb: f32,
     kappa_dc: f32, kappa_po: f32, irs_explicit: u32, irs_bits: u32,
-    irs_kx: u32, irs_kz: u32, _pad0: u32, _pad1: u32,
+    irs_kx: u32, irs_kz: u32, return_guard: u32, _pad1: u32,
 }
 
 // Records, each the twin of the Rust struct of the same name (src/gpu/records.rs, src/env/mod.rs,
@@ -85,7 +85,7 @@ struct EpisodeMetrics {
     throughput: f32,
     e_mmax: f32,
     e_amax: f32,
-    _pad: u32,
+    guarded: u32,
 }
 
 struct TermRecord {
@@ -144,6 +144,7 @@ const TERM: u32 = 2u;
 const FL_RETURNING: u32 = 1u;
 const FL_LANDED_M: u32 = 2u;
 const FL_LANDED_A: u32 = 4u;
+const FL_GUARDED: u32 = 8u;
 
 const F_RNG_STATE: u32 = STATE_WORDS;
 const F_RNG_INC: u32 = STATE_WORDS + 1u;

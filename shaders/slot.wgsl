@@ -58,6 +58,13 @@ fn out_of_area(x: f32, y: f32) -> bool {
     return x < sc.x_min || x > sc.x_max || y < sc.y_min || y > sc.y_max;
 }
 
+// Whether the return guard stops a slot that would leave the UAVs at m and a ([x, y, E]): either
+// could no longer fly home (P1 always, P2 with return_guard).
+fn guarded_move(m: vec3<f32>, a: vec3<f32>) -> bool {
+    return (sc.charging == 0u || sc.return_guard != 0u)
+        && (leftover(m.x, m.y, m.z) <= 0.0 || leftover(a.x, a.y, a.z) <= 0.0);
+}
+
 // One slot; `s` is updated in place (not reset: the caller resets on `done`).
 fn step_env(p: EnvParams, s: ptr<function, EnvState>, option_in: u32, action: array<f32, 5>,
             want_trace: bool) -> SlotResult {
@@ -91,6 +98,7 @@ fn step_env(p: EnvParams, s: ptr<function, EnvState>, option_in: u32, action: ar
     var em = s0.em;
     var ea = s0.ea;
     var res = SlotResult(0.0, 0.0, 0.0, false, false, false, option, array<f32, 5>());
+    var guard_fired = false;
 
     if (option == COMM) {
         let v_m = clip(a[0], 0.0, sc.v_max);
@@ -112,10 +120,10 @@ fn step_env(p: EnvParams, s: ptr<function, EnvState>, option_in: u32, action: ar
         let nya = clip(cya, sc.y_min, sc.y_max);
         let nem = s0.em - sc.dt * (propulsion_power(v_m) + p_t);
         let nea = s0.ea - sc.dt * propulsion_power(v_a);
-        let unsafe_slot = sc.charging == 0u
-            && (leftover(nxm, nym, nem) <= 0.0 || leftover(nxa, nya, nea) <= 0.0);
-        if (unsafe_slot) {
+        if (guarded_move(vec3<f32>(nxm, nym, nem), vec3<f32>(nxa, nya, nea))) {
             option = TERM;
+            (*s).flags = (*s).flags | FL_GUARDED;
+            guard_fired = true;
         } else {
             xm = nxm;
             ym = nym;
@@ -153,32 +161,38 @@ fn step_env(p: EnvParams, s: ptr<function, EnvState>, option_in: u32, action: ar
         let dx = s0.xa - s0.xm;
         let dy = s0.ya - s0.ym;
         let d_h = sqrt(dx * dx + dy * dy);
-        if (s0.prev_opt != CHARGE) {
-            (*s).charges = (*s).charges + 1u;
-        }
         var speed = sc.v_mee;
+        var m: vec3<f32>;
+        var a: vec3<f32>;
         if (d_h <= 2.0 * sc.step_mee) {
             let mx = 0.5 * (s0.xm + s0.xa);
             let my = 0.5 * (s0.ym + s0.ya);
             speed = d_h / (2.0 * sc.dt);
             let move_cost = sc.dt * propulsion_power(speed);
-            xm = mx;
-            ym = my;
-            xa = mx;
-            ya = my;
-            em = s0.em - move_cost - sc.charge_cost;
-            ea = min(s0.ea - move_cost + sc.harvest, p.e_amax);
+            m = vec3<f32>(mx, my, s0.em - move_cost - sc.charge_cost);
+            a = vec3<f32>(mx, my, min(s0.ea - move_cost + sc.harvest, p.e_amax));
         } else {
             let f = sc.step_mee / d_h;
-            xm = s0.xm + dx * f;
-            ym = s0.ym + dy * f;
-            xa = s0.xa - dx * f;
-            ya = s0.ya - dy * f;
-            em = s0.em - sc.e_step_mee;
-            ea = s0.ea - sc.e_step_mee;
+            m = vec3<f32>(s0.xm + dx * f, s0.ym + dy * f, s0.em - sc.e_step_mee);
+            a = vec3<f32>(s0.xa - dx * f, s0.ya - dy * f, s0.ea - sc.e_step_mee);
         }
-        if (want_trace) {
-            res.applied = array<f32, 5>(speed, heading(dx, dy), 0.0, speed, heading(-dx, -dy));
+        if (sc.return_guard != 0u && guarded_move(m, a)) {
+            option = TERM;
+            (*s).flags = (*s).flags | FL_GUARDED;
+            guard_fired = true;
+        } else {
+            if (s0.prev_opt != CHARGE) {
+                (*s).charges = (*s).charges + 1u;
+            }
+            xm = m.x;
+            ym = m.y;
+            em = m.z;
+            xa = a.x;
+            ya = a.y;
+            ea = a.z;
+            if (want_trace) {
+                res.applied = array<f32, 5>(speed, heading(dx, dy), 0.0, speed, heading(-dx, -dy));
+            }
         }
     }
 
@@ -213,7 +227,8 @@ fn step_env(p: EnvParams, s: ptr<function, EnvState>, option_in: u32, action: ar
         reward_option = reward_option + sc.kappa_dc;
     }
     let crashed = em <= 0.0 || ea <= 0.0;
-    if (crashed) {
+    // In P2 a guarded slot is the crash it prevented, for the learner (P1 ends this way).
+    if (crashed || (guard_fired && sc.charging != 0u)) {
         reward_option = reward_option + sc.kappa_po;
     }
     let both = FL_LANDED_M | FL_LANDED_A;
@@ -258,5 +273,6 @@ fn metrics(p: EnvParams, s: EnvState, crashed: bool) -> EpisodeMetrics {
     m.throughput = s.throughput;
     m.e_mmax = p.e_mmax;
     m.e_amax = p.e_amax;
+    m.guarded = u32((s.flags & FL_GUARDED) != 0u);
     return m;
 }

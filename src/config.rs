@@ -119,6 +119,11 @@ pub struct ScenarioCfg {
     pub gn_layout: Vec<[f64; 2]>,
     /// Seed of a random layout (only read when `gn_layout` is empty). Default 0.
     pub gn_seed: u64,
+    /// The return guard in P2 too (MODEL.md §3.5): a COMM or CHARGE slot after which either
+    /// UAV could no longer fly home is not executed and the return starts instead, so no episode
+    /// crashes. P1 always has it (the paper's rule); P2 has it only when asked, as a departure
+    /// from the paper (false reproduces it). Default false.
+    pub return_guard: bool,
 }
 
 /// Radio channel (paper Table 3; MODEL.md §2.1–§2.3).

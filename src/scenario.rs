@@ -67,7 +67,8 @@ crate::wgsl_record! {
         pub irs_bits: u32,
         pub irs_kx: u32,
         pub irs_kz: u32,
-        pub _pad0: u32,
+        /// 1: the return guard of MODEL.md §3.5 also in P2 (P1 always has it).
+        pub return_guard: u32,
         pub _pad1: u32,
     }
 }
@@ -197,7 +198,7 @@ impl Scenario {
             irs_bits: cfg.irs.phase_bits,
             irs_kx: cfg.irs.kx,
             irs_kz: cfg.irs.kz,
-            _pad0: 0,
+            return_guard: s.return_guard as u32,
             _pad1: 0,
         }
     }

@@ -72,6 +72,7 @@ fn every_kernel_matches_the_scalar_kernel_bit_for_bit() {
         &["scenario.charging=false"][..],
         &["irs.phase_bits=1"][..],
         &["irs.phase_bits=2"][..],
+        &["scenario.return_guard=true"][..],
     ] {
         for kind in [PolicyKind::Random, PolicyKind::Heuristic] {
             let c = cfg(sets);
@@ -199,6 +200,59 @@ fn auto_reset_exposes_terminal_observation_and_metrics() {
     assert_eq!(be.state().unwrap().slot[0], 0);
     // TERM right away costs the COMM→TERM switch penalty.
     assert_eq!(out.reward_option[0], c.reward.kappa_dc as f32);
+}
+
+/// `scenario.return_guard` in P2: a batch that only flies COMM away from the station, or only
+/// charges, crashes without the guard; with it every episode ends landed with both batteries
+/// above 0, flagged `guarded`, and the stopped slot is not executed (a stopped CHARGE is no
+/// charge). Either way the learners see κ_po once: the guard stands for the crash it prevented.
+#[test]
+fn return_guard_turns_every_crash_into_a_return_home() {
+    for opt in [COMM, CHARGE] {
+        for guard in [false, true] {
+            let c = cfg(&[&format!("scenario.return_guard={guard}")]);
+            let spec = BatchSpec::uniform(&c, 8, 1);
+            let mut be = CpuBackend::new(spec);
+            let mut input = StepInput::new(8);
+            let mut out = StepOutput::new(8, false);
+            input.options.fill(opt);
+            for (i, a) in input.actions.iter_mut().enumerate() {
+                let az = 0.3 * i as f32 - 1.0; // east, a little apart
+                *a = [20.0, az, 10.0, 20.0, az];
+            }
+            let mut ended = vec![None; 8];
+            let mut po = [0; 8];
+            let kappa_po = c.reward.kappa_po as f32;
+            for _ in 0..5000 {
+                be.step(&input, &mut out).unwrap();
+                for i in 0..8 {
+                    if ended[i].is_none() && out.reward_option[i] <= 0.5 * kappa_po {
+                        po[i] += 1;
+                    }
+                    if out.done[i] == 1 && ended[i].is_none() {
+                        ended[i] = Some(out.episode[i]);
+                    }
+                }
+                if ended.iter().all(Option::is_some) {
+                    break;
+                }
+            }
+            for (i, e) in ended.iter().enumerate() {
+                let e = e.unwrap_or_else(|| panic!("{opt} {guard}: env {i} never ended"));
+                let what = format!("option {opt}, guard {guard}, env {i}: {e:?}");
+                assert_eq!(po[i], 1, "{what}");
+                if guard {
+                    assert_eq!((e.crashed, e.guarded), (0, 1), "{what}");
+                    assert!(e.e_m > 0.0 && e.e_a > 0.0, "{what}");
+                } else {
+                    assert_eq!((e.crashed, e.guarded), (1, 0), "{what}");
+                }
+                if opt == CHARGE {
+                    assert_eq!(e.charges, 1, "{what}");
+                }
+            }
+        }
+    }
 }
 
 #[test]

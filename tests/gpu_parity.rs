@@ -133,6 +133,7 @@ impl Diff {
             ("cross", c.cross_border, g.cross_border),
             ("invalid", c.invalid, g.invalid),
             ("nonfinite", c.nonfinite, g.nonfinite),
+            ("guarded", c.guarded, g.guarded),
         ] {
             self.u(w, slot, env, a, b);
         }
@@ -273,6 +274,15 @@ fn parity_p2_closed_form_heuristic() {
 #[test]
 fn parity_p2_closed_form_random() {
     parity(&cfg("configs/paper.toml", &[]), N, PolicyKind::Random, 2);
+}
+
+/// The return guard in P2 (`scenario.return_guard`): the random policy's COMM and CHARGE slots
+/// that it stops, on both backends alike.
+#[test]
+fn parity_p2_return_guard_random_and_heuristic() {
+    let c = cfg("configs/paper.toml", &["scenario.return_guard=true"]);
+    parity(&c, N, PolicyKind::Random, 5);
+    parity(&c, N, PolicyKind::Heuristic, 6);
 }
 
 #[test]

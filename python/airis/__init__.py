@@ -39,7 +39,7 @@ FEATURES = ("paper", "offset", "gn_offset")
 #: The episode metrics (MODEL.md §5) reported in ``infos[EPISODE_KEY]`` for finished envs.
 EPISODE_FIELDS = (
     "n_tau", "charges", "crashed", "cross_border", "invalid", "nonfinite",
-    "e_m", "e_a", "throughput", "e_mmax", "e_amax",
+    "e_m", "e_a", "throughput", "e_mmax", "e_amax", "guarded",
 )
 
 

@@ -676,7 +676,8 @@ impl Batch {
                 )*};
             }
             metric!(n_tau: u32, charges: u32, crashed: u32, cross_border: u32, invalid: u32,
-                    nonfinite: u32, e_m: f32, e_a: f32, throughput: f32, e_mmax: f32, e_amax: f32);
+                    nonfinite: u32, e_m: f32, e_a: f32, throughput: f32, e_mmax: f32, e_amax: f32,
+                    guarded: u32);
             // The whole record as (N, words) u32, for one contiguous copy (`copy=True`).
             let rows = ArrayView2::from_shape_ptr((n, stride), base as *const u32);
             d.set_item(
@@ -806,7 +807,7 @@ fn _airis(m: &Bound<'_, PyModule>) -> PyResult<()> {
     }
     let episode_layout: Vec<(&str, usize, &str)> = layout!(n_tau: "u4", charges: "u4",
         crashed: "u4", cross_border: "u4", invalid: "u4", nonfinite: "u4", e_m: "f4", e_a: "f4",
-        throughput: "f4", e_mmax: "f4", e_amax: "f4");
+        throughput: "f4", e_mmax: "f4", e_amax: "f4", guarded: "u4");
     m.add("EPISODE_LAYOUT", episode_layout)?;
     m.add("EPISODE_BYTES", std::mem::size_of::<EpisodeMetrics>())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;

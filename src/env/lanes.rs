@@ -5,7 +5,7 @@
 //!
 //! It is not a second model: each lane evaluates the very same expressions as
 //! [`super::slot::step_env`], in the same order, with branches turned into selects; every lane
-//! that leaves the fast path (TERM, returning, a crash, P1's safety rule, non-finite actions, an
+//! that leaves the fast path (TERM, returning, a crash, the return guard, non-finite actions, an
 //! out-of-range option) is redone by the scalar kernel from its untouched state. A test checks
 //! that both paths agree bit for bit.
 
@@ -62,6 +62,7 @@ pub fn step_lanes(
     let sc = &spec.scenario;
     let inv_nu = 1.0 / sc.n_u as f32;
     let charging = sc.charging != 0;
+    let guard = !charging | (sc.return_guard != 0);
 
     // ---- gather ----
     let r = j0..j0 + LANES;
@@ -248,9 +249,9 @@ pub fn step_lanes(
         cea[l] = if charge { h_ea } else { cea[l] };
         lm[l] = leftover(sc, cxm[l], cym[l], cem[l]);
         la[l] = leftover(sc, cxa[l], cya[l], cea[l]);
-        // A crash (done, reset) or P1's safety rule (a TERM instead) leaves the fast path.
-        let unsafe_p1 = !charging & ((lm[l] <= 0.0) | (la[l] <= 0.0));
-        leave[l] = ((cem[l] <= 0.0) | (cea[l] <= 0.0) | unsafe_p1) as u32;
+        // A crash (done, reset) or the return guard (a TERM instead) leaves the fast path.
+        let guarded = guard & ((lm[l] <= 0.0) | (la[l] <= 0.0));
+        leave[l] = ((cem[l] <= 0.0) | (cea[l] <= 0.0) | guarded) as u32;
 
         charge_add[l] = (charge & (prev[l] != CHARGE)) as u32;
         cross_add[l] = if comm { crossings[l] } else { 0 };

@@ -168,7 +168,8 @@ crate::wgsl_record! {
         pub throughput: f32,
         pub e_mmax: f32,
         pub e_amax: f32,
-        pub _pad: u32,
+        /// 1: the return guard ended the episode (MODEL.md §3.5; every P1 episode).
+        pub guarded: u32,
     }
 }
 

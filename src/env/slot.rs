@@ -152,8 +152,16 @@ pub fn metrics(p: &EnvParams, s: &EnvState, crashed: bool) -> EpisodeMetrics {
         throughput: s.throughput,
         e_mmax: p.e_mmax,
         e_amax: p.e_amax,
-        _pad: 0,
+        guarded: (s.flags & flags::GUARDED != 0) as u32,
     }
+}
+
+/// Whether the return guard stops a slot that would leave the UAVs at `m` and `a` ([x, y, E]):
+/// either could no longer fly home (P1 always, P2 with `return_guard`; MODEL.md §3.5).
+#[inline(always)]
+fn guarded_move(sc: &Scenario, m: [f32; 3], a: [f32; 3]) -> bool {
+    (sc.charging == 0 || sc.return_guard != 0)
+        && (leftover(sc, m[0], m[1], m[2]) <= 0.0 || leftover(sc, a[0], a[1], a[2]) <= 0.0)
 }
 
 /// One slot, a pure transition: the state after it and what happened. `TRACE` additionally fills
@@ -195,6 +203,7 @@ pub fn step_env<const TRACE: bool>(
     let (mut xm, mut ym, mut xa, mut ya, mut em, mut ea) = (s.xm, s.ym, s.xa, s.ya, s.em, s.ea);
     let mut applied = [0.0f32; ACT_DIM];
     let (mut reward, mut rate, mut valid) = (0.0f32, 0.0f32, false);
+    let mut guard_fired = false;
 
     if option == COMM {
         let v_m = fastmath::clip(a[0], 0.0, sc.v_max);
@@ -216,11 +225,12 @@ pub fn step_env<const TRACE: bool>(
         let nya = fastmath::clip(cya, sc.y_min, sc.y_max);
         let nem = s.em - sc.dt * (physics::propulsion_power(sc, v_m) + p_t);
         let nea = s.ea - sc.dt * physics::propulsion_power(sc, v_a);
-        // P1 safety: a COMM slot after which a UAV could no longer return is not executed.
-        let unsafe_slot = sc.charging == 0
-            && (leftover(sc, nxm, nym, nem) <= 0.0 || leftover(sc, nxa, nya, nea) <= 0.0);
-        if unsafe_slot {
+        // The return guard (P1's safety rule; P2's with `return_guard`): a COMM slot after which
+        // a UAV could no longer return is not executed.
+        if guarded_move(sc, [nxm, nym, nem], [nxa, nya, nea]) {
             option = TERM;
+            s.flags |= flags::GUARDED;
+            guard_fired = true;
         } else {
             (xm, ym, xa, ya, em, ea) = (nxm, nym, nxa, nya, nem, nea);
             applied = [v_m, az_m, p_t, v_a, az_a];
@@ -260,29 +270,34 @@ pub fn step_env<const TRACE: bool>(
     if option == CHARGE {
         let (dx, dy) = (s.xa - s.xm, s.ya - s.ym);
         let d_h = (dx * dx + dy * dy).sqrt();
-        if s.prev_opt != CHARGE {
-            s.charges += 1;
-        }
-        let speed;
+        let (speed, m, a);
         if d_h <= 2.0 * sc.step_mee {
             // They meet at the midpoint and the MUAV powers the AUAV for the slot.
             let (mx, my) = (0.5 * (s.xm + s.xa), 0.5 * (s.ym + s.ya));
             speed = d_h / (2.0 * sc.dt);
             let move_cost = sc.dt * physics::propulsion_power(sc, speed);
-            (xm, ym, xa, ya) = (mx, my, mx, my);
-            em = s.em - move_cost - sc.charge_cost;
+            m = [mx, my, s.em - move_cost - sc.charge_cost];
             // Decision: the battery cap applies to the slot's net change.
-            ea = (s.ea - move_cost + sc.harvest).min(p.e_amax);
+            a = [mx, my, (s.ea - move_cost + sc.harvest).min(p.e_amax)];
         } else {
             let f = sc.step_mee / d_h;
             speed = sc.v_mee;
-            (xm, ym) = (s.xm + dx * f, s.ym + dy * f);
-            (xa, ya) = (s.xa - dx * f, s.ya - dy * f);
-            em = s.em - sc.e_step_mee;
-            ea = s.ea - sc.e_step_mee;
+            m = [s.xm + dx * f, s.ym + dy * f, s.em - sc.e_step_mee];
+            a = [s.xa - dx * f, s.ya - dy * f, s.ea - sc.e_step_mee];
         }
-        if TRACE {
-            applied = [speed, heading(dx, dy), 0.0, speed, heading(-dx, -dy)];
+        if sc.return_guard != 0 && guarded_move(sc, m, a) {
+            option = TERM;
+            s.flags |= flags::GUARDED;
+            guard_fired = true;
+        } else {
+            if s.prev_opt != CHARGE {
+                s.charges += 1;
+            }
+            [xm, ym, em] = m;
+            [xa, ya, ea] = a;
+            if TRACE {
+                applied = [speed, heading(dx, dy), 0.0, speed, heading(-dx, -dy)];
+            }
         }
     }
 
@@ -317,7 +332,8 @@ pub fn step_env<const TRACE: bool>(
         reward_option += sc.kappa_dc;
     }
     let crashed = em <= 0.0 || ea <= 0.0;
-    if crashed {
+    // In P2 a guarded slot is the crash it prevented, for the learner (P1 ends this way).
+    if crashed || (guard_fired && sc.charging != 0) {
         reward_option += sc.kappa_po;
     }
     let landed =

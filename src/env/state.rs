@@ -13,6 +13,8 @@ pub mod flags {
     pub const RETURNING: u32 = 1;
     pub const LANDED_M: u32 = 2;
     pub const LANDED_A: u32 = 4;
+    /// The return guard turned a slot into the return home (MODEL.md §3.5).
+    pub const GUARDED: u32 = 8;
 }
 
 /// Loads/stores one environment's [`EnvState`] at index i of an SoA container with the fields

@@ -31,6 +31,8 @@ pub struct ScenarioRow {
     pub heuristic: f32,
     pub heuristic_crashed: bool,
     pub bound: f64,
+    /// The return guard ended the policy's episode (`scenario.return_guard`; every P1 episode).
+    pub guarded: bool,
 }
 
 impl ScenarioRow {
@@ -57,6 +59,9 @@ pub struct ScenarioSummary {
     pub one_policy: bool,
     pub scenarios: usize,
     pub crashes: usize,
+    /// Episodes of the policy that the return guard ended (`scenario.return_guard`): without the
+    /// guard each would have flown on and might have crashed.
+    pub guarded: usize,
     pub throughput_mean: f64,
     pub throughput_min: f64,
     pub heuristic_mean: f64,
@@ -67,7 +72,7 @@ pub struct ScenarioSummary {
     pub ratio_bound_mean: f64,
 }
 
-pub const ROWS_HEADER: &str = "env,layout,k,e_mmax,e_amax,throughput,crashed,n_tau,charges,e_m_pct,e_a_pct,heuristic,heuristic_crashed,bound,ratio_heuristic,ratio_bound";
+pub const ROWS_HEADER: &str = "env,layout,k,e_mmax,e_amax,throughput,crashed,n_tau,charges,e_m_pct,e_a_pct,heuristic,heuristic_crashed,bound,ratio_heuristic,ratio_bound,guarded";
 
 /// The rows and summary of an evaluation `ev`, flying the heuristic on the same batch on `kind`.
 pub fn compare(
@@ -115,6 +120,7 @@ pub fn compare(
             heuristic: h.throughput,
             heuristic_crashed: h.crashed != 0,
             bound,
+            guarded: m.guarded != 0,
         });
     }
     let k = n.max(1) as f64;
@@ -126,6 +132,7 @@ pub fn compare(
         one_policy: ev.one_policy,
         scenarios: n,
         crashes: rows.iter().filter(|r| r.crashed).count(),
+        guarded: rows.iter().filter(|r| r.guarded).count(),
         throughput_mean: rows.iter().map(ScenarioRow::scored).sum::<f64>() / k,
         throughput_min: rows
             .iter()
@@ -150,7 +157,7 @@ pub fn rows_csv(rows: &[ScenarioRow]) -> String {
         let ratio = |of: f64| if of > 0.0 { r.scored() / of } else { 0.0 };
         let _ = writeln!(
             s,
-            "{},{},{},{},{},{},{},{},{},{:.3},{:.3},{},{},{:.3},{:.4},{:.4}",
+            "{},{},{},{},{},{},{},{},{},{:.3},{:.3},{},{},{:.3},{:.4},{:.4},{}",
             r.env,
             r.layout,
             r.k,
@@ -167,6 +174,7 @@ pub fn rows_csv(rows: &[ScenarioRow]) -> String {
             r.bound,
             ratio(r.heuristic as f64),
             ratio(r.bound),
+            r.guarded as u8,
         );
     }
     s
