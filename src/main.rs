@@ -390,10 +390,15 @@ fn run(cli: Cli) -> Result<()> {
                 serde_json::to_string_pretty(&sum)?.as_bytes(),
             )?;
             eprintln!(
-                "{} scenarios ({name}): {} crashed, throughput mean {:.1} min {:.1}; heuristic \
+                "{} scenarios ({name}): {} crashed{}, throughput mean {:.1} min {:.1}; heuristic \
                  mean {:.1} ({} crashed); mean ratio to the heuristic {:.3}, to the bound {:.3}",
                 sum.scenarios,
                 sum.crashes,
+                if sum.return_guard {
+                    format!(" ({} ended by the return guard)", sum.guarded)
+                } else {
+                    String::new()
+                },
                 sum.throughput_mean,
                 sum.throughput_min,
                 sum.heuristic_mean,

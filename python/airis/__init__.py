@@ -35,7 +35,7 @@ EPISODE_KEY = "airis_episode"
 #: Action heads (``action_head=``): how the actors' [-1, 1] outputs become physical actions.
 ACTION_HEADS = ("polar", "xy", "gn_frame")
 #: Observation features (``features=``): what the agents see of the observation.
-FEATURES = ("paper", "offset", "gn_offset")
+FEATURES = ("paper", "offset", "gn_offset", "scenario")
 #: The episode metrics (MODEL.md §5) reported in ``infos[EPISODE_KEY]`` for finished envs.
 EPISODE_FIELDS = (
     "n_tau", "charges", "crashed", "cross_border", "invalid", "nonfinite",
@@ -132,6 +132,11 @@ class VecEnv(_GymVectorEnv):
         seed: seeds the action spaces' samplers (the dynamics themselves are deterministic).
         e_mmax, e_amax: per-env battery capacities [J] (arrays of N, or scalars).
         layouts: GN layouts, each a (K, 2) array [m]; ``layout_index`` (N,) picks each env's.
+            With ``env_dist.enabled`` (in ``config`` or ``set``: MODEL.md §1.7) each env draws
+            its layout, K and batteries instead, first at construction and again whenever its
+            episode ends, from its own stream under ``seed``, exactly as ``airis train`` draws
+            them (``reset()`` restarts the scenarios being flown); ``e_mmax``, ``e_amax`` and
+            ``layouts`` then conflict and are refused.
         physical_actions: actions in physical units (v [m/s], azimuth [rad], p_t [W]) instead
             of the actors' [-1, 1] (MODEL.md §4.4).
         autoreset_mode: Gymnasium 1.x's ``AutoresetMode`` (or its name); default NEXT_STEP,
@@ -144,7 +149,9 @@ class VecEnv(_GymVectorEnv):
         features: what the observation shows, as ``train.features`` (src/learn/features.rs):
             ``"paper"`` (MODEL.md §4.3), ``"offset"`` (entries 2 and 5, the constant heights,
             replaced by the AUAV's offset from the MUAV in units of 10 m, clamped to ±4) or
-            ``"gn_offset"`` (that offset in the GN frame).
+            ``"gn_offset"`` (that offset in the GN frame) or ``"scenario"`` (gn_offset, the
+            next GN of the tour, energies in 10 kJ: MODEL.md §6.1, for policies that fly many
+            scenarios).
         copy: return copies (default, as Gymnasium's vector envs; a caller may keep them), or,
             with False, the simulator's buffers themselves, rewritten by the next step.
 
@@ -305,12 +312,13 @@ class VecEnv(_GymVectorEnv):
 
     @property
     def e_mmax(self) -> np.ndarray:
-        """Each env's E_Mmax [J] (observation entries 8 and 10 are divided by it)."""
+        """Each env's E_Mmax [J] now (observation entries 8 and 10 are divided by it; with
+        ``[env_dist]`` it changes whenever the env's episode ends)."""
         return self._batch.batteries()[0]
 
     @property
     def e_amax(self) -> np.ndarray:
-        """Each env's E_Amax [J] (observation entries 9 and 11 are divided by it)."""
+        """Each env's E_Amax [J] now (observation entries 9 and 11 are divided by it)."""
         return self._batch.batteries()[1]
 
     @property

@@ -6,14 +6,15 @@
 use airis::backend::make_gpu_backend;
 use airis::config::{BackendKind, Config};
 use airis::env::cpu::CpuBackend;
-use airis::env::episode::max_episode_slots;
+use airis::env::dist::{Redraw, ScenarioDist};
+use airis::env::episode::{max_episode_slots, max_episode_slots_at};
 use airis::env::slot::observe;
 use airis::env::{
     batch_bytes, BatchSpec, EnvParams, EnvState, EpisodeMetrics, LayoutTable, StepBackend,
     StepInput, StepOutput, ACT_DIM, COMM, OBS_DIM, TERM,
 };
 use airis::learn::action_head::ActionHead;
-use airis::learn::features::Features;
+use airis::learn::features::{EnvInfo, Features};
 use airis::scenario::{Layout, Scenario, MAX_GNS};
 use numpy::ndarray::{ArrayView1, ArrayView2, ArrayViewD, ShapeBuilder};
 use numpy::{
@@ -79,6 +80,9 @@ struct Batch {
     pending: Vec<bool>,
     pending_list: Vec<usize>,
     first_obs: Vec<[f32; OBS_DIM]>,
+    /// With `[env_dist]`: each env's next scenario, drawn when its episode ends (as `airis
+    /// train` draws them, from the same streams under the same seed).
+    redraw: Option<Redraw>,
 }
 
 /// Host bytes per env that this crate adds to the backend's [`batch_bytes`]: the flags and the
@@ -349,12 +353,14 @@ impl Batch {
         // Before any per-env buffer: a batch that cannot fit is refused, not aborted on.
         ensure_batch_fits(num_envs)?;
         let cfg = Config::load(config.as_deref(), &sets).map_err(value_err)?;
-        if cfg.env_dist.enabled {
-            // The per-env arrays below are VecEnv's way to a batch of scenarios; a redraw at
-            // every reset is the Rust episode runner's (airis train), not yet this class's.
+        let dist = ScenarioDist::of(&cfg);
+        if dist.is_some()
+            && (e_mmax.is_some() || e_amax.is_some() || layouts.is_some() || layout_index.is_some())
+        {
+            // Two sources of the scenarios: say so rather than fly one of them.
             return Err(value_err(
-                "env_dist.enabled = true: VecEnv flies fixed per-env scenarios; pass e_mmax=, \
-                 e_amax= and layouts= (airis train draws from [env_dist] at every reset)",
+                "env_dist.enabled = true draws each env's scenario at every reset: e_mmax=, \
+                 e_amax=, layouts= and layout_index= conflict with it",
             ));
         }
         let kind: BackendKind = backend
@@ -478,7 +484,18 @@ impl Batch {
             params,
             seed,
         };
-        let max_slots = max_episode_slots(&spec);
+        // With a distribution: env i's first draw, as `airis train` builds its batch.
+        let (spec, max_slots) = match &dist {
+            Some(d) => {
+                let spec = d.spec(&cfg, num_envs, seed).0;
+                let slots = max_episode_slots_at(&spec.scenario, d.battery_max());
+                (spec, slots)
+            }
+            None => {
+                let slots = max_episode_slots(&spec);
+                (spec, slots)
+            }
+        };
         let e_mmax: Vec<f32> = spec.params.iter().map(|p| p.e_mmax).collect();
         let e_amax: Vec<f32> = spec.params.iter().map(|p| p.e_amax).collect();
         let backend =
@@ -505,6 +522,7 @@ impl Batch {
             pending: vec![false; num_envs],
             pending_list: Vec::new(),
             first_obs: vec![[0.0; OBS_DIM]; num_envs],
+            redraw: dist.map(|d| Redraw::new(d, num_envs, seed)),
         };
         b.backend_name = b.backend.name();
         b.reset_all()?;
@@ -628,6 +646,7 @@ impl Batch {
         if !restart.is_empty() {
             py.detach(|| self.restart(&restart))?;
         }
+        self.redraw_finished()?;
         let out = &mut self.out;
         let hold = self.autoreset != Autoreset::SameStep;
         for (i, (t, &d)) in self.terminated.iter_mut().zip(&out.done).enumerate() {
@@ -762,6 +781,31 @@ impl Batch {
 
     /// Puts the envs `envs` at the start of an episode in the backend (a copy of the whole
     /// state: the backends offer no per-env reset), the others untouched.
+    /// With `[env_dist]`: every env whose episode just ended (the backend has restarted it under
+    /// its old scenario) draws its next scenario and starts it; `obs` shows that start. The
+    /// terminal observation was viewed under the old one.
+    fn redraw_finished(&mut self) -> PyResult<()> {
+        let Some(redraw) = &mut self.redraw else {
+            return Ok(());
+        };
+        let err = |e: anyhow::Error| PyRuntimeError::new_err(format!("{e:#}"));
+        for i in 0..self.n {
+            if self.out.done[i] == 0 {
+                continue;
+            }
+            let d = redraw.next(i);
+            self.backend
+                .set_scenario(i, d.params(i as u32), &d.layout)
+                .map_err(err)?;
+            let mut o = self.backend.reset_env(i).map_err(err)?;
+            self.features
+                .apply(&mut o, &EnvInfo::of(self.backend.spec(), i));
+            self.out.obs[i] = o;
+            (self.e_mmax[i], self.e_amax[i]) = (d.e_mmax, d.e_amax);
+        }
+        Ok(())
+    }
+
     fn restart(&mut self, envs: &[usize]) -> PyResult<()> {
         if envs.is_empty() {
             return Ok(());

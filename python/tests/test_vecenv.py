@@ -181,11 +181,53 @@ def test_unknown_config_key_has_the_cli_message(airis_bin, tmp_path):
     assert str(e.value) == cli
 
 
-def test_a_scenario_distribution_is_refused_not_ignored():
-    # VecEnv flies fixed per-env scenarios; silently flying [scenario] instead of the asked-for
-    # distribution would be wrong, so it says so.
-    with pytest.raises(ValueError, match=r"env_dist.enabled = true"):
-        airis.VecEnv(2, set={"env_dist.enabled": True})
+DIST = {"env_dist.enabled": True, "env_dist.k": [6, 14], "env_dist.e_mmax": [30000.0, 45000.0],
+        "env_dist.e_amax": [5000.0, 15000.0]}
+
+
+def batteries_over_episodes(env, steps):
+    """Each step's (E_Mmax, E_Amax) per env, and the metrics' batteries of the episodes that end:
+    every env flies TERM at the station, so each episode lasts one slot."""
+    n = env.num_envs
+    act = {"option": np.full(n, airis.TERM), "muav": np.zeros((n, 3)), "auav": np.zeros((n, 2))}
+    env.reset()
+    seen, ended = [], []
+    for _ in range(steps):
+        before = np.stack([env.e_mmax, env.e_amax], axis=1)
+        seen.append(before)
+        _, _, term, _, info = env.step(act)
+        if term.any():
+            ep = info[airis.EPISODE_KEY]
+            ended.append((before[term], np.stack([ep["e_mmax"][term], ep["e_amax"][term]], axis=1)))
+    return np.array(seen), ended
+
+
+@pytest.mark.parametrize("mode", ["next_step", "same_step"])
+def test_a_scenario_distribution_draws_each_env_anew_at_every_reset(mode):
+    # [env_dist] as airis train reads it: a new scenario whenever an episode ends, from each
+    # env's own stream, so the same seed gives the same scenarios.
+    a = airis.VecEnv(6, set=DIST, seed=4, autoreset_mode=mode)
+    seen, ended = batteries_over_episodes(a, 12)
+    b_seen, _ = batteries_over_episodes(airis.VecEnv(6, set=DIST, seed=4, autoreset_mode=mode), 12)
+    np.testing.assert_array_equal(seen, b_seen)
+    c_seen, _ = batteries_over_episodes(airis.VecEnv(6, set=DIST, seed=5, autoreset_mode=mode), 12)
+    assert not np.array_equal(seen, c_seen)
+    assert ((seen[..., 0] >= 30000) & (seen[..., 0] <= 45000)).all()
+    assert ((seen[..., 1] >= 5000) & (seen[..., 1] <= 15000)).all()
+    # Every env flew several scenarios, and each ended episode was flown under the batteries
+    # shown before its step.
+    assert all(len(np.unique(seen[:, i, 0])) >= 4 for i in range(6)), seen[:, :, 0]
+    assert ended
+    for before, metrics in ended:
+        np.testing.assert_array_equal(before.astype(np.float32), metrics)
+    # The observation is the new scenario's: E_M / E_Mmax = 1 at every start.
+    obs, _ = a.reset()
+    assert (obs[:, 8] == 1.0).all()
+
+
+def test_a_scenario_distribution_and_per_env_scenarios_conflict():
+    with pytest.raises(ValueError, match=r"env_dist.enabled = true .* conflict"):
+        airis.VecEnv(2, set=DIST, e_mmax=30000.0)
 
 
 def test_bad_config_values_name_key_and_value(airis_bin, tmp_path):

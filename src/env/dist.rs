@@ -113,6 +113,18 @@ impl ScenarioDist {
         })
     }
 
+    /// The largest battery (E_Mmax or E_Amax, J) any draw can give: what bounds an episode's
+    /// length over the distribution ([`crate::env::episode::max_episode_slots_at`]).
+    pub fn battery_max(&self) -> f32 {
+        if self.batteries.is_empty() {
+            self.e_mmax[1].max(self.e_amax[1])
+        } else {
+            self.batteries
+                .iter()
+                .fold(0.0f32, |m, p| m.max(p[0]).max(p[1]))
+        }
+    }
+
     /// Environment `env`'s scenario stream under `seed`.
     pub fn stream(seed: u64, env: usize) -> Pcg32 {
         Pcg32::for_env(seed ^ STREAM_SALT, env as u64)

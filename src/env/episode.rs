@@ -53,12 +53,16 @@ pub struct RolloutResult {
 
 /// Upper bound on an episode's length: the MUAV pays at least δ·min P(v) every flying slot.
 pub fn max_episode_slots(spec: &BatchSpec) -> u64 {
-    let sc = &spec.scenario;
     let e_max = spec
         .params
         .iter()
         .map(|p| p.e_mmax.max(p.e_amax))
         .fold(0.0f32, f32::max);
+    max_episode_slots_at(&spec.scenario, e_max)
+}
+
+/// [`max_episode_slots`] of a batch whose largest battery is `e_max` (J).
+pub fn max_episode_slots_at(sc: &crate::scenario::Scenario, e_max: f32) -> u64 {
     let p_min = crate::physics::propulsion_power(sc, sc.v_eco);
     let area = ((sc.x_max - sc.x_min).powi(2) + (sc.y_max - sc.y_min).powi(2)).sqrt();
     (e_max / (sc.dt * p_min)) as u64 + (area / sc.step_mee) as u64 + 16

@@ -57,6 +57,9 @@ pub struct ScenarioSummary {
     pub distribution: bool,
     /// The policy was trained over a scenario distribution (one policy for every scenario).
     pub one_policy: bool,
+    /// The scenarios were flown with `scenario.return_guard` (no crash is possible; `guarded`
+    /// counts the episodes it ended).
+    pub return_guard: bool,
     pub scenarios: usize,
     pub crashes: usize,
     /// Episodes of the policy that the return guard ended (`scenario.return_guard`): without the
@@ -130,6 +133,7 @@ pub fn compare(
         algorithm: ev.algo.name().to_string(),
         distribution: ev.drawn.is_some(),
         one_policy: ev.one_policy,
+        return_guard: ev.config.scenario.return_guard,
         scenarios: n,
         crashes: rows.iter().filter(|r| r.crashed).count(),
         guarded: rows.iter().filter(|r| r.guarded).count(),

@@ -55,6 +55,8 @@ pub enum Recipe {
     /// One policy trained once over a scenario distribution, flown at each point (`airis eval
     /// --config configs/heldout-table4.toml`), the mean over the seeds found.
     OnePolicy,
+    /// The same, trained and flown with `scenario.return_guard` (MODEL.md §3.5; a departure).
+    OnePolicyGuarded,
 }
 
 impl Recipe {
@@ -77,6 +79,7 @@ impl Recipe {
             Recipe::PureRl => "pure-rl",
             Recipe::TeacherAided => "teacher-aided",
             Recipe::OnePolicy => "one-policy",
+            Recipe::OnePolicyGuarded => "one-policy-guard",
         }
     }
 
@@ -88,6 +91,7 @@ impl Recipe {
             Recipe::PureRl => "pure RL",
             Recipe::TeacherAided => "teacher-aided",
             Recipe::OnePolicy => "one policy for every scenario",
+            Recipe::OnePolicyGuarded => "one policy for every scenario, return guard",
         }
     }
 }
@@ -198,7 +202,7 @@ pub fn load_one_policy(dir: &Path) -> Result<Vec<Located>> {
     let mut found = Vec::new();
     walk(dir, 4, &mut found);
     // (algorithm, e_mmax bits, e_amax bits) -> sums of the columns, the count, the first folder.
-    type Point = (String, u64, u64);
+    type Point = (Recipe, String, u64, u64);
     let mut acc: std::collections::BTreeMap<Point, (Vec<f64>, u32, PathBuf)> = Default::default();
     for d in found {
         let summary: serde_json::Value = serde_json::from_str(
@@ -222,6 +226,16 @@ pub fn load_one_policy(dir: &Path) -> Result<Vec<Located>> {
             .as_str()
             .unwrap_or("maddpoc")
             .to_string();
+        // A policy trained with the return guard is a row of its own recipe when flown with it;
+        // flown without it (a diagnostic: how often it would crash alone), or a policy trained
+        // without it flown with it, is no row.
+        let flown_guard = summary["return_guard"].as_bool() == Some(true);
+        let trained_guard = trained_with_return_guard(d.parent().unwrap_or(&d));
+        let recipe = match (trained_guard, flown_guard) {
+            (false, false) => Recipe::OnePolicy,
+            (true, true) => Recipe::OnePolicyGuarded,
+            _ => continue,
+        };
         let text = std::fs::read_to_string(d.join("scenarios.csv"))?;
         let mut lines = text.lines();
         let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
@@ -252,14 +266,14 @@ pub fn load_one_policy(dir: &Path) -> Result<Vec<Located>> {
                 .map(|&i| r[i].parse().unwrap_or(f64::NAN))
                 .collect();
             let e = acc
-                .entry((algo.clone(), v[0].to_bits(), v[1].to_bits()))
+                .entry((recipe, algo.clone(), v[0].to_bits(), v[1].to_bits()))
                 .or_insert_with(|| (vec![0.0; v.len()], 0, d.clone()));
             e.0.iter_mut().zip(&v).for_each(|(a, x)| *a += x);
             e.1 += 1;
         }
     }
     let mut out = Vec::new();
-    for ((algo, _, _), (sum, n, d)) in acc {
+    for ((recipe, algo, _, _), (sum, n, d)) in acc {
         let m: Vec<f64> = sum.iter().map(|x| x / n as f64).collect();
         let Some(algorithm) = crate::sweep::SweepAlgo::parse(&algo) else {
             continue;
@@ -287,11 +301,22 @@ pub fn load_one_policy(dir: &Path) -> Result<Vec<Located>> {
                 trajectory: String::new(),
                 run_dir: String::new(),
             },
-            recipe: Recipe::OnePolicy,
+            recipe,
             flown: if algo == "ct-maddpg" { "P1" } else { "P2" }.into(),
         });
     }
     Ok(out)
+}
+
+/// Whether the policy in `dir` (its `state.json`) was trained with `scenario.return_guard`.
+fn trained_with_return_guard(dir: &Path) -> bool {
+    std::fs::read_to_string(dir.join("state.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .and_then(|st| st["config_toml"].as_str().map(str::to_string))
+        .and_then(|c| c.parse::<toml::Table>().ok())
+        .and_then(|c| c.get("scenario")?.get("return_guard")?.as_bool())
+        .unwrap_or(false)
 }
 
 /// (episode, return) of a training run's `metrics.csv` (column "return", else "option_return").

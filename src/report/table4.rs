@@ -97,10 +97,15 @@ pub fn table4_markdown(rows: &[Located]) -> String {
             } else {
                 format!(" ({flown} rules)")
             };
-            let src = if recipe == Recipe::OnePolicy {
+            let src = if matches!(recipe, Recipe::OnePolicy | Recipe::OnePolicyGuarded) {
                 format!(
-                    "ours: {}, **one policy** for every scenario (best/ of {} run{})",
+                    "ours: {}, **one policy** for every scenario{} (best/ of {} run{})",
                     r.algorithm,
+                    if recipe == Recipe::OnePolicyGuarded {
+                        ", return guard"
+                    } else {
+                        ""
+                    },
                     r.episodes,
                     if r.episodes == 1 { "" } else { "s" }
                 )
