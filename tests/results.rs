@@ -103,16 +103,22 @@ fn committed_policies_reproduce_their_rows() {
     }
 }
 
-/// The committed generalists (results/generalist/NAME/{best,final}, one policy trained once over
-/// configs/generalist.toml): pure RL, and each flies on the current simulator exactly the rows of
+/// The committed generalists (results/generalist*/NAME/{best,final}, one policy trained once over
+/// configs/generalist*.toml): pure RL, and each flies on the current simulator exactly the rows of
 /// its committed benchmark files: the whole Table-4 grid, and the first 24 held-out scenarios
-/// (env i's scenario depends on i alone, so a shorter run flies the same first rows).
+/// (env i's scenario depends on i alone, so a shorter run flies the same first rows), each with
+/// the return guard where its `scenarios.json` says it was flown with it.
 #[test]
 fn committed_generalists_reproduce_their_benchmark_rows() {
     use airis::learn::eval::{eval_with, EvalRequest};
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("results/generalist");
+    let results = Path::new(env!("CARGO_MANIFEST_DIR")).join("results");
     let mut checked = 0;
-    for run in std::fs::read_dir(&root).unwrap() {
+    let runs = ["generalist", "generalist-guard", "generalist-ct"]
+        .iter()
+        .map(|r| results.join(r))
+        .filter(|r| r.is_dir())
+        .flat_map(|root| std::fs::read_dir(root).unwrap());
+    for run in runs {
         let run = run.unwrap().path();
         if !run.join("best").is_dir() {
             continue; // results/generalist/specialists: evaluations of other runs
@@ -129,13 +135,31 @@ fn committed_generalists_reproduce_their_benchmark_rows() {
             assert_eq!(t["bc_weight"].as_float(), Some(0.0));
             assert_eq!(t["dagger"].as_bool(), Some(false));
             assert_eq!(cfg["env_dist"]["enabled"].as_bool(), Some(true));
-            for (bench, envs) in [("heldout-table4", 11), ("heldout", 24)] {
+            for bench in [
+                "heldout-table4",
+                "heldout",
+                "heldout-p1",
+                "heldout-table4-unguarded",
+                "heldout-unguarded",
+            ] {
+                let Ok(summary) = std::fs::read_to_string(dir.join(bench).join("scenarios.json"))
+                else {
+                    continue;
+                };
+                let summary: serde_json::Value = serde_json::from_str(&summary).unwrap();
+                let envs = if bench.starts_with("heldout-table4") {
+                    11
+                } else {
+                    24
+                };
                 let config = Path::new(env!("CARGO_MANIFEST_DIR"))
                     .join("configs")
-                    .join(format!("{bench}.toml"));
+                    .join(format!("{}.toml", bench.trim_end_matches("-unguarded")));
+                let guard = summary["return_guard"].as_bool() == Some(true);
+                let sets = [format!("scenario.return_guard={guard}")];
                 let req = EvalRequest {
                     config: Some(&config),
-                    sets: &[],
+                    sets: &sets,
                     envs,
                 };
                 let ev = eval_with(&dir, &req, BackendKind::Cpu, false, 0).unwrap();
