@@ -349,8 +349,13 @@ fn fused_learned_slots_match_the_host_runner() {
         return;
     }
     // gn_offset features, and the scenario features (next GN, energies in joules) of the
-    // generalist, on envs of varied layouts, K and batteries.
-    for run in ["maddpoc-gn-s0", "generalist/maddpoc-s1"] {
+    // generalist, on envs of varied layouts, K and batteries; the last with the return guard
+    // (its slots stopped inside the kernel as on the host: the flags hold `guarded`).
+    for run in [
+        "maddpoc-gn-s0",
+        "generalist/maddpoc-s1",
+        "generalist-guard/maddpoc-s0",
+    ] {
         fused_slots_match(run);
     }
 }
