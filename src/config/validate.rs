@@ -285,6 +285,7 @@ impl Config {
 pub(super) const FREE: &[&str] = &[
     "scenario.charging",
     "scenario.gn_seed",
+    "scenario.return_guard",
     "irs.explicit",
     "train.m_d",
     "train.xi_reg",
