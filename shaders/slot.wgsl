@@ -176,7 +176,7 @@ fn step_env(p: EnvParams, s: ptr<function, EnvState>, option_in: u32, action: ar
             m = vec3<f32>(s0.xm + dx * f, s0.ym + dy * f, s0.em - sc.e_step_mee);
             a = vec3<f32>(s0.xa - dx * f, s0.ya - dy * f, s0.ea - sc.e_step_mee);
         }
-        if (sc.return_guard != 0u && guarded_move(m, a)) {
+        if (guarded_move(m, a)) {
             option = TERM;
             (*s).flags = (*s).flags | FL_GUARDED;
             guard_fired = true;

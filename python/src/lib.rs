@@ -779,8 +779,6 @@ impl Batch {
         Ok(())
     }
 
-    /// Puts the envs `envs` at the start of an episode in the backend (a copy of the whole
-    /// state: the backends offer no per-env reset), the others untouched.
     /// With `[env_dist]`: every env whose episode just ended (the backend has restarted it under
     /// its old scenario) draws its next scenario and starts it; `obs` shows that start. The
     /// terminal observation was viewed under the old one.
@@ -806,6 +804,8 @@ impl Batch {
         Ok(())
     }
 
+    /// Puts the envs `envs` at the start of an episode in the backend (a copy of the whole
+    /// state: the backends offer no per-env reset), the others untouched.
     fn restart(&mut self, envs: &[usize]) -> PyResult<()> {
         if envs.is_empty() {
             return Ok(());

@@ -285,7 +285,7 @@ pub fn step_env<const TRACE: bool>(
             m = [s.xm + dx * f, s.ym + dy * f, s.em - sc.e_step_mee];
             a = [s.xa - dx * f, s.ya - dy * f, s.ea - sc.e_step_mee];
         }
-        if sc.return_guard != 0 && guarded_move(sc, m, a) {
+        if guarded_move(sc, m, a) {
             option = TERM;
             s.flags |= flags::GUARDED;
             guard_fired = true;
