@@ -2,7 +2,7 @@
 //! actors, one centralised critic Q(o, a_M, a_A), target copies, soft updates (MODEL.md §6).
 //! The actor set is pluggable: one actor per UAV ([`PairActors`]) or one 12 → 5 actor ([`JointActor`]).
 
-use super::dense::Run;
+use super::dense::{Run, Train};
 use super::nets::{
     adam, batch, host, rows, soft_update, split_matrices, step, ActorNet, Adam, AdamState, Batch,
     CriticNet, Dev,
@@ -263,9 +263,13 @@ impl<const H: usize, A: ActorSet> Intra<H, A> {
     pub fn target_q(&self, o2: Batch<OBS_DIM>) -> Vec<f32> {
         let (tm, ta) = self.actors.act_target(o2.clone());
         let ln = self.layer_norm;
-        let mut q = host(&self.critic_t.q(o2.clone(), tm.clone(), ta.clone(), ln));
+        let mut q = host(
+            &self
+                .critic_t
+                .q(o2.clone(), tm.clone(), ta.clone(), ln, Train::Weights),
+        );
         if let Some(tw) = &self.twin {
-            let q2 = host(&tw.critic_t.q(o2, tm, ta, ln));
+            let q2 = host(&tw.critic_t.q(o2, tm, ta, ln, Train::Weights));
             for (q, q2) in q.iter_mut().zip(q2) {
                 *q = q.min(q2);
             }
@@ -286,6 +290,7 @@ impl<const H: usize, A: ActorSet> Intra<H, A> {
                 b.a_m.clone().retaped(),
                 b.a_a.clone().retaped(),
                 layer_norm,
+                Train::Weights,
             );
             mse_loss(q, y.clone())
         };
@@ -312,6 +317,7 @@ impl<const H: usize, A: ActorSet> Intra<H, A> {
             zmv.clone().put_tape(tm).tanh(),
             zav.clone().put_tape(ta).tanh(),
             self.layer_norm,
+            Train::Actions,
         );
         let n_demo: f32 = b.demo.iter().sum();
         let loss = if self.bc_weight > 0.0 && n_demo > 0.0 {

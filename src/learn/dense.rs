@@ -1,5 +1,6 @@
 //! The learners' forward pass: dense layers `act(x·Wᵀ + b)` whose bias add, sums and ReLU run as
-//! one pass over the batch, forward and backward, around dfdx's own matmuls.
+//! one pass over the batch, forward and backward, around the matrix products of [`super::linear`]
+//! (dfdx's own untaped, gemm 0.19 on a tape).
 //!
 //! Why: dfdx 0.13 runs a broadcast bias add, each `+` of two layers and a ReLU as separate
 //! element-wise kernels that compute a strided index per element and allocate zeroed buffers;
@@ -9,6 +10,7 @@
 //! output and gradient is bit-identical to the dfdx module graph (`tests::fused_dense_*`). The
 //! modules, their parameters and checkpoints stay dfdx's; only `forward` is replaced by [`Run`].
 
+use super::linear::{fused, Grads, Part};
 use super::nets::{host, Batch, CriticNet, Dev};
 use crate::env::OBS_DIM;
 use dfdx::prelude::*;
@@ -19,16 +21,17 @@ type Lin<const I: usize, const O: usize> = modules::Linear<I, O, f32, Dev>;
 pub type MlpNet<const I: usize, const H: usize, const O: usize> =
     ((Lin<I, H>, ReLU), (Lin<H, H>, ReLU), Lin<H, O>);
 
-/// The forward pass of a learner's network, taped or not.
+/// The forward pass of a learner's network, taped or not. Its input is data (observations): no
+/// gradient flows back to it, only to the network's parameters.
 pub trait Run<const I: usize, const O: usize> {
     fn run<T: Tape<f32, Dev> + Merge<T>>(&self, x: Batch<I, T>) -> Batch<O, T>;
 }
 
 impl<const I: usize, const H: usize, const O: usize> Run<I, O> for MlpNet<I, H, O> {
     fn run<T: Tape<f32, Dev> + Merge<T>>(&self, x: Batch<I, T>) -> Batch<O, T> {
-        let h = dense(&self.0 .0, x, true);
-        let h = dense(&self.1 .0, h, true);
-        dense(&self.2, h, false)
+        let h = dense(&self.0 .0, x, true, Grads::WEIGHT);
+        let h = dense(&self.1 .0, h, true, Grads::ALL);
+        dense(&self.2, h, false, Grads::ALL)
     }
 }
 
@@ -42,23 +45,51 @@ impl<const I: usize, const H: usize, const O: usize> Run<I, O> for (MlpNet<I, H,
 impl<const H: usize> CriticNet<H> {
     /// Q-values, one per row: `ReLU(W_o·o + b + W_M·a_M + W_A·a_A)`, then the tail. The tape (if
     /// any) of `o` is merged with those of the actions. With `layer_norm` (`train.critic_layer_norm`)
-    /// each hidden pre-activation is normalised over its H units before the ReLU.
+    /// each hidden pre-activation is normalised over its H units before the ReLU. On a tape,
+    /// `train` says what the loss trains: the critic's weights (the critic step; the inputs
+    /// are data), or the actions through a frozen critic (the actor step).
     pub fn q<T: Tape<f32, Dev> + Merge<T>>(
         &self,
         o: Batch<OBS_DIM, T>,
         a_m: Batch<3, T>,
         a_a: Batch<2, T>,
         layer_norm: bool,
+        train: Train,
     ) -> Batch<1, T> {
-        let zo = o.matmul(self.lo.weight.retaped::<T>().permute());
-        let zm = a_m.matmul(self.lm.weight.retaped::<T>().permute());
-        let za = a_a.matmul(self.la.weight.retaped::<T>().permute());
-        let h = sum_bias_act([zo, zm, za], &self.lo.bias, !layer_norm);
+        let (first, rest, action) = match train {
+            Train::Weights => (Grads::WEIGHT, Grads::ALL, Grads::WEIGHT),
+            Train::Actions => (Grads::NONE, Grads::INPUT, Grads::INPUT),
+        };
+        let h = if T::OWNS_TAPE {
+            let (po, to) = Part::new(o, &self.lo.weight, first);
+            let (pm, tm) = Part::new(a_m, &self.lm.weight, action);
+            let (pa, ta) = Part::new(a_a, &self.la.weight, action);
+            let tape = to.merge(tm).merge(ta);
+            fused(
+                vec![po, pm, pa],
+                &self.lo.bias,
+                !layer_norm,
+                first.weight,
+                tape,
+            )
+        } else {
+            let zo = o.matmul(self.lo.weight.retaped::<T>().permute());
+            let zm = a_m.matmul(self.lm.weight.retaped::<T>().permute());
+            let za = a_a.matmul(self.la.weight.retaped::<T>().permute());
+            sum_bias_act([zo, zm, za], &self.lo.bias, !layer_norm)
+        };
         let h = norm_relu(h, layer_norm);
-        let h = dense(&self.tail.1, h, !layer_norm);
+        let h = dense(&self.tail.1, h, !layer_norm, rest);
         let h = norm_relu(h, layer_norm);
-        dense(&self.tail.3, h, false)
+        dense(&self.tail.3, h, false, rest)
     }
+}
+
+/// What a critic's loss trains (see [`CriticNet::q`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Train {
+    Weights,
+    Actions,
 }
 
 /// LayerNorm without the elementwise affine (its scale and shift would be parameters the
@@ -153,17 +184,25 @@ pub fn norm_relu<const H: usize, T: Tape<f32, Dev> + Merge<T>>(
     y.put_tape(tape)
 }
 
-/// `act(x·Wᵀ + b)` for a dfdx `Linear`: dfdx's matmul, then the fused bias (and ReLU).
+/// `act(x·Wᵀ + b)` for a dfdx `Linear`: on a tape one fused op ([`fused`], computing the
+/// gradients `grads` asks for, the bias's with the weight's); untaped, dfdx's matmul and then
+/// [`sum_bias_act`].
 pub fn dense<const I: usize, const O: usize, T: Tape<f32, Dev> + Merge<T>>(
     l: &Lin<I, O>,
     x: Batch<I, T>,
     relu: bool,
+    grads: Grads,
 ) -> Batch<O, T> {
+    if T::OWNS_TAPE {
+        let (p, tape) = Part::new(x, &l.weight, grads);
+        return fused(vec![p], &l.bias, relu, grads.weight, tape);
+    }
     let z = x.matmul(l.weight.retaped::<T>().permute());
     sum_bias_act([z], &l.bias, relu)
 }
 
-/// `act(((p_0 + b) + p_1) + …)` row by row; `relu` false is the identity.
+/// `act(((p_0 + b) + p_1) + …)` row by row; `relu` false is the identity. The untaped passes'
+/// layer (and, taped, the reference the fused op is tested against).
 pub fn sum_bias_act<const O: usize, const N: usize, T: Tape<f32, Dev> + Merge<T>>(
     parts: [Batch<O, T>; N],
     bias: &Tensor<Rank1<O>, f32, Dev>,

@@ -20,6 +20,7 @@ pub mod ddpoc;
 pub mod dense;
 pub mod eval;
 pub mod features;
+pub mod linear;
 pub mod maddpoc;
 pub mod nets;
 pub mod noise;

@@ -2,6 +2,7 @@
 
 use super::aids::unit_from_actions;
 use super::ddpg::{td_target, DaBatch, Intra, PairActors};
+use super::dense::Train;
 use super::nets::{batch, soft_update, Dev};
 use super::options::{beta_weight, option_target, select, Mask, OptionLearner};
 use super::replay::{da, dw, Replay};
@@ -236,7 +237,7 @@ fn twin_critic_bootstraps_from_the_smaller_target_critic() {
     let b = DaBatch::new(&dev, &fixed_da(64, 2));
     let q_of = |c: &super::nets::CriticNet<64>, intra: &Intra<64, PairActors<64>>| {
         let (tm, ta) = super::ddpg::ActorSet::act_target(&intra.actors, b.o2.clone());
-        super::nets::host(&c.q(b.o2.clone(), tm, ta, false))
+        super::nets::host(&c.q(b.o2.clone(), tm, ta, false, super::dense::Train::Weights))
     };
     let tw = intra.twin.as_ref().unwrap();
     let (q1, q2) = (q_of(&intra.critic_t, &intra), q_of(&tw.critic_t, &intra));
@@ -294,7 +295,13 @@ fn critic_layer_norm_makes_q_blind_to_the_first_layers_scale() {
     );
     let b = DaBatch::new(&dev, &fixed_da(64, 2));
     let q = |c: &super::nets::CriticNet<64>, ln: bool| {
-        super::nets::host(&c.q(b.o.clone(), b.a_m.clone(), b.a_a.clone(), ln))
+        super::nets::host(&c.q(
+            b.o.clone(),
+            b.a_m.clone(),
+            b.a_a.clone(),
+            ln,
+            super::dense::Train::Weights,
+        ))
     };
     let mut scaled = intra.critic.clone();
     scaled.lo.weight = scaled.lo.weight.clone() * 3.0;
@@ -1155,11 +1162,31 @@ fn outputs_and_grads<M: TensorCollection<f32, Dev>, const O: usize>(
     v
 }
 
-/// The learners' fused dense layers (bias, sums and ReLU in one pass) against dfdx's own module
-/// graph: outputs and every parameter gradient identical to the bit, so the fusion changed no
-/// committed result. Inputs include exact zeros so that ReLU's boundary is crossed.
+/// `fused` agrees with `plain` tensor by tensor to `rel` of each tensor's largest magnitude.
+fn assert_close(fused: &[Vec<f32>], plain: &[Vec<f32>], rel: f32) {
+    assert_eq!(fused.len(), plain.len());
+    for (k, (f, p)) in fused.iter().zip(plain).enumerate() {
+        assert_eq!(f.len(), p.len(), "tensor {k}: length");
+        let scale = p.iter().fold(1e-3f32, |m, v| m.max(v.abs()));
+        let worst = f
+            .iter()
+            .zip(p)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f32::max);
+        assert!(
+            worst <= rel * scale,
+            "tensor {k}: off by {worst} (scale {scale})"
+        );
+    }
+}
+
+/// The learners' taped layers (one fused op per layer: gemm 0.19's products, bias and ReLU)
+/// against dfdx's own module graph: the output and every parameter gradient agree to rounding
+/// (the products' sums may round differently). Untaped, what acting and evaluation run, the
+/// layers are dfdx's bit for bit, so every committed policy flies as it did. Inputs include
+/// exact zeros so that ReLU's boundary is crossed.
 #[test]
-fn fused_dense_layers_match_dfdx_bit_for_bit() {
+fn fused_dense_layers_match_dfdx() {
     use super::dense::Run;
     use super::nets::{ActorNet, CriticNet};
     let dev = Dev::seed_from_u64(11);
@@ -1187,32 +1214,24 @@ fn fused_dense_layers_match_dfdx_bit_for_bit() {
         &w3,
     );
     assert_eq!(fused.len(), 7, "output and six parameter gradients");
-    for (f, p) in fused.iter().zip(&plain) {
-        let (fb, pb): (Vec<u32>, Vec<u32>) = (
-            f.iter().map(|v| v.to_bits()).collect(),
-            p.iter().map(|v| v.to_bits()).collect(),
-        );
-        assert_eq!(fb, pb);
-    }
-    // Untaped forward of the bare MLP.
+    assert_close(&fused, &plain, 1e-5);
+    // Untaped forward of the bare MLP: dfdx's, bit for bit.
     let a = super::nets::host(&actor.0.run(x.clone()));
     let b = super::nets::host(&actor.0.forward(x.clone()));
-    assert_eq!(a, b);
+    assert_eq!(
+        a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+        b.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+    );
     // The critic with its split first layer, gradients to the parameters.
     let critic = CriticNet::<64>::new(&dev);
     let (fused, plain) = critic_fused_and_dfdx(&dev, &critic, &x, false);
     assert_eq!(fused.len(), 1 + 8, "output and eight parameter gradients");
-    for (f, p) in fused.iter().zip(&plain) {
-        assert_eq!(
-            f.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
-            p.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
-        );
-    }
+    assert_close(&fused, &plain, 1e-5);
 }
 
 /// The fused LayerNorm + ReLU of the normalised critic against dfdx's own `normalize` and `relu`
 /// in the same graph: output and every parameter gradient agree to rounding (the fused pass sums
-/// in another order, so not bit for bit), and the untaped forward is the taped one's output.
+/// in another order, so not bit for bit).
 #[test]
 fn fused_norm_relu_matches_dfdx_normalize() {
     use super::nets::CriticNet;
@@ -1222,23 +1241,54 @@ fn fused_norm_relu_matches_dfdx_normalize() {
     let critic = CriticNet::<64>::new(&dev);
     let (fused, plain) = critic_fused_and_dfdx(&dev, &critic, &x, true);
     assert_eq!(fused.len(), 1 + 8, "output and eight parameter gradients");
-    for (k, (f, p)) in fused.iter().zip(&plain).enumerate() {
-        let scale = p.iter().fold(1e-3f32, |m, v| m.max(v.abs()));
-        let worst = f
-            .iter()
-            .zip(p)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0, f32::max);
-        assert!(
-            worst <= 1e-4 * scale,
-            "tensor {k}: off by {worst} (scale {scale})"
+    assert_close(&fused, &plain, 1e-4);
+}
+
+/// The actor step's critic (`Train::Actions`: frozen weights, gradients to the actions only)
+/// against dfdx's module graph: the gradients of both actions agree to rounding, plain and with
+/// LayerNorm.
+#[test]
+fn critic_gradient_to_the_actions_matches_dfdx() {
+    use super::nets::{host, CriticNet};
+    let dev = Dev::seed_from_u64(13);
+    let n = 41;
+    let x: Tensor<(usize, Const<OBS_DIM>), f32, Dev> = dev.sample_normal_like(&(n, Const));
+    let a_m: Tensor<(usize, Const<3>), f32, Dev> = dev.sample_normal_like(&(n, Const));
+    let a_a: Tensor<(usize, Const<2>), f32, Dev> = dev.sample_normal_like(&(n, Const));
+    let w1: Tensor<(usize, Const<1>), f32, Dev> = dev.sample_normal_like(&(n, Const));
+    let critic = CriticNet::<64>::new(&dev);
+    for layer_norm in [false, true] {
+        let q = critic.q(
+            x.clone().retaped(),
+            a_m.clone().leaky_traced(),
+            a_a.clone().leaky_traced(),
+            layer_norm,
+            Train::Actions,
         );
+        let g = (q * w1.clone()).sum().backward();
+        let fused = vec![host(&g.get(&a_m)), host(&g.get(&a_a))];
+        let (tm, ta) = (a_m.clone().leaky_traced(), a_a.clone().leaky_traced());
+        let z = critic
+            .lo
+            .forward(x.clone().retaped::<OwnedTape<f32, Dev>>())
+            + critic.lm.forward(tm)
+            + critic.la.forward(ta);
+        let q = if layer_norm {
+            let h = z.normalize::<Axis<1>>(1e-5).relu();
+            let h = critic.tail.1.forward(h).normalize::<Axis<1>>(1e-5).relu();
+            critic.tail.3.forward(h)
+        } else {
+            critic.tail.forward(z)
+        };
+        let g = (q * w1.clone()).sum().backward();
+        let plain = vec![host(&g.get(&a_m)), host(&g.get(&a_a))];
+        assert_close(&fused, &plain, 1e-4);
     }
 }
 
 /// The critic's output and parameter gradients on random actions, through the fused pass and
 /// through dfdx's own module graph (with dfdx's `normalize` and `relu` where `layer_norm`).
-/// The untaped fused forward must give the taped one's output.
+/// The untaped forward must agree with the taped one's output to rounding.
 fn critic_fused_and_dfdx(
     dev: &Dev,
     critic: &super::nets::CriticNet<64>,
@@ -1256,11 +1306,18 @@ fn critic_fused_and_dfdx(
             a_m.clone().retaped(),
             a_a.clone().retaped(),
             layer_norm,
+            Train::Weights,
         ),
         &w1,
     );
-    let untaped = critic.q(x.clone(), a_m.clone(), a_a.clone(), layer_norm);
-    assert_eq!(super::nets::host(&untaped), fused[0]);
+    let untaped = critic.q(
+        x.clone(),
+        a_m.clone(),
+        a_a.clone(),
+        layer_norm,
+        Train::Weights,
+    );
+    assert_close(&[super::nets::host(&untaped)], &fused[..1], 1e-5);
     let dfdx_q = |o: Tensor<(usize, Const<OBS_DIM>), f32, Dev, OwnedTape<f32, Dev>>| {
         let z = critic.lo.forward(o)
             + critic

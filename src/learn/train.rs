@@ -672,6 +672,23 @@ pub fn train(
     out: &Path,
     progress: bool,
 ) -> Result<CheckpointState> {
+    // The whole run inside one rayon pool of the usual size (RAYON_NUM_THREADS, else every
+    // core): the learners' products are then called from a pool thread, which hands work to the
+    // other threads without the cold injection and wake-up of a call from outside the pool
+    // (docs/PERFORMANCE.md, "The learner"). The same threads do the same work, so every bit of
+    // the run is as it was.
+    let pool = rayon::ThreadPoolBuilder::new()
+        .build()
+        .context("building the thread pool")?;
+    pool.install(|| train_in_pool(start, kind, out, progress))
+}
+
+fn train_in_pool(
+    start: Start<'_>,
+    kind: BackendKind,
+    out: &Path,
+    progress: bool,
+) -> Result<CheckpointState> {
     // Wall time counts demonstrations and pretraining too (time to solution); a resumed run
     // continues its clock.
     let t_begin = Instant::now();
