@@ -67,7 +67,7 @@ impl<const H: usize> ActorSet for PairActors<H> {
     }
 
     fn act_target(&self, o: Batch<OBS_DIM>) -> (Batch<3>, Batch<2>) {
-        (self.m_t.run(o.clone()), self.a_t.run(o))
+        (self.m_t.run_in_update(o.clone()), self.a_t.run_in_update(o))
     }
 
     fn logits_taped(&self, o: Batch<OBS_DIM>) -> (Taped<3>, Taped<2>) {
@@ -137,7 +137,7 @@ impl<const H: usize> ActorSet for JointActor<H> {
     }
 
     fn act_target(&self, o: Batch<OBS_DIM>) -> (Batch<3>, Batch<2>) {
-        let u = self.mu_t.run(o);
+        let u = self.mu_t.run_in_update(o);
         (u.clone().matmul(self.sm.clone()), u.matmul(self.sa.clone()))
     }
 
@@ -266,10 +266,10 @@ impl<const H: usize, A: ActorSet> Intra<H, A> {
         let mut q = host(
             &self
                 .critic_t
-                .q(o2.clone(), tm.clone(), ta.clone(), ln, Train::Weights),
+                .q_in_update(o2.clone(), tm.clone(), ta.clone(), ln),
         );
         if let Some(tw) = &self.twin {
-            let q2 = host(&tw.critic_t.q(o2, tm, ta, ln, Train::Weights));
+            let q2 = host(&tw.critic_t.q_in_update(o2, tm, ta, ln));
             for (q, q2) in q.iter_mut().zip(q2) {
                 *q = q.min(q2);
             }

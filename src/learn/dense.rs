@@ -4,11 +4,13 @@
 //!
 //! Why: dfdx 0.13 runs a broadcast bias add, each `+` of two layers and a ReLU as separate
 //! element-wise kernels that compute a strided index per element and allocate zeroed buffers;
-//! `perf` put about a quarter of a MADDPOC update (width 128, batch 256) there. The fused pass does
-//! the same additions in the same order (`((x·W_oᵀ + b) + x_1·W_1ᵀ) + …`, then `max(·, 0)`), and its
-//! backward the same products and sums (bias gradients summed over rows in row order), so every
-//! output and gradient is bit-identical to the dfdx module graph (`tests::fused_dense_*`). The
-//! modules, their parameters and checkpoints stay dfdx's; only `forward` is replaced by [`Run`].
+//! `perf` put about a quarter of a MADDPOC update (width 128, batch 256) there. Untaped (acting,
+//! evaluation, the target networks), the pass does dfdx's additions in dfdx's order
+//! (`((x·W_oᵀ + b) + x_1·W_1ᵀ) + …`, then `max(·, 0)`), so its output is bit-identical to the dfdx
+//! module graph and every committed policy flies as it did. Taped (the losses), each layer is one
+//! op of [`super::linear`]; outputs and gradients agree with dfdx's graph to rounding
+//! (`tests::fused_dense_*`). The modules, their parameters and checkpoints stay dfdx's; only
+//! `forward` is replaced by [`Run`].
 
 use super::linear::{fused, Grads, Part};
 use super::nets::{host, Batch, CriticNet, Dev};
@@ -24,21 +26,42 @@ pub type MlpNet<const I: usize, const H: usize, const O: usize> =
 /// The forward pass of a learner's network, taped or not. Its input is data (observations): no
 /// gradient flows back to it, only to the network's parameters.
 pub trait Run<const I: usize, const O: usize> {
+    /// Taped: the fused ops of [`super::linear`]. Untaped (acting, evaluation): dfdx's products,
+    /// bit for bit as every committed policy was flown.
     fn run<T: Tape<f32, Dev> + Merge<T>>(&self, x: Batch<I, T>) -> Batch<O, T>;
+    /// Untaped, inside an update (targets, bootstraps): the taped passes' products, which are
+    /// faster; these values only feed the losses.
+    fn run_in_update(&self, x: Batch<I>) -> Batch<O>;
 }
 
 impl<const I: usize, const H: usize, const O: usize> Run<I, O> for MlpNet<I, H, O> {
     fn run<T: Tape<f32, Dev> + Merge<T>>(&self, x: Batch<I, T>) -> Batch<O, T> {
-        let h = dense(&self.0 .0, x, true, Grads::WEIGHT);
-        let h = dense(&self.1 .0, h, true, Grads::ALL);
-        dense(&self.2, h, false, Grads::ALL)
+        mlp(self, x, T::OWNS_TAPE)
     }
+
+    fn run_in_update(&self, x: Batch<I>) -> Batch<O> {
+        mlp(self, x, true)
+    }
+}
+
+fn mlp<const I: usize, const H: usize, const O: usize, T: Tape<f32, Dev> + Merge<T>>(
+    net: &MlpNet<I, H, O>,
+    x: Batch<I, T>,
+    fast: bool,
+) -> Batch<O, T> {
+    let h = dense(&net.0 .0, x, true, Grads::WEIGHT, fast);
+    let h = dense(&net.1 .0, h, true, Grads::ALL, fast);
+    dense(&net.2, h, false, Grads::ALL, fast)
 }
 
 /// An actor: the MLP, then tanh (dfdx's, already a single contiguous pass).
 impl<const I: usize, const H: usize, const O: usize> Run<I, O> for (MlpNet<I, H, O>, Tanh) {
     fn run<T: Tape<f32, Dev> + Merge<T>>(&self, x: Batch<I, T>) -> Batch<O, T> {
         self.0.run(x).tanh()
+    }
+
+    fn run_in_update(&self, x: Batch<I>) -> Batch<O> {
+        self.0.run_in_update(x).tanh()
     }
 }
 
@@ -56,11 +79,35 @@ impl<const H: usize> CriticNet<H> {
         layer_norm: bool,
         train: Train,
     ) -> Batch<1, T> {
+        self.q_with(o, a_m, a_a, layer_norm, train, T::OWNS_TAPE)
+    }
+
+    /// [`CriticNet::q`] untaped inside an update (the TD target), with the taped passes'
+    /// products (see [`Run::run_in_update`]).
+    pub fn q_in_update(
+        &self,
+        o: Batch<OBS_DIM>,
+        a_m: Batch<3>,
+        a_a: Batch<2>,
+        layer_norm: bool,
+    ) -> Batch<1> {
+        self.q_with(o, a_m, a_a, layer_norm, Train::Weights, true)
+    }
+
+    fn q_with<T: Tape<f32, Dev> + Merge<T>>(
+        &self,
+        o: Batch<OBS_DIM, T>,
+        a_m: Batch<3, T>,
+        a_a: Batch<2, T>,
+        layer_norm: bool,
+        train: Train,
+        fast: bool,
+    ) -> Batch<1, T> {
         let (first, rest, action) = match train {
             Train::Weights => (Grads::WEIGHT, Grads::ALL, Grads::WEIGHT),
             Train::Actions => (Grads::NONE, Grads::INPUT, Grads::INPUT),
         };
-        let h = if T::OWNS_TAPE {
+        let h = if fast {
             let (po, to) = Part::new(o, &self.lo.weight, first);
             let (pm, tm) = Part::new(a_m, &self.lm.weight, action);
             let (pa, ta) = Part::new(a_a, &self.la.weight, action);
@@ -79,9 +126,9 @@ impl<const H: usize> CriticNet<H> {
             sum_bias_act([zo, zm, za], &self.lo.bias, !layer_norm)
         };
         let h = norm_relu(h, layer_norm);
-        let h = dense(&self.tail.1, h, !layer_norm, rest);
+        let h = dense(&self.tail.1, h, !layer_norm, rest, fast);
         let h = norm_relu(h, layer_norm);
-        dense(&self.tail.3, h, false, rest)
+        dense(&self.tail.3, h, false, rest, fast)
     }
 }
 
@@ -184,16 +231,17 @@ pub fn norm_relu<const H: usize, T: Tape<f32, Dev> + Merge<T>>(
     y.put_tape(tape)
 }
 
-/// `act(x·Wᵀ + b)` for a dfdx `Linear`: on a tape one fused op ([`fused`], computing the
-/// gradients `grads` asks for, the bias's with the weight's); untaped, dfdx's matmul and then
-/// [`sum_bias_act`].
+/// `act(x·Wᵀ + b)` for a dfdx `Linear`: `fast` (always on a tape) one fused op ([`fused`],
+/// computing the gradients `grads` asks for, the bias's with the weight's); else dfdx's matmul
+/// and then [`sum_bias_act`].
 pub fn dense<const I: usize, const O: usize, T: Tape<f32, Dev> + Merge<T>>(
     l: &Lin<I, O>,
     x: Batch<I, T>,
     relu: bool,
     grads: Grads,
+    fast: bool,
 ) -> Batch<O, T> {
-    if T::OWNS_TAPE {
+    if fast || T::OWNS_TAPE {
         let (p, tape) = Part::new(x, &l.weight, grads);
         return fused(vec![p], &l.bias, relu, grads.weight, tape);
     }

@@ -220,3 +220,77 @@ pub fn fused<const O: usize, T: Tape<f32, Dev>>(
     });
     y.put_tape(tape)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The products give the same bits on one thread and on the pool, for the shapes of an
+    /// update (forward x·Wᵀ, dW = gᵀ·x whose inner dimension is the batch, the n = 1 and m = 1
+    /// paths): a run's results do not depend on the thread count.
+    #[test]
+    fn products_are_the_same_on_any_thread_count() {
+        let mut rng = crate::rng::Pcg32::for_env(1, 0);
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        for (m, n, k, lhs_t) in [
+            (1024, 256, 256, false),
+            (256, 256, 1024, true),
+            (4096, 1, 256, false),
+            (1, 256, 4096, true),
+        ] {
+            let lhs: Vec<f32> = (0..m * k).map(|_| rng.symmetric()).collect();
+            let rhs: Vec<f32> = (0..k * n).map(|_| rng.symmetric()).collect();
+            let run = |par: bool| {
+                let (lhs, rhs) = (&lhs, &rhs);
+                pool.install(move || {
+                    let mut out = vec![0.25f32; m * n];
+                    let l = if lhs_t {
+                        (lhs.as_ptr(), 1, m as isize)
+                    } else {
+                        (lhs.as_ptr(), k as isize, 1)
+                    };
+                    let par = if par {
+                        gemm19::Parallelism::Rayon(2)
+                    } else {
+                        gemm19::Parallelism::None
+                    };
+                    // SAFETY: out m×n, lhs m×k (or its transpose's storage), rhs k×n.
+                    unsafe {
+                        gemm19::gemm(
+                            m,
+                            n,
+                            k,
+                            out.as_mut_ptr(),
+                            1,
+                            n as isize,
+                            true,
+                            l.0,
+                            l.2,
+                            l.1,
+                            rhs.as_ptr(),
+                            1,
+                            n as isize,
+                            1.0,
+                            1.0,
+                            false,
+                            false,
+                            false,
+                            par,
+                        );
+                    }
+                    out
+                })
+            };
+            let (a, b) = (run(false), run(true));
+            let d = a
+                .iter()
+                .zip(&b)
+                .filter(|(x, y)| x.to_bits() != y.to_bits())
+                .count();
+            assert_eq!(d, 0, "{m}x{n}x{k}: {d} of {} differ", m * n);
+        }
+    }
+}

@@ -102,8 +102,8 @@ impl<const H: usize> Oc<H> {
         let disc = column(rows_, w, da::DISC, da::DISC + 1);
         let o: Batch<OBS_DIM> = batch(&self.dev, &o_flat);
         let o2: Batch<OBS_DIM> = batch(&self.dev, &o2_flat);
-        let q = rows(&self.options.q.run(o.clone()));
-        let q2 = rows(&self.options.q.run(o2));
+        let q = rows(&self.options.q.run_in_update(o.clone()));
+        let q2 = rows(&self.options.q.run_in_update(o2));
         let c = COMM as usize;
         let adv: Vec<f32> = (0..n)
             .map(|i| self.reward_scale * r[i] + disc[i] * (1.0 - done[i]) * q2[i][c] - q[i][c])

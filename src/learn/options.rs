@@ -245,9 +245,9 @@ impl<const H: usize> OptionLearner<H> {
             .map(|c| c.try_into().expect("row"))
             .collect();
 
-        let q_t2 = rows(&self.q_t.run(o2.clone()));
-        let b_t2 = rows(&self.beta_t.run(o2.clone()).sigmoid());
-        let q_on2 = rows(&self.q.run(o2.clone()));
+        let q_t2 = rows(&self.q_t.run_in_update(o2.clone()));
+        let b_t2 = rows(&self.beta_t.run_in_update(o2.clone()).sigmoid());
+        let q_on2 = rows(&self.q.run_in_update(o2.clone()));
         let y: Vec<f32> = (0..n)
             .map(|i| {
                 option_target(

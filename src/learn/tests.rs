@@ -237,7 +237,7 @@ fn twin_critic_bootstraps_from_the_smaller_target_critic() {
     let b = DaBatch::new(&dev, &fixed_da(64, 2));
     let q_of = |c: &super::nets::CriticNet<64>, intra: &Intra<64, PairActors<64>>| {
         let (tm, ta) = super::ddpg::ActorSet::act_target(&intra.actors, b.o2.clone());
-        super::nets::host(&c.q(b.o2.clone(), tm, ta, false, super::dense::Train::Weights))
+        super::nets::host(&c.q_in_update(b.o2.clone(), tm, ta, false))
     };
     let tw = intra.twin.as_ref().unwrap();
     let (q1, q2) = (q_of(&intra.critic_t, &intra), q_of(&tw.critic_t, &intra));
