@@ -171,12 +171,13 @@ class VecEnv(_GymVectorEnv):
     - SAME_STEP: the step that ends an episode returns the next episode's first observation;
       the end state's is ``infos["final_obs"][i]`` (where ``infos["_final_obs"][i]``). Unlike
       SyncVectorEnv, ``final_obs`` is an (N, 12) float array, not an object array; rows
-      outside the mask are stale.
+      outside the mask are 0 (``copy=False``: stale).
     - DISABLED: as NEXT_STEP, but the env waits for ``reset(options={"reset_mask": mask})``;
       stepping it before is refused.
 
     ``infos["airis_episode"][name][i]`` are the metrics of the episode that ended (where
-    ``infos["_airis_episode"][i]``, on the step that returns ``terminated``).
+    ``infos["_airis_episode"][i]``, on the step that returns ``terminated``); the other rows
+    are 0 (as SyncVectorEnv's infos; ``copy=False``: stale).
     """
 
     def __init__(
@@ -372,8 +373,8 @@ class VecEnv(_GymVectorEnv):
 
     def step(self, actions: Mapping[str, np.ndarray]):
         """One slot of every env; ``actions`` is a dict of batched arrays like ``action_space``
-        samples. Returns (obs, reward, terminated, truncated, infos), all views of the
-        simulator's buffers. Non-finite action components are counted (``nonfinite`` in the
+        samples. Returns (obs, reward, terminated, truncated, infos): new arrays (``copy=True``)
+        or views of the simulator's buffers (``copy=False``). Non-finite action components are counted (``nonfinite`` in the
         episode metrics) and replaced by 0; they never reach the state. Refused actions
         (a ``TypeError`` / ``ValueError`` / ``KeyError`` naming the entry) change nothing."""
         try:
@@ -389,16 +390,23 @@ class VecEnv(_GymVectorEnv):
         if len(keys) != 3:
             extra = sorted(map(str, set(keys) - {"option", "muav", "auav"}))
             raise KeyError(f"actions: unknown key {extra[0]!r} (expected option, muav, auav)")
-        self._batch.step(_array(opt, "option"), _array(m, "muav"), _array(a, "auav"),
-                         self.physical_actions)
-        v = self._views
         if not self.copy:
+            self._batch.step(_array(opt, "option"), _array(m, "muav"), _array(a, "auav"),
+                             self.physical_actions)
+            v = self._views
             return v["obs"], v["reward"], v["terminated"], v["truncated"], dict(self._info)
-        info = {k: a.copy() for k, a in self._info.items() if k != EPISODE_KEY}
-        # The metrics: one contiguous copy of the records, then a field view of it per metric.
-        rec = v["episode_rows"].copy().view(_EPISODE_DTYPE)[:, 0]
+        # New arrays, written by the Rust side straight from its buffers (memory that earlier
+        # steps returned and Python dropped is reused, not paged in afresh).
+        r = self._batch.step(_array(opt, "option"), _array(m, "muav"), _array(a, "auav"),
+                             self.physical_actions, True)
+        # The metrics: one record array (0 outside the mask), a field view of it per metric.
+        rec = r[11].view(_EPISODE_DTYPE)[:, 0]
+        info = {"reward_option": r[4], "rate": r[5], "valid": r[6], "option": r[7],
+                "prev_option": r[8], "returning": r[9], "_" + EPISODE_KEY: r[10]}
+        if len(r) > 12:
+            info["final_obs"], info["_final_obs"] = r[12], r[13]
         info[EPISODE_KEY] = {f: rec[f] for f in EPISODE_FIELDS}
-        return v["obs"].copy(), v["reward"].copy(), v["terminated"].copy(), v["truncated"].copy(), info
+        return r[0], r[1], r[2], r[3], info
 
     def close_extras(self, **kwargs):
         self._batch = None

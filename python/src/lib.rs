@@ -23,8 +23,10 @@ use numpy::{
 };
 use pyo3::exceptions::{PyMemoryError, PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
+use pyo3::types::PyTuple;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
 
 /// When an env whose episode ended starts its next one (Gymnasium 1.x's `AutoresetMode`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -83,6 +85,223 @@ struct Batch {
     /// With `[env_dist]`: each env's next scenario, drawn when its episode ends (as `airis
     /// train` draws them, from the same streams under the same seed).
     redraw: Option<Redraw>,
+    /// The envs whose episode ended in the last step (where `terminated`), in order.
+    done_list: Vec<usize>,
+    /// The memory of the arrays `step(copy=True)` returned, back from Python.
+    pool: Arc<Pool>,
+}
+
+/// One of the arrays that `step(copy=True)` returns (what its memory holds).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Kind {
+    /// (N, OBS_DIM) float32.
+    Obs,
+    /// (N,) float32.
+    Reward,
+    RewardOption,
+    Rate,
+    /// (N,) uint32.
+    Valid,
+    Option_,
+    PrevOption,
+    /// (N,) bool: `terminated` (and the masks of the infos, copies of it).
+    Bools,
+    Truncated,
+    Returning,
+    /// (N, EPISODE_WORDS) uint32, 0 outside `terminated`.
+    Episode,
+    /// (N, OBS_DIM) float32, 0 outside `terminated`.
+    FinalObs,
+}
+
+/// 4-byte words of one [`EpisodeMetrics`] record.
+const EPISODE_WORDS: usize = std::mem::size_of::<EpisodeMetrics>() / 4;
+
+impl Kind {
+    /// u32 words of the array's memory for `n` envs.
+    fn words(self, n: usize) -> usize {
+        use Kind::*;
+        match self {
+            Obs | FinalObs => n * OBS_DIM,
+            Episode => n * EPISODE_WORDS,
+            Reward | RewardOption | Rate | Valid | Option_ | PrevOption => n,
+            Bools | Truncated | Returning => n.div_ceil(4),
+        }
+    }
+}
+
+/// Memory of arrays that `step(copy=True)` returned and Python has dropped (every array and
+/// view of it), kept for the next steps: a fresh allocation of megabytes is paged in by the
+/// kernel at every step (a page fault per 4 KiB), recycled memory is already there. At most
+/// [`POOL_CAP`] buffers are kept; memory beyond that is freed.
+#[derive(Default)]
+struct Pool {
+    free: Mutex<Vec<Vec<u32>>>,
+}
+
+/// Buffers a [`Pool`] keeps: two steps' worth, so that a loop that holds one step's arrays
+/// while it takes the next step's reuses memory.
+const POOL_CAP: usize = 28;
+
+impl Pool {
+    fn lock(&self) -> std::sync::MutexGuard<'_, Vec<Vec<u32>>> {
+        self.free.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// A buffer of `words` words (its content arbitrary).
+    fn take(&self, words: usize) -> Vec<u32> {
+        let mut free = self.lock();
+        match free.iter().position(|v| v.len() == words) {
+            Some(i) => free.swap_remove(i),
+            None => {
+                drop(free);
+                vec![0; words]
+            }
+        }
+    }
+
+    fn give(&self, v: Vec<u32>) {
+        let mut free = self.lock();
+        if free.len() < POOL_CAP && !v.is_empty() {
+            free.push(v);
+        }
+    }
+}
+
+/// The owner (numpy `base`) of an array that `step(copy=True)` returned: its memory goes back
+/// to the pool when Python drops the last array that views it.
+#[pyclass(module = "airis._airis", frozen)]
+struct PooledBuffer {
+    // Written only before the arrays exist, read and written by numpy afterwards (through the
+    // pointer taken from it), never touched here again but to be moved back into the pool.
+    words: Vec<u32>,
+    pool: Arc<Pool>,
+}
+
+impl Drop for PooledBuffer {
+    fn drop(&mut self) {
+        self.pool.give(std::mem::take(&mut self.words));
+    }
+}
+
+/// The copies of `step(copy=True)` into `bufs` (one per kind, [`Kind::words`] long): the
+/// outputs copied, `Episode` and `FinalObs` zeroed but for the envs in `done`. On rayon's pool
+/// where N is large (one buffer a task: they are independent).
+fn fill_copies(
+    kinds: &[Kind],
+    bufs: &mut [Vec<u32>],
+    out: &StepOutput,
+    term: &[bool],
+    truncated: &[bool],
+    done: &[usize],
+) {
+    fn words<T: bytemuck::Pod>(x: &[T]) -> &[u32] {
+        bytemuck::cast_slice(x)
+    }
+    fn bools(x: &[bool]) -> &[u8] {
+        // SAFETY: a bool is one byte, 0 or 1.
+        unsafe { std::slice::from_raw_parts(x.as_ptr().cast::<u8>(), x.len()) }
+    }
+    let fill = |k: Kind, buf: &mut Vec<u32>| {
+        use Kind::*;
+        let n = term.len();
+        match k {
+            Obs => buf.copy_from_slice(words(&out.obs)),
+            Reward => buf.copy_from_slice(words(&out.reward)),
+            RewardOption => buf.copy_from_slice(words(&out.reward_option)),
+            Rate => buf.copy_from_slice(words(&out.rate)),
+            Valid => buf.copy_from_slice(&out.valid),
+            Option_ => buf.copy_from_slice(&out.option),
+            PrevOption => buf.copy_from_slice(&out.prev_option),
+            Bools | Truncated | Returning => {
+                let src = match k {
+                    Bools => term,
+                    Truncated => truncated,
+                    _ => &out.returning,
+                };
+                bytemuck::cast_slice_mut::<u32, u8>(buf)[..n].copy_from_slice(bools(src));
+            }
+            Episode => {
+                buf.fill(0);
+                for &i in done {
+                    buf[i * EPISODE_WORDS..(i + 1) * EPISODE_WORDS]
+                        .copy_from_slice(words(std::slice::from_ref(&out.episode[i])));
+                }
+            }
+            FinalObs => {
+                buf.fill(0);
+                for &i in done {
+                    buf[i * OBS_DIM..(i + 1) * OBS_DIM]
+                        .copy_from_slice(words(&out.terminal_obs[i]));
+                }
+            }
+        }
+    };
+    if par_chunk(term.len()) >= term.len() {
+        for (&k, b) in kinds.iter().zip(bufs.iter_mut()) {
+            fill(k, b);
+        }
+    } else {
+        use rayon::prelude::*;
+        kinds
+            .par_iter()
+            .zip(bufs.par_iter_mut())
+            .for_each(|(&k, b)| fill(k, b));
+    }
+}
+
+/// `words` (filled by [`fill_copies`]) as the numpy array of kind `k`, owned by a
+/// [`PooledBuffer`] that gives the memory back to `pool` when Python drops it.
+fn pooled_array<'py>(
+    py: Python<'py>,
+    pool: &Arc<Pool>,
+    k: Kind,
+    mut words: Vec<u32>,
+    n: usize,
+) -> PyResult<Bound<'py, PyAny>> {
+    use Kind::*;
+    let p = words.as_mut_ptr();
+    let owner = Bound::new(
+        py,
+        PooledBuffer {
+            words,
+            pool: pool.clone(),
+        },
+    )?
+    .into_any();
+    /// # Safety
+    /// `p` points to `n` elements of `T` owned by `owner`.
+    unsafe fn one<'py, T: Element>(
+        p: *mut u32,
+        n: usize,
+        owner: Bound<'py, PyAny>,
+    ) -> Bound<'py, PyAny> {
+        let v = unsafe { ArrayView1::from_shape_ptr((n,), p.cast::<T>()) };
+        unsafe { PyArray1::borrow_from_array(&v, owner) }.into_any()
+    }
+    /// # Safety
+    /// `p` points to `n * w` elements of `T` owned by `owner`.
+    unsafe fn rows<'py, T: Element>(
+        p: *mut u32,
+        n: usize,
+        w: usize,
+        owner: Bound<'py, PyAny>,
+    ) -> Bound<'py, PyAny> {
+        let v = unsafe { ArrayView2::from_shape_ptr((n, w), p.cast::<T>()) };
+        unsafe { PyArray2::borrow_from_array(&v, owner) }.into_any()
+    }
+    // SAFETY: `p` points to `k.words(n)` words owned by `owner`, which the array keeps alive
+    // (its base) and which nothing else reads or writes until it is dropped; every shape below
+    // fits in those words (a bool is a byte, 4 to a word).
+    unsafe {
+        Ok(match k {
+            Obs | FinalObs => rows::<f32>(p, n, OBS_DIM, owner),
+            Episode => rows::<u32>(p, n, EPISODE_WORDS, owner),
+            Reward | RewardOption | Rate => one::<f32>(p, n, owner),
+            Valid | Option_ | PrevOption => one::<u32>(p, n, owner),
+            Bools | Truncated | Returning => one::<bool>(p, n, owner),
+        })
+    }
 }
 
 /// Host bytes per env that this crate adds to the backend's [`batch_bytes`]: the flags and the
@@ -143,18 +362,65 @@ fn dtype_name(x: &Bound<'_, PyAny>) -> String {
     }
 }
 
-/// An option value as an integer in {CHARGE, COMM, TERM}, or None.
-trait OptionValue: Element + Copy + std::fmt::Display {
-    fn option(self) -> Option<u32>;
+/// Rows per chunk of a parallel O(N) pass over the envs: one chunk per thread of rayon's pool
+/// (the one the CPU backend steps on), none under [`PAR_MIN_ROWS`].
+fn par_chunk(n: usize) -> usize {
+    n.div_ceil(rayon::current_num_threads()).max(PAR_MIN_ROWS)
+}
+
+/// Below this many rows a pass runs on the caller's thread: handing work to the pool costs
+/// more than the pass.
+const PAR_MIN_ROWS: usize = 16384;
+
+/// `f(first_row, dst_chunk, src_chunk)` over matching chunks of `dst` (rows) and `src`
+/// (`width` elements a row), on rayon's pool where N is large, else on the caller's thread.
+fn par_rows<D: Send, S: Sync>(
+    dst: &mut [D],
+    src: &[S],
+    width: usize,
+    f: impl Fn(usize, &mut [D], &[S]) + Sync,
+) {
+    use rayon::prelude::*;
+    let ch = par_chunk(dst.len());
+    if ch >= dst.len() {
+        return f(0, dst, src);
+    }
+    dst.par_chunks_mut(ch)
+        .zip(src.par_chunks(ch * width))
+        .enumerate()
+        .for_each(|(c, (d, s))| f(c * ch, d, s));
+}
+
+/// `f(first_row, chunk)` over chunks of `dst`, as [`par_rows`].
+fn par_each<D: Send>(dst: &mut [D], f: impl Fn(usize, &mut [D]) + Sync) {
+    use rayon::prelude::*;
+    let ch = par_chunk(dst.len());
+    if ch >= dst.len() {
+        return f(0, dst);
+    }
+    dst.par_chunks_mut(ch)
+        .enumerate()
+        .for_each(|(c, d)| f(c * ch, d));
+}
+
+/// An option value as an integer in {CHARGE, COMM, TERM}.
+trait OptionValue: Element + Copy + Send + Sync + std::fmt::Display {
+    /// The value as u32 (meaningful where [`Self::is_option`]).
+    fn raw(self) -> u32;
+    fn is_option(self) -> bool;
 }
 
 macro_rules! int_option {
     ($($t:ty),*) => {$(
         impl OptionValue for $t {
             #[inline(always)]
-            fn option(self) -> Option<u32> {
-                #[allow(unused_comparisons)]
-                if self >= 0 as $t && (self as u64) <= TERM as u64 { Some(self as u32) } else { None }
+            fn raw(self) -> u32 {
+                self as u32
+            }
+            #[inline(always)]
+            fn is_option(self) -> bool {
+                // Negative values wrap to huge ones.
+                (self as i64 as u64) <= TERM as u64
             }
         }
     )*};
@@ -165,9 +431,13 @@ macro_rules! float_option {
     ($($t:ty),*) => {$(
         impl OptionValue for $t {
             #[inline(always)]
-            fn option(self) -> Option<u32> {
+            fn raw(self) -> u32 {
+                self as u32
+            }
+            #[inline(always)]
+            fn is_option(self) -> bool {
                 // Exact integers only: 1.0 is COMM, 0.5 and NaN are refused.
-                (self == 0.0 || self == 1.0 || self == 2.0).then_some(self as u32)
+                self == 0.0 || self == 1.0 || self == 2.0
             }
         }
     )*};
@@ -188,55 +458,75 @@ fn read_options<T: OptionValue>(v: ArrayViewD<'_, T>, dst: &mut [u32]) -> PyResu
             "option[{i}] = {x}: expected 0 (CHARGE), 1 (COMM) or 2 (TERM)"
         ))
     };
+    let first_bad = |i0: usize, it: &mut dyn Iterator<Item = T>| {
+        it.enumerate()
+            .find(|&(_, x)| !x.is_option())
+            .map(|(i, x)| (i0 + i, x))
+    };
     match v.as_slice() {
         Some(s) => {
-            for (i, (d, &x)) in dst.iter_mut().zip(s).enumerate() {
-                *d = x.option().ok_or_else(|| bad(i, x))?;
+            // Branch-free (it vectorises); the first bad entry is looked for only if any.
+            let any_bad = std::sync::atomic::AtomicBool::new(false);
+            par_rows(dst, s, 1, |_, d, s| {
+                let mut ok = true;
+                for (d, &x) in d.iter_mut().zip(s) {
+                    *d = x.raw();
+                    ok &= x.is_option();
+                }
+                if !ok {
+                    any_bad.store(true, std::sync::atomic::Ordering::Relaxed);
+                }
+            });
+            if any_bad.into_inner() {
+                if let Some((i, x)) = first_bad(0, &mut s.iter().copied()) {
+                    return Err(bad(i, x));
+                }
             }
         }
         None => {
-            for (i, (d, &x)) in dst.iter_mut().zip(v.iter()).enumerate() {
-                *d = x.option().ok_or_else(|| bad(i, x))?;
+            if let Some((i, x)) = first_bad(0, &mut v.iter().copied()) {
+                return Err(bad(i, x));
+            }
+            for (d, &x) in dst.iter_mut().zip(v.iter()) {
+                *d = x.raw();
             }
         }
     }
     Ok(())
 }
 
-/// An actor's (N, width) float32 or float64 array into components `at..at + width` of each
-/// env's action row.
-fn write_actor(
+/// An actor's (N, W) float32 or float64 array into components `at..at + W` of each env's
+/// action row, on rayon's pool where N is large.
+fn write_actor<const W: usize>(
     x: &Bound<'_, PyAny>,
     name: &str,
     dst: &mut [[f32; ACT_DIM]],
     at: usize,
-    width: usize,
 ) -> PyResult<()> {
-    fn rows<T: Element + Copy + Into<f64>>(
+    fn rows<T: Element + Copy + Send + Sync + Into<f64>, const W: usize>(
         v: ArrayViewD<'_, T>,
         name: &str,
         dst: &mut [[f32; ACT_DIM]],
         at: usize,
-        width: usize,
     ) -> PyResult<()> {
         let n = dst.len();
-        if v.shape() != [n, width] {
+        if v.shape() != [n, W] {
             return Err(value_err(format!(
-                "{name}: shape {}, expected ({n}, {width})",
+                "{name}: shape {}, expected ({n}, {W})",
                 py_shape(v.shape())
             )));
         }
         match v.as_slice() {
-            Some(s) => {
-                for (d, r) in dst.iter_mut().zip(s.chunks_exact(width)) {
-                    for (k, &x) in r.iter().enumerate() {
-                        d[at + k] = x.into() as f32;
+            Some(s) => par_rows(dst, s, W, |_, d, s| {
+                for (d, r) in d.iter_mut().zip(s.chunks_exact(W)) {
+                    for k in 0..W {
+                        d[at + k] = r[k].into() as f32;
                     }
                 }
-            }
+            }),
             None => {
                 for (i, d) in dst.iter_mut().enumerate() {
-                    for k in 0..width {
+                    for k in 0..W {
                         d[at + k] = v[[i, k]].into() as f32;
                     }
                 }
@@ -245,10 +535,10 @@ fn write_actor(
         Ok(())
     }
     if let Ok(a) = x.extract::<PyReadonlyArrayDyn<'_, f32>>() {
-        return rows(a.as_array(), name, dst, at, width);
+        return rows::<f32, W>(a.as_array(), name, dst, at);
     }
     if let Ok(a) = x.extract::<PyReadonlyArrayDyn<'_, f64>>() {
-        return rows(a.as_array(), name, dst, at, width);
+        return rows::<f64, W>(a.as_array(), name, dst, at);
     }
     Err(PyTypeError::new_err(format!(
         "{name}: dtype {}, expected float32 (or float64)",
@@ -523,6 +813,8 @@ impl Batch {
             pending_list: Vec::new(),
             first_obs: vec![[0.0; OBS_DIM]; num_envs],
             redraw: dist.map(|d| Redraw::new(d, num_envs, seed)),
+            done_list: Vec::new(),
+            pool: Arc::new(Pool::default()),
         };
         b.backend_name = b.backend.name();
         b.reset_all()?;
@@ -582,83 +874,40 @@ impl Batch {
     /// p_t [W]). Non-finite components become 0 and are counted in the episode's `nonfinite`;
     /// they never reach the state. Refused input changes nothing. The GIL is released while
     /// the batch steps.
-    #[pyo3(signature = (options, muav, auav, physical=false))]
-    fn step(
-        &mut self,
-        py: Python<'_>,
-        options: &Bound<'_, PyAny>,
-        muav: &Bound<'_, PyAny>,
-        auav: &Bound<'_, PyAny>,
+    ///
+    /// `copy = False` returns None (the views of `views()` hold the step's outputs); `copy =
+    /// True` returns new arrays that nothing else sees or rewrites: (obs, reward, terminated,
+    /// truncated, reward_option, rate, valid, option, prev_option, returning, terminated,
+    /// episode_rows) and in SAME_STEP also (final_obs, terminated). The rows of
+    /// `episode_rows` and `final_obs` outside `terminated` are 0. Their memory is recycled
+    /// once Python has dropped every array (and view) of it, so that a loop that drops what
+    /// it was given does not page in fresh memory every step.
+    #[pyo3(signature = (options, muav, auav, physical=false, copy=false))]
+    fn step<'py>(
+        slf: &Bound<'py, Self>,
+        options: &Bound<'py, PyAny>,
+        muav: &Bound<'py, PyAny>,
+        auav: &Bound<'py, PyAny>,
         physical: bool,
-    ) -> PyResult<()> {
-        if self.autoreset == Autoreset::Disabled {
-            if let Some(&i) = self.pending_list.first() {
-                return Err(value_err(format!(
-                    "env {i} ended its episode and autoreset_mode is DISABLED: reset it first \
-                     (reset(options={{\"reset_mask\": mask}}))"
-                )));
-            }
+        copy: bool,
+    ) -> PyResult<Option<Bound<'py, PyTuple>>> {
+        let py = slf.py();
+        let mut b = slf.try_borrow_mut()?;
+        b.step_into(py, options, muav, auav, physical)?;
+        if !copy {
+            return Ok(None);
         }
-        self.read_options(options)?;
-        let acts = &mut self.input.actions;
-        write_actor(muav, "muav", acts, 0, 3)?;
-        write_actor(auav, "auav", acts, 3, 2)?;
-        if !physical {
-            let (sc, head) = (&self.scenario, self.head);
-            // The head reads the observation the agents decided at (GN-frame: positions only,
-            // which the features leave as they are).
-            for (u, o) in acts.iter_mut().zip(&self.out.obs) {
-                *u = head.to_physical(sc, *u, o);
-            }
+        let b = &mut *b;
+        let kinds = b.copy_kinds();
+        let mut bufs: Vec<Vec<u32>> = kinds.iter().map(|k| b.pool.take(k.words(b.n))).collect();
+        let (out, term, trunc, done) = (&b.out, &b.terminated, &b.truncated, &b.done_list);
+        py.detach(|| fill_copies(&kinds, &mut bufs, out, term, trunc, done));
+        let n = b.n;
+        let mut items: Vec<Bound<'py, PyAny>> = Vec::with_capacity(kinds.len());
+        for (k, words) in kinds.iter().zip(bufs) {
+            items.push(pooled_array(py, &b.pool, *k, words, n)?);
         }
-        // NEXT_STEP: an env whose episode ended last step ignores its action. The backend has
-        // it at the start of its next episode already; TERM there (both UAVs at the station)
-        // lands at once and auto-resets it to that same start, where the option is honoured.
-        for &i in &self.pending_list {
-            self.input.options[i] = TERM;
-            self.input.actions[i] = [0.0; ACT_DIM];
-        }
-        let (backend, input, out) = (&mut self.backend, &self.input, &mut self.out);
-        py.detach(|| backend.step(input, out))
-            .map_err(|e| PyRuntimeError::new_err(format!("{e:#}")))?;
-        if self.features != Features::Paper {
-            self.features.apply_step(self.backend.spec(), &mut self.out);
-        }
-        let out = &mut self.out;
-        // The envs that did not land (P1 ignores TERM until its safety rule): back to the start.
-        let mut restart = Vec::new();
-        for &i in &self.pending_list {
-            if out.done[i] == 0 {
-                restart.push(i);
-            }
-            out.obs[i] = self.first_obs[i];
-            out.reward[i] = 0.0;
-            out.reward_option[i] = 0.0;
-            out.rate[i] = 0.0;
-            out.valid[i] = 0;
-            out.option[i] = COMM;
-            out.prev_option[i] = COMM;
-            out.returning[i] = false;
-            out.done[i] = 0;
-            self.pending[i] = false;
-        }
-        self.pending_list.clear();
-        if !restart.is_empty() {
-            py.detach(|| self.restart(&restart))?;
-        }
-        self.redraw_finished()?;
-        let out = &mut self.out;
-        let hold = self.autoreset != Autoreset::SameStep;
-        for (i, (t, &d)) in self.terminated.iter_mut().zip(&out.done).enumerate() {
-            *t = d != 0;
-            if *t && hold {
-                self.first_obs[i] = out.obs[i];
-                out.obs[i] = out.terminal_obs[i];
-                self.pending[i] = true;
-                self.pending_list.push(i);
-            }
-        }
-        Ok(())
+        Ok(Some(PyTuple::new(py, items)?))
     }
 
     /// Zero-copy views of the step's buffers, keyed by name (created once; every step rewrites
@@ -762,6 +1011,178 @@ impl Batch {
 }
 
 impl Batch {
+    /// The step of [`Batch::step`] into the output buffers (`out`, `terminated`, `done_list`).
+    fn step_into(
+        &mut self,
+        py: Python<'_>,
+        options: &Bound<'_, PyAny>,
+        muav: &Bound<'_, PyAny>,
+        auav: &Bound<'_, PyAny>,
+        physical: bool,
+    ) -> PyResult<()> {
+        if self.autoreset == Autoreset::Disabled {
+            if let Some(&i) = self.pending_list.first() {
+                return Err(value_err(format!(
+                    "env {i} ended its episode and autoreset_mode is DISABLED: reset it first \
+                     (reset(options={{\"reset_mask\": mask}}))"
+                )));
+            }
+        }
+        // The arrays are read with the GIL held (no Python thread can write them meanwhile),
+        // on rayon's pool where N is large.
+        self.read_options(options)?;
+        let acts = &mut self.input.actions;
+        write_actor::<3>(muav, "muav", acts, 0)?;
+        write_actor::<2>(auav, "auav", acts, 3)?;
+        if !physical {
+            let (sc, head) = (&self.scenario, self.head);
+            // The head reads the observation the agents decided at (GN-frame: positions only,
+            // which the features leave as they are).
+            par_rows(acts, &self.out.obs, 1, |_, u, o| {
+                for (u, o) in u.iter_mut().zip(o) {
+                    *u = head.to_physical(sc, *u, o);
+                }
+            });
+        }
+        // NEXT_STEP: an env whose episode ended last step ignores its action. The backend has
+        // it at the start of its next episode already; TERM there (both UAVs at the station)
+        // lands at once and auto-resets it to that same start, where the option is honoured.
+        for &i in &self.pending_list {
+            self.input.options[i] = TERM;
+            self.input.actions[i] = [0.0; ACT_DIM];
+        }
+        let (backend, input, out) = (&mut self.backend, &self.input, &mut self.out);
+        py.detach(|| backend.step(input, out))
+            .map_err(|e| PyRuntimeError::new_err(format!("{e:#}")))?;
+        if self.features != Features::Paper {
+            // `Features::apply_step` (next and terminal observations), on rayon's pool.
+            let (f, spec, out) = (self.features, self.backend.spec(), &mut self.out);
+            for rows in [&mut out.obs, &mut out.terminal_obs] {
+                par_each(rows, |i0, r| f.apply_all(spec, i0, r));
+            }
+        }
+        let out = &mut self.out;
+        // The envs that did not land (P1 ignores TERM until its safety rule): back to the start.
+        // Those that landed are at the start already, and the backend's observation of it is
+        // the first observation that `first_obs` holds (the same state, the same function).
+        let mut restart = Vec::new();
+        for &i in &self.pending_list {
+            if out.done[i] == 0 {
+                restart.push(i);
+                out.obs[i] = self.first_obs[i];
+            }
+            out.reward[i] = 0.0;
+            out.reward_option[i] = 0.0;
+            out.rate[i] = 0.0;
+            out.valid[i] = 0;
+            out.option[i] = COMM;
+            out.prev_option[i] = COMM;
+            out.returning[i] = false;
+            out.done[i] = 0;
+            self.pending[i] = false;
+        }
+        self.pending_list.clear();
+        if !restart.is_empty() {
+            py.detach(|| self.restart(&restart))?;
+        }
+        // One pass over N (on rayon's pool): `terminated` from `done`, the envs that ended
+        // (`done_list`) and, where the step holds the end state (NEXT_STEP, DISABLED), `obs`
+        // showing it while `first_obs` keeps the next episode's start. With `[env_dist]` the
+        // start is the redrawn scenario's, so the holding waits for the redraw.
+        let hold = self.autoreset != Autoreset::SameStep;
+        let hold_now = hold && self.redraw.is_none();
+        let n = self.n;
+        let out = &mut self.out;
+        let chunks: Vec<Vec<usize>> = {
+            use rayon::prelude::*;
+            let f = |i0: usize,
+                     t: &mut [bool],
+                     d: &[u32],
+                     obs: &mut [[f32; OBS_DIM]],
+                     fin: &[[f32; OBS_DIM]],
+                     first: &mut [[f32; OBS_DIM]],
+                     pend: &mut [bool]| {
+                let mut ended = Vec::new();
+                for (k, (t, &d)) in t.iter_mut().zip(d).enumerate() {
+                    *t = d != 0;
+                    if d != 0 {
+                        ended.push(i0 + k);
+                        if hold_now {
+                            first[k] = obs[k];
+                            obs[k] = fin[k];
+                            pend[k] = true;
+                        }
+                    }
+                }
+                ended
+            };
+            let (term, first, pend) =
+                (&mut self.terminated, &mut self.first_obs, &mut self.pending);
+            let ch = par_chunk(n);
+            if ch >= n {
+                vec![f(
+                    0,
+                    term,
+                    &out.done,
+                    &mut out.obs,
+                    &out.terminal_obs,
+                    first,
+                    pend,
+                )]
+            } else {
+                term.par_chunks_mut(ch)
+                    .zip(out.done.par_chunks(ch))
+                    .zip(out.obs.par_chunks_mut(ch))
+                    .zip(out.terminal_obs.par_chunks(ch))
+                    .zip(first.par_chunks_mut(ch))
+                    .zip(pend.par_chunks_mut(ch))
+                    .enumerate()
+                    .map(|(c, (((((t, d), o), fin), fi), p))| f(c * ch, t, d, o, fin, fi, p))
+                    .collect()
+            }
+        };
+        self.done_list.clear();
+        for c in chunks {
+            self.done_list.extend(c);
+        }
+        self.redraw_finished()?;
+        if hold && !hold_now {
+            let out = &mut self.out;
+            for &i in &self.done_list {
+                self.first_obs[i] = out.obs[i];
+                out.obs[i] = out.terminal_obs[i];
+                self.pending[i] = true;
+            }
+        }
+        if hold {
+            self.pending_list.extend_from_slice(&self.done_list);
+        }
+        Ok(())
+    }
+
+    /// The arrays `step(copy=True)` returns, in its order.
+    fn copy_kinds(&self) -> Vec<Kind> {
+        use Kind::*;
+        let mut k = vec![
+            Obs,
+            Reward,
+            Bools,
+            Truncated,
+            RewardOption,
+            Rate,
+            Valid,
+            Option_,
+            PrevOption,
+            Returning,
+            Bools,
+            Episode,
+        ];
+        if self.autoreset == Autoreset::SameStep {
+            k.extend([FinalObs, Bools]);
+        }
+        k
+    }
+
     fn reset_all(&mut self) -> PyResult<()> {
         let b = &mut self.backend;
         b.reset();
@@ -779,18 +1200,15 @@ impl Batch {
         Ok(())
     }
 
-    /// With `[env_dist]`: every env whose episode just ended (the backend has restarted it under
-    /// its old scenario) draws its next scenario and starts it; `obs` shows that start. The
-    /// terminal observation was viewed under the old one.
+    /// With `[env_dist]`: every env whose episode just ended (`done_list`; the backend has
+    /// restarted it under its old scenario) draws its next scenario and starts it; `obs` shows
+    /// that start. The terminal observation was viewed under the old one.
     fn redraw_finished(&mut self) -> PyResult<()> {
         let Some(redraw) = &mut self.redraw else {
             return Ok(());
         };
         let err = |e: anyhow::Error| PyRuntimeError::new_err(format!("{e:#}"));
-        for i in 0..self.n {
-            if self.out.done[i] == 0 {
-                continue;
-            }
+        for &i in &self.done_list {
             let d = redraw.next(i);
             self.backend
                 .set_scenario(i, d.params(i as u32), &d.layout)
@@ -840,6 +1258,7 @@ impl Batch {
 #[pymodule]
 fn _airis(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Batch>()?;
+    m.add_class::<PooledBuffer>()?;
     m.add("OBS_DIM", OBS_DIM)?;
     m.add("ACT_DIM", ACT_DIM)?;
     m.add("MAX_GNS", MAX_GNS)?;

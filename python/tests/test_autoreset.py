@@ -58,10 +58,14 @@ def pair(mode, **kw):
     return ours, ref
 
 
+@pytest.mark.parametrize("features", ["paper", "scenario"])
 @pytest.mark.parametrize("p1", [False, True], ids=["P2", "P1"])
 @pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
-def test_autoreset_mode_matches_sync_vector_env(mode, p1):
+def test_autoreset_mode_matches_sync_vector_env(mode, p1, features):
+    # The learners' features too: NEXT_STEP's first observation after an end is the backend's
+    # (for an env that landed), which must be the one its features made at the end.
     kw = {"set": {"scenario.charging": False}} if p1 else {}
+    kw["features"] = features
     ours, ref = pair(mode, **kw)
     assert ours.metadata["autoreset_mode"] == ref.metadata["autoreset_mode"] == mode
     o1, _ = ours.reset(seed=0)

@@ -171,6 +171,86 @@ def test_by_default_step_returns_copies_that_the_next_step_leaves_alone():
     assert not np.array_equal(snap[0][0], snap[-1][0])
 
 
+def test_copies_are_recycled_only_once_nothing_views_them():
+    """copy=True reuses the memory of arrays that Python dropped (no fresh pages every step),
+    but never memory that anything still sees: a kept view, or one metric of the infos."""
+    n = 16
+    env = airis.VecEnv(n, autoreset_mode="same_step")
+    env.reset()
+    rng = np.random.default_rng(2)
+    kept, snap, addresses = [], [], set()
+    for t in range(300):
+        obs, rew, term, trunc, infos = env.step(random_actions(rng, n))
+        addresses.add(obs.ctypes.data)
+        if t % 10 == 0:  # keep a view of the observation and one metric, drop the rest
+            kept.append((obs[:, 8], infos["airis_episode"]["e_m"], infos["final_obs"][:, 0]))
+            snap.append([x.copy() for x in kept[-1]])
+        del obs, rew, term, trunc, infos
+    for k, s in zip(kept, snap):
+        for x, y in zip(k, s):
+            np.testing.assert_array_equal(x, y)
+    # The dropped steps' observations came from a handful of buffers (the kept ones aside).
+    assert len(addresses) <= len(kept) + 4, len(addresses)
+
+
+@pytest.mark.parametrize("mode", ["next_step", "same_step"])
+def test_a_batch_split_across_threads_steps_each_env_as_a_small_batch(mode):
+    """At this N the step's passes over the envs (the actions read, the action head, the
+    features, the flags and the autoreset bookkeeping, the copies) run in chunks on rayon's
+    pool (on a machine with two or more cores). The envs are independent: env i's outputs are
+    those of a small batch given env i's actions, at the start, at the chunk border and at
+    the end of the batch; metrics and final observations are 0 outside the mask."""
+    n = 33000  # two chunks of 16500 envs
+    rows = np.r_[0:3, n // 2 - 3:n // 2 + 3, n - 3:n]
+    # A few batteries (each distinct one is checked against the config's rules).
+    em = np.random.default_rng(0).choice(np.linspace(30000, 45000, 6), n)
+    kw = dict(autoreset_mode=mode, features="scenario", action_head="xy")
+    big, small = airis.VecEnv(n, e_mmax=em, **kw), airis.VecEnv(len(rows), e_mmax=em[rows], **kw)
+    ob, _ = big.reset()
+    os_, _ = small.reset()
+    np.testing.assert_array_equal(ob[rows], os_)
+    rng = np.random.default_rng(3)
+    ends = 0
+    for t in range(150):
+        a = random_actions(rng, n)
+        a["option"] = np.where(rng.random(n) < 0.97, a["option"] % 2, TERM)
+        got_b = big.step(a)
+        got_s = small.step({k: v[rows] for k, v in a.items()})
+        for x, y in zip(got_b[:4], got_s[:4]):
+            np.testing.assert_array_equal(x[rows], y, err_msg=f"step {t}")
+        ib, is_ = got_b[4], got_s[4]
+        for k in ("reward_option", "rate", "valid", "option", "prev_option", "returning",
+                  "_airis_episode"):
+            np.testing.assert_array_equal(ib[k][rows], is_[k], err_msg=f"{k} at step {t}")
+        term = got_b[2]
+        for f in airis.EPISODE_FIELDS:
+            np.testing.assert_array_equal(ib["airis_episode"][f][rows], is_["airis_episode"][f])
+            assert not ib["airis_episode"][f][~term].any()
+        if mode == "same_step":
+            np.testing.assert_array_equal(ib["final_obs"][rows], is_["final_obs"])
+            assert not ib["final_obs"][~term].any() and term[ib["_final_obs"]].all()
+        ends += int(term[rows].sum())
+    assert ends >= 2 * len(rows), f"only {ends} episode ends among the compared envs"
+
+
+def test_a_bad_option_far_into_a_large_batch_is_named_and_changes_nothing():
+    n = 40000
+    env = airis.VecEnv(n, autoreset_mode="same_step", copy=False)
+    obs, _ = env.reset()
+    before = obs.copy()
+    good = random_actions(np.random.default_rng(0), n)
+    for bad, msg in (([30001, 35000], r"option\[30001\] = 3: expected 0"),
+                     ([7, 39999], r"option\[7\] = 3: expected 0")):
+        opt = good["option"].copy()
+        opt[bad] = 3
+        with pytest.raises(ValueError, match=msg):
+            env.step(dict(good, option=opt))
+        np.testing.assert_array_equal(obs, before)
+    twin = airis.VecEnv(n, autoreset_mode="same_step", copy=False)
+    twin.reset()
+    np.testing.assert_array_equal(env.step(good)[0], twin.step(good)[0])
+
+
 # -- bad input ------------------------------------------------------------------------------
 def test_unknown_config_key_has_the_cli_message(airis_bin, tmp_path):
     r = run_cli(airis_bin, "rollout", "--set", "scenario.nope=1", "--out", tmp_path)
