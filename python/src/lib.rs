@@ -87,6 +87,8 @@ struct Batch {
     redraw: Option<Redraw>,
     /// The envs whose episode ended in the last step (where `terminated`), in order.
     done_list: Vec<usize>,
+    /// N + 1 slots for the branch-free gathering of `done_list`.
+    scratch: Vec<usize>,
     /// The memory of the arrays `step(copy=True)` returned, back from Python.
     pool: Arc<Pool>,
 }
@@ -304,10 +306,10 @@ fn pooled_array<'py>(
     }
 }
 
-/// Host bytes per env that this crate adds to the backend's [`batch_bytes`]: the flags and the
-/// first observations of the autoreset modes.
+/// Host bytes per env that this crate adds to the backend's [`batch_bytes`]: the flags, the
+/// first observations of the autoreset modes and the lists of envs (pending, ended, scratch).
 const PY_BYTES_PER_ENV: u128 =
-    (3 * std::mem::size_of::<bool>() + std::mem::size_of::<usize>() + 4 * OBS_DIM) as u128;
+    (3 * std::mem::size_of::<bool>() + 3 * std::mem::size_of::<usize>() + 4 * OBS_DIM) as u128;
 
 /// Refuses (before anything is allocated) a batch that cannot fit in this machine's available
 /// memory, with the CLI's message (`MemAvailable` of /proc/meminfo, where there is one).
@@ -466,18 +468,12 @@ fn read_options<T: OptionValue>(v: ArrayViewD<'_, T>, dst: &mut [u32]) -> PyResu
     match v.as_slice() {
         Some(s) => {
             // Branch-free (it vectorises); the first bad entry is looked for only if any.
-            let any_bad = std::sync::atomic::AtomicBool::new(false);
-            par_rows(dst, s, 1, |_, d, s| {
-                let mut ok = true;
-                for (d, &x) in d.iter_mut().zip(s) {
-                    *d = x.raw();
-                    ok &= x.is_option();
-                }
-                if !ok {
-                    any_bad.store(true, std::sync::atomic::Ordering::Relaxed);
-                }
-            });
-            if any_bad.into_inner() {
+            let mut ok = true;
+            for (d, &x) in dst.iter_mut().zip(s) {
+                *d = x.raw();
+                ok &= x.is_option();
+            }
+            if !ok {
                 if let Some((i, x)) = first_bad(0, &mut s.iter().copied()) {
                     return Err(bad(i, x));
                 }
@@ -495,8 +491,42 @@ fn read_options<T: OptionValue>(v: ArrayViewD<'_, T>, dst: &mut [u32]) -> PyResu
     Ok(())
 }
 
+/// Both actors' arrays into the action rows: one pass writing whole rows where both are
+/// contiguous float32 of the right shapes (what a policy gives), else [`write_actor`] for
+/// each (any other dtype or layout, and the refusals).
+fn write_actors(
+    muav: &Bound<'_, PyAny>,
+    auav: &Bound<'_, PyAny>,
+    dst: &mut [[f32; ACT_DIM]],
+) -> PyResult<()> {
+    let n = dst.len();
+    if let (Ok(m), Ok(a)) = (
+        muav.extract::<PyReadonlyArrayDyn<'_, f32>>(),
+        auav.extract::<PyReadonlyArrayDyn<'_, f32>>(),
+    ) {
+        let (m, a) = (m.as_array(), a.as_array());
+        if let (Some(ms), Some(as_), true, true) = (
+            m.as_slice(),
+            a.as_slice(),
+            m.shape() == [n, 3],
+            a.shape() == [n, 2],
+        ) {
+            for ((d, m), a) in dst
+                .iter_mut()
+                .zip(ms.chunks_exact(3))
+                .zip(as_.chunks_exact(2))
+            {
+                *d = [m[0], m[1], m[2], a[0], a[1]];
+            }
+            return Ok(());
+        }
+    }
+    write_actor::<3>(muav, "muav", dst, 0)?;
+    write_actor::<2>(auav, "auav", dst, 3)
+}
+
 /// An actor's (N, W) float32 or float64 array into components `at..at + W` of each env's
-/// action row, on rayon's pool where N is large.
+/// action row.
 fn write_actor<const W: usize>(
     x: &Bound<'_, PyAny>,
     name: &str,
@@ -517,13 +547,13 @@ fn write_actor<const W: usize>(
             )));
         }
         match v.as_slice() {
-            Some(s) => par_rows(dst, s, W, |_, d, s| {
-                for (d, r) in d.iter_mut().zip(s.chunks_exact(W)) {
+            Some(s) => {
+                for (d, r) in dst.iter_mut().zip(s.chunks_exact(W)) {
                     for k in 0..W {
                         d[at + k] = r[k].into() as f32;
                     }
                 }
-            }),
+            }
             None => {
                 for (i, d) in dst.iter_mut().enumerate() {
                     for k in 0..W {
@@ -814,6 +844,7 @@ impl Batch {
             first_obs: vec![[0.0; OBS_DIM]; num_envs],
             redraw: dist.map(|d| Redraw::new(d, num_envs, seed)),
             done_list: Vec::new(),
+            scratch: vec![0; num_envs + 1],
             pool: Arc::new(Pool::default()),
         };
         b.backend_name = b.backend.name();
@@ -893,7 +924,7 @@ impl Batch {
     ) -> PyResult<Option<Bound<'py, PyTuple>>> {
         let py = slf.py();
         let mut b = slf.try_borrow_mut()?;
-        b.step_into(py, options, muav, auav, physical)?;
+        b.step_into(py, options, muav, auav, physical, copy)?;
         if !copy {
             return Ok(None);
         }
@@ -1011,7 +1042,8 @@ impl Batch {
 }
 
 impl Batch {
-    /// The step of [`Batch::step`] into the output buffers (`out`, `terminated`, `done_list`).
+    /// The step of [`Batch::step`] into the output buffers (`out`, `terminated`, and
+    /// `done_list` where `copy` or the autoreset mode needs it).
     fn step_into(
         &mut self,
         py: Python<'_>,
@@ -1019,6 +1051,7 @@ impl Batch {
         muav: &Bound<'_, PyAny>,
         auav: &Bound<'_, PyAny>,
         physical: bool,
+        copy: bool,
     ) -> PyResult<()> {
         if self.autoreset == Autoreset::Disabled {
             if let Some(&i) = self.pending_list.first() {
@@ -1028,13 +1061,14 @@ impl Batch {
                 )));
             }
         }
-        // The arrays are read with the GIL held (no Python thread can write them meanwhile),
-        // on rayon's pool where N is large.
+        // The arrays are read with the GIL held (no Python thread can write them meanwhile), in
+        // one serial pass each: they are too short for rayon's pool to pay (the wake-up of its
+        // threads costs more, on a loaded machine much more).
         self.read_options(options)?;
         let acts = &mut self.input.actions;
-        write_actor::<3>(muav, "muav", acts, 0)?;
-        write_actor::<2>(auav, "auav", acts, 3)?;
+        write_actors(muav, auav, acts)?;
         if !physical {
+            // The head's arithmetic (polar_of's atan2 and sqrt for "xy") is worth the pool.
             let (sc, head) = (&self.scenario, self.head);
             // The head reads the observation the agents decided at (GN-frame: positions only,
             // which the features leave as they are).
@@ -1085,65 +1119,39 @@ impl Batch {
         if !restart.is_empty() {
             py.detach(|| self.restart(&restart))?;
         }
-        // One pass over N (on rayon's pool): `terminated` from `done`, the envs that ended
-        // (`done_list`) and, where the step holds the end state (NEXT_STEP, DISABLED), `obs`
-        // showing it while `first_obs` keeps the next episode's start. With `[env_dist]` the
-        // start is the redrawn scenario's, so the holding waits for the redraw.
+        // `terminated` from `done` and the envs that ended (`done_list`, needed to hold the
+        // end state, redraw a scenario or copy the records), in one branch-free pass over N
+        // (the ended envs are few and scattered: a branch on each would mispredict, and the
+        // loop below is a plain one over them whose memory accesses overlap).
         let hold = self.autoreset != Autoreset::SameStep;
-        let hold_now = hold && self.redraw.is_none();
-        let n = self.n;
+        let need_list = hold || self.redraw.is_some() || copy;
         let out = &mut self.out;
-        let chunks: Vec<Vec<usize>> = {
-            use rayon::prelude::*;
-            let f = |i0: usize,
-                     t: &mut [bool],
-                     d: &[u32],
-                     obs: &mut [[f32; OBS_DIM]],
-                     fin: &[[f32; OBS_DIM]],
-                     first: &mut [[f32; OBS_DIM]],
-                     pend: &mut [bool]| {
-                let mut ended = Vec::new();
-                for (k, (t, &d)) in t.iter_mut().zip(d).enumerate() {
-                    *t = d != 0;
-                    if d != 0 {
-                        ended.push(i0 + k);
-                        if hold_now {
-                            first[k] = obs[k];
-                            obs[k] = fin[k];
-                            pend[k] = true;
-                        }
-                    }
-                }
-                ended
-            };
-            let (term, first, pend) =
-                (&mut self.terminated, &mut self.first_obs, &mut self.pending);
-            let ch = par_chunk(n);
-            if ch >= n {
-                vec![f(
-                    0,
-                    term,
-                    &out.done,
-                    &mut out.obs,
-                    &out.terminal_obs,
-                    first,
-                    pend,
-                )]
-            } else {
-                term.par_chunks_mut(ch)
-                    .zip(out.done.par_chunks(ch))
-                    .zip(out.obs.par_chunks_mut(ch))
-                    .zip(out.terminal_obs.par_chunks(ch))
-                    .zip(first.par_chunks_mut(ch))
-                    .zip(pend.par_chunks_mut(ch))
-                    .enumerate()
-                    .map(|(c, (((((t, d), o), fin), fi), p))| f(c * ch, t, d, o, fin, fi, p))
-                    .collect()
+        if need_list {
+            let list = &mut self.scratch;
+            let mut k = 0;
+            for (i, (t, &d)) in self.terminated.iter_mut().zip(&out.done).enumerate() {
+                *t = d != 0;
+                list[k] = i;
+                k += (d != 0) as usize;
             }
-        };
-        self.done_list.clear();
-        for c in chunks {
-            self.done_list.extend(c);
+            self.done_list.clear();
+            self.done_list.extend_from_slice(&list[..k]);
+        } else {
+            self.done_list.clear();
+            for (t, &d) in self.terminated.iter_mut().zip(&out.done) {
+                *t = d != 0;
+            }
+        }
+        // Where the step holds the end state (NEXT_STEP, DISABLED): `obs` shows it while
+        // `first_obs` keeps the next episode's start. With `[env_dist]` the start is the
+        // redrawn scenario's, so the holding waits for the redraw.
+        let hold_now = hold && self.redraw.is_none();
+        if hold_now {
+            for &i in &self.done_list {
+                self.first_obs[i] = out.obs[i];
+                out.obs[i] = out.terminal_obs[i];
+                self.pending[i] = true;
+            }
         }
         self.redraw_finished()?;
         if hold && !hold_now {
