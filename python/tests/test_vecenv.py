@@ -195,11 +195,11 @@ def test_copies_are_recycled_only_once_nothing_views_them():
 
 @pytest.mark.parametrize("mode", ["next_step", "same_step"])
 def test_a_batch_split_across_threads_steps_each_env_as_a_small_batch(mode):
-    """At this N the step's passes over the envs (the actions read, the action head, the
-    features, the flags and the autoreset bookkeeping, the copies) run in chunks on rayon's
-    pool (on a machine with two or more cores). The envs are independent: env i's outputs are
-    those of a small batch given env i's actions, at the start, at the chunk border and at
-    the end of the batch; metrics and final observations are 0 outside the mask."""
+    """At this N the action head, the features and the copies run in chunks on rayon's pool
+    (on a machine with two or more cores), and NEXT_STEP holds many envs at once. The envs are
+    independent: env i's outputs are those of a small batch given env i's actions, at the
+    start, at the chunk border and at the end of the batch; with copy=True the metrics and
+    final observations are 0 outside the mask."""
     n = 33000  # two chunks of 16500 envs
     rows = np.r_[0:3, n // 2 - 3:n // 2 + 3, n - 3:n]
     # A few batteries (each distinct one is checked against the config's rules).
