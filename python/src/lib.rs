@@ -1,7 +1,9 @@
 //! `airis._airis`: the Rust core of the Python package. One [`Batch`] owns a backend (CPU or
 //! wgpu) of N environments and the step's output buffers; Python sees those buffers as numpy
 //! arrays that view the Rust memory (no copy), created once and refreshed in place by every
-//! `step`. The Gymnasium and PettingZoo classes are thin Python over this (`airis/__init__.py`).
+//! `step`; `step(copy=True)` also returns new arrays of them, in memory recycled from earlier
+//! steps' arrays once Python has dropped them ([`Pool`]). The Gymnasium and PettingZoo classes
+//! are thin Python over this (`airis/__init__.py`).
 
 use airis::backend::make_gpu_backend;
 use airis::config::{BackendKind, Config};
@@ -533,7 +535,7 @@ fn write_actor<const W: usize>(
     dst: &mut [[f32; ACT_DIM]],
     at: usize,
 ) -> PyResult<()> {
-    fn rows<T: Element + Copy + Send + Sync + Into<f64>, const W: usize>(
+    fn rows<T: Element + Copy + Into<f64>, const W: usize>(
         v: ArrayViewD<'_, T>,
         name: &str,
         dst: &mut [[f32; ACT_DIM]],
