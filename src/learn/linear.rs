@@ -223,7 +223,6 @@ pub fn fused<const O: usize, T: Tape<f32, Dev>>(
 
 #[cfg(test)]
 mod tests {
-    use super::*;
 
     /// The products give the same bits on one thread and on the pool, for the shapes of an
     /// update (forward x·Wᵀ, dW = gᵀ·x whose inner dimension is the batch, the n = 1 and m = 1
