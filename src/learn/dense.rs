@@ -250,7 +250,7 @@ pub fn dense<const I: usize, const O: usize, T: Tape<f32, Dev> + Merge<T>>(
 }
 
 /// `act(((p_0 + b) + p_1) + …)` row by row; `relu` false is the identity. The untaped passes'
-/// layer (and, taped, the reference the fused op is tested against).
+/// layer (acting and evaluation), in dfdx's order of additions.
 pub fn sum_bias_act<const O: usize, const N: usize, T: Tape<f32, Dev> + Merge<T>>(
     parts: [Batch<O, T>; N],
     bias: &Tensor<Rank1<O>, f32, Dev>,
@@ -276,46 +276,9 @@ pub fn sum_bias_act<const O: usize, const N: usize, T: Tape<f32, Dev> + Merge<T>
             *y = if relu { s.max(0.0) } else { s };
         }
     }
+    // Only untaped passes come here (a taped layer is one op of `super::linear`), so there is
+    // no backward pass to register.
+    debug_assert!(!T::OWNS_TAPE, "sum_bias_act on a tape");
     let dev = parts[0].device().clone();
-    if !T::OWNS_TAPE {
-        return dev.tensor_from_vec(out, (rows, Const::<O>)).put_tape(tape);
-    }
-    // ReLU's derivative: its input > 0, which is its output > 0.
-    let mask: Vec<bool> = if relu {
-        out.iter().map(|&y| y > 0.0).collect()
-    } else {
-        Vec::new()
-    };
-    let y = dev.tensor_from_vec(out, (rows, Const::<O>));
-    let (y_id, bias) = (y.clone(), bias.clone());
-    tape.add_backward_op(move |grads| {
-        // Borrow the output's gradient by taking it out of the map (public API allows one
-        // mutable borrow at a time) and put it back afterwards.
-        let go = std::mem::take(&mut **grads.get_or_alloc_mut(&y_id)?);
-        // dfdx: ReLU's input gradient is 0 + df·g with df ∈ {0, 1} (so NaN · 0 stays NaN), and
-        // each `+` passes 1·g on; the same products in the same order.
-        let g: Vec<f32> = if relu {
-            go.iter()
-                .zip(&mask)
-                .map(|(g, &on)| 0.0 + if on { 1.0f32 } else { 0.0 } * g)
-                .collect()
-        } else {
-            go.iter().map(|g| 0.0 + g).collect()
-        };
-        for p in &parts {
-            let gp = grads.get_or_alloc_mut(p)?;
-            for (gp, g) in gp.iter_mut().zip(&g) {
-                *gp += g;
-            }
-        }
-        let gb = grads.get_or_alloc_mut(&bias)?;
-        for row in g.chunks_exact(O) {
-            for (gb, g) in gb.iter_mut().zip(row) {
-                *gb += g;
-            }
-        }
-        **grads.get_or_alloc_mut(&y_id)? = go;
-        Ok(())
-    });
-    y.put_tape(tape)
+    dev.tensor_from_vec(out, (rows, Const::<O>)).put_tape(tape)
 }

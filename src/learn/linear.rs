@@ -11,9 +11,10 @@
 //! them, and computes only the gradients asked for ([`Grads`]).
 //!
 //! The op also fuses the bias add and the ReLU, so a layer is one op on the tape (no separate
-//! product output, its copy and its gradient buffer). Untaped passes (acting, evaluation, the
-//! target networks) keep dfdx's product and [`super::dense::sum_bias_act`], so that a committed
-//! policy flies exactly as it did when it was trained (`tests/results.rs`).
+//! product output, its copy and its gradient buffer). Inside an update the untaped passes (target
+//! networks, bootstraps) use it too; acting and evaluation keep dfdx's product and
+//! [`super::dense::sum_bias_act`], so that a committed policy flies exactly as it did when it
+//! was trained (`tests/results.rs`).
 
 use super::nets::{host, Batch, Dev};
 use dfdx::prelude::*;
@@ -50,8 +51,9 @@ impl Grads {
     };
 }
 
-/// Multiply-adds below which a product runs on the calling thread: waking the pool costs more
-/// than the other thread saves (measured with `airis bench-learn`, see docs/PERFORMANCE.md).
+/// Multiply-adds below which a product runs on the calling thread, where waking the pool would
+/// cost more than the other thread saves (a batch-128 first layer runs alone; the value was
+/// chosen, not tuned: docs/PERFORMANCE.md, "Issue #30").
 const PARALLEL_MACS: usize = 1 << 19;
 
 /// `dst (m×n) = [dst +] lhs (m×k) · rhs (k×n)`, each operand given by its pointer and its
