@@ -17,7 +17,7 @@ struct LearnedCfg {
     // TERM is masked while E_M/E_Mmax > mask_frac (off for MADDPOC-NM).
     mask_on: u32,
     mask_frac: f32,
-    // 0 paper, 1 offset, 2 gn_offset, 3 scenario.
+    // 0 paper, 1 offset, 2 gn_offset, 3 scenario, 4 scenario_clock.
     features: u32,
     // 0 polar, 1 xy, 2 gn_frame.
     head: u32,
@@ -122,8 +122,9 @@ fn lp_gn_frame(o: array<f32, 12>) -> vec4<f32> {
 }
 
 // Features::apply: the learners' view of a raw observation. `env` is what the scenario features
-// read of the env: the next GN of the tour (observation units) and E_Mmax, E_Amax (J).
-fn lp_view(raw: array<f32, 12>, env: vec4<f32>) -> array<f32, 12> {
+// read of the env: the next GN of the tour (observation units), E_Mmax, E_Amax (J) and the link
+// clock (EnvInfo::link_clock).
+fn lp_view(raw: array<f32, 12>, env: array<f32, 5>) -> array<f32, 12> {
     var o = raw;
     if (lcfg.features == 0u) {
         return o;
@@ -140,24 +141,29 @@ fn lp_view(raw: array<f32, 12>, env: vec4<f32>) -> array<f32, 12> {
     }
     o[2] = clampf(a, -4.0, 4.0);
     o[5] = clampf(b, -4.0, 4.0);
-    if (lcfg.features == 3u) {
-        o[3] = env.x;
-        o[4] = env.y;
-        let um = env.z * lcfg.energy_unit_inv;
-        let ua = env.w * lcfg.energy_unit_inv;
+    if (lcfg.features >= 3u) {
+        o[3] = env[0];
+        o[4] = env[1];
+        let um = env[2] * lcfg.energy_unit_inv;
+        let ua = env[3] * lcfg.energy_unit_inv;
         o[8] = o[8] * um;
         o[9] = o[9] * ua;
         o[10] = o[10] * um;
         o[11] = o[11] * ua;
     }
+    if (lcfg.features == 4u) {
+        o[11] = env[4];
+    }
     return o;
 }
 
 // What lp_view reads of env (p, s): the GN linked N_u slots after the observation's (the next of
-// the tour) and the batteries.
-fn lp_env(p: EnvParams, s: EnvState) -> vec4<f32> {
+// the tour), the batteries and the link clock.
+fn lp_env(p: EnvParams, s: EnvState) -> array<f32, 5> {
     let g = linked(p.layout_id, s.slot + sc.n_u) * 0.01;
-    return vec4<f32>(g.x, g.y, p.e_mmax, p.e_amax);
+    let n_u = max(sc.n_u, 1u);
+    let clock = f32(n_u - s.slot % n_u) / f32(n_u);
+    return array<f32, 5>(g.x, g.y, p.e_mmax, p.e_amax, clock);
 }
 
 // action_head::polar_of: speed and heading of a Cartesian unit velocity, its norm clipped to 1.
@@ -213,7 +219,7 @@ struct LearnedOut {
 // compile). With `all`, every network runs; without it only those the decision needs: β unless
 // returning, Q_Ω only when the option ends, the actors only for COMM, whose actions alone the
 // slot executes.
-fn lp_decide(raw: array<f32, 12>, env: vec4<f32>, prev: u32, returning: bool, all: bool)
+fn lp_decide(raw: array<f32, 12>, env: array<f32, 5>, prev: u32, returning: bool, all: bool)
     -> LearnedOut {
     var out: LearnedOut;
     let o = lp_view(raw, env);
@@ -306,8 +312,7 @@ fn learned_probe_kernel(@builtin(global_invocation_id) gid: vec3<u32>) {
         return;
     }
     var p = probe[r];
-    let e = vec4<f32>(p.env[0], p.env[1], p.env[2], p.env[3]);
-    let d = lp_decide(p.obs, e, p.prev_option, p.returning != 0u, true);
+    let d = lp_decide(p.obs, p.env, p.prev_option, p.returning != 0u, true);
     p.option = d.option;
     p.units = d.u;
     p.actions = d.a;

@@ -475,6 +475,9 @@ crate::named_enum! {
         GnOffset = "gn_offset",
         /// For one policy over many scenarios: that offset, the next GN, energies in joules.
         Scenario = "scenario",
+        /// `scenario` with the link clock (slots until the linked GN changes) in place of the
+        /// AUAV's leftover energy.
+        ScenarioClock = "scenario_clock",
     }
 }
 

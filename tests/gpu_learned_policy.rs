@@ -24,7 +24,7 @@ use airis::env::{BatchSpec, LayoutTable, StepBackend, StepInput, ACT_DIM, OBS_DI
 use airis::gpu::{AdapterChoice, GpuBackend, LearnedNets, LearnedPolicy, Probe};
 use airis::learn::acting::{self, AgentPolicy};
 use airis::learn::action_head::ActionHead;
-use airis::learn::features::Features;
+use airis::learn::features::{EnvInfo, Features};
 use airis::learn::nets::{batch, rows, Dev, Mlp, OptionNet};
 use airis::learn::{build_agent, Agent, Algo, NetFile};
 use airis::rng::Pcg32;
@@ -84,7 +84,7 @@ fn host_agent(dir: &Path) -> (Box<dyn Agent>, Algo, Config) {
 struct Row {
     raw: [f32; OBS_DIM],
     /// What the `scenario` features read of the env (the probe's `env`).
-    env: [f32; 4],
+    env: [f32; 5],
     viewed: [f32; OBS_DIM],
     prev: u32,
     returning: bool,
@@ -111,8 +111,9 @@ impl Policy for Recorder<'_> {
         input: &mut StepInput,
     ) -> anyhow::Result<()> {
         let mut obs = next.obs.clone();
+        let slots = env.state_view()?.1.slot.to_vec();
         let spec = env.spec();
-        self.features.apply_all(spec, 0, &mut obs);
+        self.features.apply_all(spec, 0, &slots, &mut obs);
         let (opts, units) = self.agent.act(&obs, &next.prev_option, None, &mut self.rng);
         for i in 0..obs.len() {
             let a = self.head.to_physical(&self.sc, units[i], &obs[i]);
@@ -121,9 +122,10 @@ impl Policy for Recorder<'_> {
             let p = spec.params[i];
             let tour = spec.layouts.tour(p.layout_id);
             let [gx, gy] = airis::learn::features::next_gn(tour, [next.obs[i][6], next.obs[i][7]]);
+            let clock = EnvInfo::of(spec, i, slots[i]).link_clock();
             self.rows.push(Row {
                 raw: next.obs[i],
-                env: [gx, gy, p.e_mmax, p.e_amax],
+                env: [gx, gy, p.e_mmax, p.e_amax, clock],
                 viewed: obs[i],
                 prev: next.prev_option[i],
                 returning: next.returning[i],

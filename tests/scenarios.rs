@@ -92,6 +92,64 @@ fn a_distribution_redraws_each_env_at_every_reset() {
     assert_eq!(redrawn_episodes(&mut again, &cfg, n, 1500), a);
 }
 
+/// The runner counts each env's slot index itself (the `scenario_clock` view reads it with no
+/// state download): after every step it is the state's, 0 after a redraw, and a terminal
+/// observation's is its episode's length. Seen through a view that writes the slot it is
+/// given into the observation, and through the clock of `scenario_clock` itself.
+#[test]
+fn the_runner_counts_every_envs_slot_as_the_state_does() {
+    use airis::learn::features::{EnvInfo, Features};
+    let cfg = dist_cfg(&[]);
+    let n = 16;
+    let (spec, _) = ScenarioDist::of(&cfg).unwrap().spec(&cfg, n, 11);
+    let mut cpu = CpuBackend::new(spec).with_threads(1);
+    cpu.reset();
+    let d = ScenarioDist::of(&cfg).unwrap();
+    let mut runner = Runner::new(&mut cpu, false)
+        .unwrap()
+        .with_view(
+            &cpu,
+            Box::new(|_, _, slots: &[u32], obs: &mut [[f32; 12]]| {
+                for (o, &n) in obs.iter_mut().zip(slots) {
+                    o[11] = n as f32;
+                }
+            }),
+        )
+        .with_redraw(Redraw::new(d, n, 11));
+    let mut policy = PolicyRunner::new(PolicyKind::Random, cpu.spec());
+    let mut ended = 0;
+    for step in 0..1500 {
+        let slot = runner.step(&mut cpu, &mut policy).unwrap();
+        let (obs, terminal, done, episode) = (
+            slot.out.obs.clone(),
+            slot.out.terminal_obs.clone(),
+            slot.out.done.clone(),
+            slot.out.episode.clone(),
+        );
+        let state = cpu.state().unwrap();
+        assert_eq!(runner.slots(), &state.slot[..], "step {step}");
+        for i in 0..n {
+            assert_eq!(obs[i][11], state.slot[i] as f32, "step {step} env {i}");
+            if done[i] != 0 {
+                ended += 1;
+                assert_eq!(
+                    terminal[i][11], episode[i].n_tau as f32,
+                    "step {step} env {i}"
+                );
+            }
+        }
+    }
+    assert!(ended > 2 * n, "{ended} episodes");
+    // The clock: 1 at a slot index that is a multiple of N_u, 1/N_u in the last slot before.
+    let mut o = cpu.observe().unwrap()[0];
+    let spec = cpu.spec();
+    let n_u = spec.scenario.n_u;
+    Features::ScenarioClock.apply(&mut o, &EnvInfo::of(spec, 0, 2 * n_u - 1));
+    assert_eq!(o[11], 1.0 / n_u as f32);
+    Features::ScenarioClock.apply(&mut o, &EnvInfo::of(spec, 0, 2 * n_u));
+    assert_eq!(o[11], 1.0);
+}
+
 /// The GPU backend's `set_scenario` / `reset_env` fly the same redrawn episodes as the CPU's
 /// (lavapipe): the params and layout rows and the reset state are written on the device.
 #[test]

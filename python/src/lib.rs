@@ -894,7 +894,7 @@ impl Batch {
             let s0 = EnvState::initial(&spec.scenario, &spec.params[i]);
             let mut o = observe(&spec.scenario, &spec.layouts, &spec.params[i], &s0);
             self.features
-                .apply(&mut o, &airis::learn::features::EnvInfo::of(spec, i));
+                .apply(&mut o, &airis::learn::features::EnvInfo::of(spec, i, 0));
             self.out.obs[i] = o;
         }
         Ok(())
@@ -1091,10 +1091,28 @@ impl Batch {
         py.detach(|| backend.step(input, out))
             .map_err(|e| PyRuntimeError::new_err(format!("{e:#}")))?;
         if self.features != Features::Paper {
-            // `Features::apply_step` (next and terminal observations), on rayon's pool.
+            // The slot index of each observation: the link clock of `scenario_clock` reads it
+            // (the backend's state: a download on the GPU, so only for those features); a
+            // terminal observation's is its episode's length.
+            let (next_slots, term_slots) = if self.features == Features::ScenarioClock {
+                let (_, st) = self
+                    .backend
+                    .state_view()
+                    .map_err(|e| PyRuntimeError::new_err(format!("{e:#}")))?;
+                let term = self.out.episode.iter().map(|m| m.n_tau).collect();
+                (st.slot.to_vec(), term)
+            } else {
+                (vec![0; self.out.obs.len()], vec![0; self.out.obs.len()])
+            };
+            // `Features::apply_all` (next and terminal observations), on rayon's pool.
             let (f, spec, out) = (self.features, self.backend.spec(), &mut self.out);
-            for rows in [&mut out.obs, &mut out.terminal_obs] {
-                par_each(rows, |i0, r| f.apply_all(spec, i0, r));
+            for (rows, slots) in [
+                (&mut out.obs, &next_slots),
+                (&mut out.terminal_obs, &term_slots),
+            ] {
+                par_each(rows, |i0, r| {
+                    f.apply_all(spec, i0, &slots[i0..i0 + r.len()], r)
+                });
             }
         }
         let out = &mut self.out;
@@ -1199,7 +1217,8 @@ impl Batch {
         let mut obs = b
             .observe()
             .map_err(|e| PyRuntimeError::new_err(format!("{e:#}")))?;
-        self.features.apply_all(b.spec(), 0, &mut obs);
+        let starts = vec![0; obs.len()];
+        self.features.apply_all(b.spec(), 0, &starts, &mut obs);
         // Copied into the existing buffer: the numpy views must keep pointing at it.
         self.out.obs.copy_from_slice(&obs);
         self.out.prev_option.fill(COMM);
@@ -1225,7 +1244,7 @@ impl Batch {
                 .map_err(err)?;
             let mut o = self.backend.reset_env(i).map_err(err)?;
             self.features
-                .apply(&mut o, &EnvInfo::of(self.backend.spec(), i));
+                .apply(&mut o, &EnvInfo::of(self.backend.spec(), i, 0));
             self.out.obs[i] = o;
             (self.e_mmax[i], self.e_amax[i]) = (d.e_mmax, d.e_amax);
         }

@@ -233,6 +233,38 @@ def test_a_batch_split_across_threads_steps_each_env_as_a_small_batch(mode):
     assert ends >= 2 * len(rows), f"only {ends} episode ends among the compared envs"
 
 
+def test_scenario_clock_counts_down_the_linked_gns_slots_of_each_env():
+    """features="scenario_clock": entry 11 is the link clock (N_u - n mod N_u) / N_u of each
+    env's own slot index n (1 at a reset), the other entries those of "scenario"; a final
+    observation's clock is that of its episode's length."""
+    n, n_u = 64, 30
+    kw = dict(autoreset_mode="same_step", action_head="xy", seed=5)
+    clk, sc = airis.VecEnv(n, features="scenario_clock", **kw), airis.VecEnv(n, features="scenario", **kw)
+    oc, _ = clk.reset()
+    os_, _ = sc.reset()
+    np.testing.assert_array_equal(oc[:, 11], 1.0)
+    np.testing.assert_array_equal(oc[:, :11], os_[:, :11])
+    slot = np.zeros(n, dtype=np.int64)
+    rng = np.random.default_rng(1)
+    ends = 0
+    for t in range(400):
+        a = random_actions(rng, n)
+        a["option"] = np.where(rng.random(n) < 0.98, a["option"] % 2, TERM)
+        oc, _, term, trunc, ic = clk.step(a)
+        os_, _, _, _, is_ = sc.step(a)
+        done = term | trunc
+        slot = np.where(done, 0, slot + 1)
+        np.testing.assert_allclose(oc[:, 11], (n_u - slot % n_u) / n_u, rtol=0, atol=1e-7,
+                                   err_msg=f"step {t}")
+        np.testing.assert_array_equal(oc[:, :11], os_[:, :11], err_msg=f"step {t}")
+        if done.any():
+            ends += int(done.sum())
+            n_tau = ic["airis_episode"]["n_tau"][done].astype(np.int64)
+            np.testing.assert_allclose(ic["final_obs"][done][:, 11], (n_u - n_tau % n_u) / n_u,
+                                       rtol=0, atol=1e-7)
+    assert ends >= n, f"only {ends} episode ends"
+
+
 def test_a_bad_option_far_into_a_large_batch_is_named_and_changes_nothing():
     n = 40000
     env = airis.VecEnv(n, autoreset_mode="same_step", copy=False)

@@ -266,14 +266,14 @@ impl Config {
                 "a held-out distribution is for evaluation: training never draws its layouts",
             ));
         }
-        if self.train.features != "scenario" {
+        if !Features::parse(&self.train.features).is_some_and(|f| f.in_joules()) {
             return Err(err(
                 origin,
                 "train.features",
                 format!("{:?}", self.train.features),
                 "a scenario distribution (env_dist.enabled = true) needs train.features = \
-                 \"scenario\": its energies are in joules, which the TERM mask and the energy \
-                 prices read for every env's own battery",
+                 \"scenario\" or \"scenario_clock\": their energies are in joules, which the \
+                 TERM mask and the energy prices read for every env's own battery",
             ));
         }
         Ok(())

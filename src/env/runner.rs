@@ -42,10 +42,11 @@ pub trait Policy {
     ) -> Result<()>;
 }
 
-/// How the policies of a run see observations, applied in place: `view(spec, first, obs)` with
-/// `obs[j]` the observation of environment `first + j` of the batch `spec` (the learners'
-/// `scenario` features read that environment's layout and batteries).
-pub type ObsView = Box<dyn Fn(&BatchSpec, usize, &mut [[f32; OBS_DIM]])>;
+/// How the policies of a run see observations, applied in place: `view(spec, first, slots, obs)`
+/// with `obs[j]` the observation of environment `first + j` of the batch `spec` before its slot
+/// `slots[j]` (the learners' `scenario` features read that environment's layout and batteries,
+/// `scenario_clock` also the slot).
+pub type ObsView = Box<dyn Fn(&BatchSpec, usize, &[u32], &mut [[f32; OBS_DIM]])>;
 
 /// One executed slot: what was decided on, the step's input (as executed: TERM where
 /// returning) and its output.
@@ -59,6 +60,11 @@ pub struct Slot<'a> {
 pub struct Runner {
     view: Option<ObsView>,
     redraw: Option<Redraw>,
+    /// Each environment's next slot index n, kept here (every step executes one slot of every
+    /// environment, and a finished one restarts at 0), so the view needs no state download.
+    slots: Vec<u32>,
+    /// The terminal observations' slot indices of the last step.
+    term_slots: Vec<u32>,
     input: StepInput,
     out: StepOutput,
     decided: Decision,
@@ -84,6 +90,8 @@ impl Runner {
         Ok(Runner {
             view: None,
             redraw: None,
+            slots: state.slot.clone(),
+            term_slots: vec![0; n],
             input: StepInput::new(n),
             out: StepOutput::new(n, trace),
             decided: next.clone(),
@@ -93,7 +101,7 @@ impl Runner {
 
     /// Shows the policies every observation of `env` through `view` from now on.
     pub fn with_view(mut self, env: &dyn StepBackend, view: ObsView) -> Runner {
-        view(env.spec(), 0, &mut self.next.obs);
+        view(env.spec(), 0, &self.slots, &mut self.next.obs);
         self.view = Some(view);
         self
     }
@@ -127,6 +135,11 @@ impl Runner {
         &self.next
     }
 
+    /// Each environment's next slot index n, as the runner counts it.
+    pub fn slots(&self) -> &[u32] {
+        &self.slots
+    }
+
     /// Lets `policy` decide and steps every environment once.
     pub fn step(&mut self, env: &mut dyn StepBackend, policy: &mut dyn Policy) -> Result<Slot<'_>> {
         policy.act(env, &self.next, &mut self.input)?;
@@ -136,9 +149,18 @@ impl Runner {
             }
         }
         env.step(&self.input, &mut self.out)?;
+        for ((n, t), &done) in self
+            .slots
+            .iter_mut()
+            .zip(&mut self.term_slots)
+            .zip(&self.out.done)
+        {
+            *t = *n + 1;
+            *n = if done != 0 { 0 } else { *n + 1 };
+        }
         if let Some(view) = &self.view {
-            view(env.spec(), 0, &mut self.out.obs);
-            view(env.spec(), 0, &mut self.out.terminal_obs);
+            view(env.spec(), 0, &self.slots, &mut self.out.obs);
+            view(env.spec(), 0, &self.term_slots, &mut self.out.terminal_obs);
         }
         if let Some(redraw) = &mut self.redraw {
             for i in 0..self.out.done.len() {
@@ -149,7 +171,7 @@ impl Runner {
                 env.set_scenario(i, d.params(i as u32), &d.layout)?;
                 let mut o = [env.reset_env(i)?];
                 if let Some(view) = &self.view {
-                    view(env.spec(), i, &mut o);
+                    view(env.spec(), i, &[0], &mut o);
                 }
                 self.out.obs[i] = o[0];
             }

@@ -215,6 +215,7 @@ impl LearnedNets {
                 Features::Offset => 1,
                 Features::GnOffset => 2,
                 Features::Scenario => 3,
+                Features::ScenarioClock => 4,
             },
             head: match head {
                 ActionHead::Polar => 0,
@@ -260,9 +261,9 @@ crate::wgsl_record! {
     pub struct Probe {
         /// In: the raw observation.
         pub obs: [f32; OBS_DIM],
-        /// In: what the `scenario` features read of the env: the next GN (observation units)
-        /// and E_Mmax, E_Amax (J).
-        pub env: [f32; 4],
+        /// In: what the `scenario` features read of the env: the next GN (observation units),
+        /// E_Mmax, E_Amax (J) and the link clock ([`crate::learn::features::EnvInfo`]).
+        pub env: [f32; 5],
         /// In: the option of the previous slot.
         pub prev_option: u32,
         /// In: 1 while the env is returning (TERM forced).
@@ -427,7 +428,7 @@ impl LearnedPolicy {
         &self,
         g: &GpuBackend,
         obs: &[[f32; OBS_DIM]],
-        env: &[[f32; 4]],
+        env: &[[f32; 5]],
         prev: &[u32],
         returning: &[bool],
     ) -> Result<Vec<Probe>> {

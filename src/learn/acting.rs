@@ -13,7 +13,7 @@ use anyhow::Result;
 
 /// The learners' view of the observations, for [`crate::env::runner::Runner::with_view`].
 pub fn view(features: Features) -> ObsView {
-    Box::new(move |spec, first, obs| features.apply_all(spec, first, obs))
+    Box::new(move |spec, first, slots, obs| features.apply_all(spec, first, slots, obs))
 }
 
 /// Options and actor outputs u ∈ [−1, 1]^5 already chosen for `next`.

@@ -24,6 +24,20 @@
 //!   ([`Features::energy_units`]), so mixed batteries in one buffer price and mask each row by
 //!   its own joules.
 //!
+//! * `scenario_clock` (not in the paper): `scenario`, and the link clock in the last entry (E_Al's
+//!   place): `(N_u − n mod N_u) / N_u`, the share of the linked GN's N_u slots still to come,
+//!   counting the next one (1 right after a switch, 1/N_u in its last slot). A layout's GN
+//!   changes every N_u slots (MODEL.md §3.2), but nothing in the observation says when: a
+//!   specialist reads it off its energies (a fixed battery spends about the same joules per
+//!   slot), a policy over many batteries cannot, so it cannot move toward the next GN before
+//!   the switch, and loses the slots after it (the return-guard generalists: 48 invalid slots
+//!   within 10 slots of a switch at the canonical point, the specialist 31, the heuristic 14).
+//!   E_Al gives way because it is nearly redundant there: both UAVs share P(v) and E_r depends on
+//!   the distance home alone, so with the AUAV within 40 m of the MUAV (the offset's clamp),
+//!   `E_Al ≈ E_A − (E_M − E_Ml)` is a linear combination of three other entries (off by
+//!   E_r's change over the offset, ≤ 40 m · P(v_mee)/v_mee ≈ 350 J). E_A and E_M stay: the
+//!   energy prices and the TERM mask read them.
+//!
 //! Applied to every observation before it reaches an agent or a replay row, in training and in
 //! evaluation alike; the environment and its observation are unchanged.
 
@@ -40,16 +54,28 @@ pub struct EnvInfo<'a> {
     pub tour: &'a [[f32; 2]],
     /// Its E_Mmax and E_Amax (J).
     pub e_max: [f32; 2],
+    /// The slot index n of the observation (the next slot to be executed; 0 at an episode's
+    /// start) and the link switch period N_u (`scenario.n_u`): the link clock.
+    pub slot: u32,
+    pub n_u: u32,
 }
 
 impl<'a> EnvInfo<'a> {
-    /// Environment `i` of `spec`.
-    pub fn of(spec: &'a BatchSpec, i: usize) -> EnvInfo<'a> {
+    /// Environment `i` of `spec`, observed before its slot `slot`.
+    pub fn of(spec: &'a BatchSpec, i: usize, slot: u32) -> EnvInfo<'a> {
         let p = &spec.params[i];
         EnvInfo {
             tour: spec.layouts.tour(p.layout_id),
             e_max: [p.e_mmax, p.e_amax],
+            slot,
+            n_u: spec.scenario.n_u,
         }
+    }
+
+    /// `scenario_clock`'s last entry: the share of the linked GN's N_u slots still to come.
+    pub fn link_clock(&self) -> f32 {
+        let n_u = self.n_u.max(1);
+        (n_u - self.slot % n_u) as f32 / n_u as f32
     }
 }
 
@@ -88,14 +114,14 @@ impl Features {
         let (a, b) = match self {
             Features::Paper => return,
             Features::Offset => (dx, dy),
-            Features::GnOffset | Features::Scenario => {
+            Features::GnOffset | Features::Scenario | Features::ScenarioClock => {
                 let (er, et) = crate::learn::action_head::gn_frame(o);
                 (dx * er[0] + dy * er[1], dx * et[0] + dy * et[1])
             }
         };
         o[2] = a.clamp(-OFFSET_CLAMP, OFFSET_CLAMP);
         o[5] = b.clamp(-OFFSET_CLAMP, OFFSET_CLAMP);
-        if self == Features::Scenario {
+        if self.in_joules() {
             [o[3], o[4]] = next_gn(env.tour, [o[6], o[7]]);
             let u = 1.0 / ENERGY_UNIT_J;
             let [em, ea] = env.e_max;
@@ -104,30 +130,42 @@ impl Features {
             o[10] *= em * u;
             o[11] *= ea * u;
         }
+        if self == Features::ScenarioClock {
+            o[11] = env.link_clock();
+        }
     }
 
-    /// The learners' view of `obs[j]`, the observation of env `first + j` of `spec`, in place.
-    pub fn apply_all(self, spec: &BatchSpec, first: usize, obs: &mut [[f32; OBS_DIM]]) {
+    /// The learners' view of `obs[j]`, the observation of env `first + j` of `spec` before its
+    /// slot `slots[j]`, in place.
+    pub fn apply_all(
+        self,
+        spec: &BatchSpec,
+        first: usize,
+        slots: &[u32],
+        obs: &mut [[f32; OBS_DIM]],
+    ) {
         if self != Features::Paper {
-            for (j, o) in obs.iter_mut().enumerate() {
-                self.apply(o, &EnvInfo::of(spec, first + j));
+            debug_assert_eq!(slots.len(), obs.len());
+            for (j, (o, &n)) in obs.iter_mut().zip(slots).enumerate() {
+                self.apply(o, &EnvInfo::of(spec, first + j, n));
             }
         }
     }
 
-    /// The learners' view of a step's observations (next and terminal) of the batch `spec`.
-    pub fn apply_step(self, spec: &BatchSpec, out: &mut crate::env::StepOutput) {
-        self.apply_all(spec, 0, &mut out.obs);
-        self.apply_all(spec, 0, &mut out.terminal_obs);
+    /// The scenario features (`scenario`, `scenario_clock`): energies in joules, the next GN;
+    /// what a scenario distribution needs.
+    pub fn in_joules(self) -> bool {
+        matches!(self, Features::Scenario | Features::ScenarioClock)
     }
 
     /// Joules per unit of the learners' o\[8\] (E_M) and o\[9\] (E_A) entries, which the TERM mask
     /// and the energy prices read: the config's E_Mmax and E_Amax where they are fractions of
     /// the battery, [`ENERGY_UNIT_J`] under `scenario`.
     pub fn energy_units(cfg: &Config) -> [f64; 2] {
-        match Features::of(&cfg.train) {
-            Features::Scenario => [ENERGY_UNIT_J as f64; 2],
-            _ => [cfg.scenario.e_mmax, cfg.scenario.e_amax],
+        if Features::of(&cfg.train).in_joules() {
+            [ENERGY_UNIT_J as f64; 2]
+        } else {
+            [cfg.scenario.e_mmax, cfg.scenario.e_amax]
         }
     }
 }
@@ -146,6 +184,8 @@ mod tests {
         let env = EnvInfo {
             tour: &tour,
             e_max: [35000.0, 15000.0],
+            slot: 0,
+            n_u: 30,
         };
         Features::Paper.apply(&mut o, &env);
         assert_eq!(o, raw);
@@ -175,6 +215,8 @@ mod tests {
         let env = EnvInfo {
             tour: &tour,
             e_max: [35000.0, 15000.0],
+            slot: 0,
+            n_u: 30,
         };
         Features::GnOffset.apply(&mut o, &env);
         assert!(
@@ -195,6 +237,8 @@ mod tests {
         let env = EnvInfo {
             tour: &tour,
             e_max: [40000.0, 8000.0],
+            slot: 0,
+            n_u: 30,
         };
         Features::GnOffset.apply(&mut gn, &env);
         Features::Scenario.apply(&mut o, &env);
@@ -207,5 +251,42 @@ mod tests {
         (o[6], o[7]) = (0.8, -0.4);
         Features::Scenario.apply(&mut o, &env);
         assert_eq!([o[3], o[4]], [30.0 * 0.01, 50.0 * 0.01]);
+    }
+
+    /// `scenario_clock`: `scenario` with the link clock in o[11], counting down from 1 right
+    /// after each switch to 1/N_u in the linked GN's last slot.
+    #[test]
+    fn scenario_clock_features_count_down_the_linked_gns_slots() {
+        let tour = [[30.0, 50.0], [-20.0, 10.0], [80.0, -40.0]];
+        let mut raw = [0.0; OBS_DIM];
+        (raw[0], raw[1], raw[3], raw[4], raw[6], raw[7]) = (0.3, 0.6, 0.33, 0.62, 0.3, 0.5);
+        (raw[8], raw[9], raw[10], raw[11]) = (0.5, 0.25, 0.4, -0.1);
+        for (slot, want) in [
+            (0, 1.0),
+            (1, 29.0 / 30.0),
+            (29, 1.0 / 30.0),
+            (30, 1.0),
+            (95, 25.0 / 30.0),
+        ] {
+            let env = EnvInfo {
+                tour: &tour,
+                e_max: [40000.0, 8000.0],
+                slot,
+                n_u: 30,
+            };
+            let (mut o, mut s) = (raw, raw);
+            Features::ScenarioClock.apply(&mut o, &env);
+            Features::Scenario.apply(&mut s, &env);
+            assert!(
+                (o[11] - want).abs() < 1e-6,
+                "slot {slot}: {} ≠ {want}",
+                o[11]
+            );
+            assert_eq!(
+                o[..11],
+                s[..11],
+                "slot {slot}: the other entries are scenario's"
+            );
+        }
     }
 }

@@ -1009,6 +1009,8 @@ fn learner_view_reaches_replay_and_evaluation(head: &str, features: &str) {
             let info = super::features::EnvInfo {
                 tour: &[[0.0, 0.0]],
                 e_max: [35000.0, 15000.0],
+                slot: 0,
+                n_u: 30,
             };
             view.apply(&mut want, &info);
             assert!(
