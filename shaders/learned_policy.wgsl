@@ -39,7 +39,7 @@ struct LearnedCfg {
 // `learned_probe_kernel` only: one row per observation, the decision written into the same row.
 struct Probe {
     obs: array<f32, 12>,
-    env: array<f32, 4>,
+    env: array<f32, 5>,
     prev_option: u32,
     returning: u32,
     option: u32,
