@@ -207,6 +207,7 @@ fn ensure_runtime_dir() {
 }
 
 fn main() {
+    airis::learn::keep_freed_memory();
     ensure_runtime_dir();
     let cli = Cli::parse();
     if let Err(e) = run(cli) {

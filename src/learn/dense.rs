@@ -12,10 +12,11 @@
 //! (`tests::fused_dense_*`). The modules, their parameters and checkpoints stay dfdx's; only
 //! `forward` is replaced by [`Run`].
 
-use super::linear::{fused, Grads, Part};
+use super::linear::{fused, map_rows, pass_rows, zip_map_rows, Grads, Part, Rows};
 use super::nets::{host, Batch, CriticNet, Dev};
 use crate::env::OBS_DIM;
 use dfdx::prelude::*;
+use rayon::prelude::*;
 
 type Lin<const I: usize, const O: usize> = modules::Linear<I, O, f32, Dev>;
 
@@ -49,9 +50,9 @@ fn mlp<const I: usize, const H: usize, const O: usize, T: Tape<f32, Dev> + Merge
     x: Batch<I, T>,
     fast: bool,
 ) -> Batch<O, T> {
-    let h = dense(&net.0 .0, x, true, Grads::WEIGHT, fast);
+    let h = dense(&net.0 .0, (x, None), true, Grads::WEIGHT, fast);
     let h = dense(&net.1 .0, h, true, Grads::ALL, fast);
-    dense(&net.2, h, false, Grads::ALL, fast)
+    dense(&net.2, h, false, Grads::ALL, fast).0
 }
 
 /// An actor: the MLP, then tanh (dfdx's, already a single contiguous pass).
@@ -112,23 +113,24 @@ impl<const H: usize> CriticNet<H> {
             let (pm, tm) = Part::new(a_m, &self.lm.weight, action);
             let (pa, ta) = Part::new(a_a, &self.la.weight, action);
             let tape = to.merge(tm).merge(ta);
-            fused(
+            let (h, rows) = fused(
                 vec![po, pm, pa],
                 &self.lo.bias,
                 !layer_norm,
                 first.weight,
                 tape,
-            )
+            );
+            (h, Some(rows))
         } else {
             let zo = o.matmul(self.lo.weight.retaped::<T>().permute());
             let zm = a_m.matmul(self.lm.weight.retaped::<T>().permute());
             let za = a_a.matmul(self.la.weight.retaped::<T>().permute());
-            sum_bias_act([zo, zm, za], &self.lo.bias, !layer_norm)
+            (sum_bias_act([zo, zm, za], &self.lo.bias, !layer_norm), None)
         };
         let h = norm_relu(h, layer_norm);
         let h = dense(&self.tail.1, h, !layer_norm, rest, fast);
         let h = norm_relu(h, layer_norm);
-        dense(&self.tail.3, h, false, rest, fast)
+        dense(&self.tail.3, h, false, rest, fast).0
     }
 }
 
@@ -145,13 +147,14 @@ pub enum Train {
 /// variance over its H units. `on` false passes `z` through (its ReLU, if any, was already fused
 /// into the layer). dfdx's `normalize` runs this as about ten strided kernels each way, which
 /// doubled a CT-MADDPG run's wall time; the fused pass agrees with it to rounding
-/// (`tests::fused_norm_*`).
+/// (`tests::fused_norm_*`). `z` comes with its values on the host where its op gave them
+/// ([`Rows`]), and so does the output.
 pub fn norm_relu<const H: usize, T: Tape<f32, Dev> + Merge<T>>(
-    z: Batch<H, T>,
+    (z, z_rows): (Batch<H, T>, Option<Rows<H>>),
     on: bool,
-) -> Batch<H, T> {
+) -> (Batch<H, T>, Option<Rows<H>>) {
     if !on {
-        return z;
+        return (z, z_rows);
     }
     const EPS: f32 = 1e-5;
     // Each row's sums run in column order, as a plain per-row loop would; LANES rows advance
@@ -161,92 +164,118 @@ pub fn norm_relu<const H: usize, T: Tape<f32, Dev> + Merge<T>>(
     const LANES: usize = 8;
     let (z, tape) = z.split_tape();
     let rows = z.shape().0;
-    let mut xhat = host(&z);
+    let mut xhat = match &z_rows {
+        Some(r) => r.as_slice().to_vec(),
+        None => host(&z),
+    };
     let mut inv = vec![0.0f32; rows];
-    for (block, inv) in xhat.chunks_mut(LANES * H).zip(inv.chunks_mut(LANES)) {
-        let n = inv.len();
-        let (mut mean, mut var) = ([-0.0f32; LANES], [-0.0f32; LANES]); // `Sum`'s start
-        for j in 0..H {
+    // Blocks of LANES rows, shared out over the pool for a large batch (every row's arithmetic
+    // is the same whichever task runs it).
+    let normalise = |xhat: &mut [f32], inv: &mut [f32]| {
+        for (block, inv) in xhat.chunks_mut(LANES * H).zip(inv.chunks_mut(LANES)) {
+            let n = inv.len();
+            let (mut mean, mut var) = ([-0.0f32; LANES], [-0.0f32; LANES]); // `Sum`'s start
+            for j in 0..H {
+                for r in 0..n {
+                    mean[r] += block[r * H + j];
+                }
+            }
+            mean.iter_mut().for_each(|m| *m /= H as f32);
+            for j in 0..H {
+                for r in 0..n {
+                    let d = block[r * H + j] - mean[r];
+                    var[r] += d * d;
+                }
+            }
             for r in 0..n {
-                mean[r] += block[r * H + j];
+                inv[r] = (var[r] / H as f32 + EPS).sqrt().recip();
+                for x in &mut block[r * H..(r + 1) * H] {
+                    *x = (*x - mean[r]) * inv[r];
+                }
             }
         }
-        mean.iter_mut().for_each(|m| *m /= H as f32);
-        for j in 0..H {
-            for r in 0..n {
-                let d = block[r * H + j] - mean[r];
-                var[r] += d * d;
-            }
-        }
-        for r in 0..n {
-            inv[r] = (var[r] / H as f32 + EPS).sqrt().recip();
-            for x in &mut block[r * H..(r + 1) * H] {
-                *x = (*x - mean[r]) * inv[r];
-            }
-        }
+    };
+    let task = pass_rows(rows, H, LANES);
+    match task {
+        None => normalise(&mut xhat, &mut inv),
+        Some(r) => xhat
+            .par_chunks_mut(r * H)
+            .zip(inv.par_chunks_mut(r))
+            .for_each(|(x, i)| normalise(x, i)),
     }
-    let out: Vec<f32> = xhat.iter().map(|x| x.max(0.0)).collect();
-    let dev = z.device().clone();
-    let y = dev.tensor_from_vec(out, (rows, Const::<H>));
+    let out = map_rows(&xhat, H, |x| x.max(0.0));
+    let (y, y_rows) = Rows::tensor(z.device(), out);
     if !T::OWNS_TAPE {
-        return y.put_tape(tape);
+        return (y.put_tape(tape), Some(y_rows));
     }
     let y_id = y.clone();
     let mut tape = tape;
     tape.add_backward_op(move |grads| {
         let go = std::mem::take(&mut **grads.get_or_alloc_mut(&y_id)?);
         // g: the gradient through the ReLU (its output > 0 where x̂ > 0).
-        let g: Vec<f32> = go
-            .iter()
-            .zip(&xhat)
-            .map(|(g, xh)| if *xh > 0.0 { *g } else { 0.0 })
-            .collect();
-        let gz = grads.get_or_alloc_mut(&z)?;
+        let g = zip_map_rows(&go, &xhat, H, |g, xh| if xh > 0.0 { g } else { 0.0 });
         // dz = (g − mean(g) − x̂·mean(g·x̂)) / √(σ² + ε), rows in blocks as above.
-        for (((gz, g), xh), inv) in gz
-            .chunks_mut(LANES * H)
-            .zip(g.chunks(LANES * H))
-            .zip(xhat.chunks(LANES * H))
-            .zip(inv.chunks(LANES))
-        {
-            let n = inv.len();
-            let (mut mg, mut mgx) = ([0.0f32; LANES], [0.0f32; LANES]);
-            for j in 0..H {
+        let backward = |gz: &mut [f32], g: &[f32], xh: &[f32], inv: &[f32]| {
+            for (((gz, g), xh), inv) in gz
+                .chunks_mut(LANES * H)
+                .zip(g.chunks(LANES * H))
+                .zip(xh.chunks(LANES * H))
+                .zip(inv.chunks(LANES))
+            {
+                let n = inv.len();
+                let (mut mg, mut mgx) = ([0.0f32; LANES], [0.0f32; LANES]);
+                for j in 0..H {
+                    for r in 0..n {
+                        let k = r * H + j;
+                        mg[r] += g[k];
+                        mgx[r] += g[k] * xh[k];
+                    }
+                }
                 for r in 0..n {
-                    let k = r * H + j;
-                    mg[r] += g[k];
-                    mgx[r] += g[k] * xh[k];
+                    let (mg, mgx) = (mg[r] / H as f32, mgx[r] / H as f32);
+                    for k in r * H..(r + 1) * H {
+                        gz[k] += inv[r] * (g[k] - mg - xh[k] * mgx);
+                    }
                 }
             }
-            for r in 0..n {
-                let (mg, mgx) = (mg[r] / H as f32, mgx[r] / H as f32);
-                for k in r * H..(r + 1) * H {
-                    gz[k] += inv[r] * (g[k] - mg - xh[k] * mgx);
-                }
-            }
+        };
+        let gz = grads.get_or_alloc_mut(&z)?;
+        match task {
+            None => backward(gz, &g, &xhat, &inv),
+            Some(r) => gz
+                .par_chunks_mut(r * H)
+                .zip(g.par_chunks(r * H))
+                .zip(xhat.par_chunks(r * H))
+                .zip(inv.par_chunks(r))
+                .for_each(|(((gz, g), xh), inv)| backward(gz, g, xh, inv)),
         }
         **grads.get_or_alloc_mut(&y_id)? = go;
         Ok(())
     });
-    y.put_tape(tape)
+    (y.put_tape(tape), Some(y_rows))
 }
 
 /// `act(x·Wᵀ + b)` for a dfdx `Linear`: `fast` (always on a tape) one fused op ([`fused`],
-/// computing the gradients `grads` asks for, the bias's with the weight's); else dfdx's matmul
-/// and then [`sum_bias_act`].
+/// computing the gradients `grads` asks for, the bias's with the weight's), reading `x` in place
+/// where its [`Rows`] come with it and returning the output's; else dfdx's matmul and then
+/// [`sum_bias_act`].
 pub fn dense<const I: usize, const O: usize, T: Tape<f32, Dev> + Merge<T>>(
     l: &Lin<I, O>,
-    x: Batch<I, T>,
+    (x, x_rows): (Batch<I, T>, Option<Rows<I>>),
     relu: bool,
     grads: Grads,
     fast: bool,
-) -> Batch<O, T> {
+) -> (Batch<O, T>, Option<Rows<O>>) {
     if fast || T::OWNS_TAPE {
-        let (p, tape) = Part::new(x, &l.weight, grads);
-        return fused(vec![p], &l.bias, relu, grads.weight, tape);
+        let (p, tape) = match x_rows {
+            Some(r) => Part::read(x, r, &l.weight, grads),
+            None => Part::new(x, &l.weight, grads),
+        };
+        let (y, rows) = fused(vec![p], &l.bias, relu, grads.weight, tape);
+        return (y, Some(rows));
     }
     let z = x.matmul(l.weight.retaped::<T>().permute());
-    sum_bias_act([z], &l.bias, relu)
+    (sum_bias_act([z], &l.bias, relu), None)
 }
 
 /// `act(((p_0 + b) + p_1) + …)` row by row; `relu` false is the identity. The untaped passes'

@@ -15,10 +15,17 @@
 //! networks, bootstraps) use it too; acting and evaluation keep dfdx's product and
 //! [`super::dense::sum_bias_act`], so that a committed policy flies exactly as it did when it
 //! was trained (`tests/results.rs`).
+//!
+//! What an op reads and writes besides the products: a layer's input is read in place where it
+//! is the previous layer's output ([`Rows`]; the weights are still copied, dfdx lending no
+//! storage), and the element-wise passes (bias broadcast, ReLU and its mask, the bias gradient)
+//! run on the pool for a large batch ([`pass_rows`]), each value computed as one serial pass
+//! computes it, so the bits do not depend on the thread count.
 
 use super::nets::{host, Batch, Dev};
 use dfdx::prelude::*;
 use dfdx::tensor::CpuError;
+use rayon::prelude::*;
 
 /// Which gradients a taped product computes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -56,6 +63,114 @@ impl Grads {
 /// chosen, not tuned: docs/PERFORMANCE.md, "Issue #30").
 const PARALLEL_MACS: usize = 1 << 19;
 
+/// Values per task of a threaded element-wise pass (64 KiB of f32).
+const PASS_CHUNK: usize = 1 << 14;
+
+/// Rows per task of a threaded pass over `rows` rows of `width` values, a multiple of `align`;
+/// `None` where the pass is under four tasks' worth (256 KiB: every layer at batch 128, the thin
+/// output layers), which then runs on the calling thread. A function of the shape only, never of
+/// the thread count, though the passes' values do not depend on it anyway: every value is
+/// computed as in one pass, the tasks only share out the rows.
+pub fn pass_rows(rows: usize, width: usize, align: usize) -> Option<usize> {
+    (rows * width >= 4 * PASS_CHUNK).then(|| (PASS_CHUNK / width).max(1).div_ceil(align) * align)
+}
+
+/// Runs `f(start, chunk)` on `v` in chunks of whole rows of `width` (`start`: the chunk's first
+/// index in `v`), on the pool where [`pass_rows`] says so.
+fn rows_pass<T: Send>(v: &mut [T], width: usize, f: impl Fn(usize, &mut [T]) + Sync) {
+    match pass_rows(v.len() / width, width, 1) {
+        None => f(0, v),
+        Some(r) => v
+            .par_chunks_mut(r * width)
+            .enumerate()
+            .for_each(|(k, c)| f(k * r * width, c)),
+    }
+}
+
+/// A new vector of `n` values, `f(start, chunk)` writing each chunk of whole rows of `width`; the
+/// chunks on the pool as in [`rows_pass`].
+///
+/// # Safety
+/// `f` must write every value of the chunk it is given.
+unsafe fn new_rows(
+    n: usize,
+    width: usize,
+    f: impl Fn(usize, &mut [std::mem::MaybeUninit<f32>]) + Sync,
+) -> Vec<f32> {
+    let mut out: Vec<f32> = Vec::with_capacity(n);
+    rows_pass(&mut out.spare_capacity_mut()[..n], width, f);
+    // SAFETY: `f` wrote every value of every chunk (the caller's promise), and the chunks cover
+    // all n.
+    unsafe { out.set_len(n) };
+    out
+}
+
+/// `rows` copies of `b`, row after row.
+fn broadcast_rows(b: &[f32], rows: usize) -> Vec<f32> {
+    // SAFETY: every chunk is whole rows of b.len(), and each row is written from b.
+    unsafe {
+        new_rows(rows * b.len(), b.len(), |_, c| {
+            for row in c.chunks_exact_mut(b.len()) {
+                for (y, b) in row.iter_mut().zip(b) {
+                    y.write(*b);
+                }
+            }
+        })
+    }
+}
+
+/// `f(a_k)` for every k, rows of `width` shared out over the pool as [`pass_rows`] says.
+pub fn map_rows(a: &[f32], width: usize, f: impl Fn(f32) -> f32 + Sync) -> Vec<f32> {
+    // SAFETY: a chunk at i is no longer than a[i..], so the zip writes all of it.
+    unsafe {
+        new_rows(a.len(), width, |i, c| {
+            for (y, a) in c.iter_mut().zip(&a[i..]) {
+                y.write(f(*a));
+            }
+        })
+    }
+}
+
+/// `f(a_k, b_k)` for every k, rows of `width` shared out over the pool as [`pass_rows`] says.
+pub fn zip_map_rows(
+    a: &[f32],
+    b: &[f32],
+    width: usize,
+    f: impl Fn(f32, f32) -> f32 + Sync,
+) -> Vec<f32> {
+    assert_eq!(a.len(), b.len());
+    // SAFETY: a chunk at i is no longer than a[i..] and b[i..], so the zip writes all of it.
+    unsafe {
+        new_rows(a.len(), width, |i, c| {
+            for ((y, a), b) in c.iter_mut().zip(&a[i..]).zip(&b[i..]) {
+                y.write(f(*a, *b));
+            }
+        })
+    }
+}
+
+/// `gb += Σ_rows g` (g row-major, rows of gb.len()), each column summed over the rows in row
+/// order, so the bits are those of one row-by-row loop; blocks of 64 columns run on the pool
+/// where [`pass_rows`] says so.
+fn add_column_sums(gb: &mut [f32], g: &[f32]) {
+    let width = gb.len();
+    let sum = |j0: usize, gb: &mut [f32]| {
+        for row in g.chunks_exact(width) {
+            for (gb, g) in gb.iter_mut().zip(&row[j0..]) {
+                *gb += g;
+            }
+        }
+    };
+    const BLOCK: usize = 64;
+    if pass_rows(g.len() / width, width, 1).is_none() || width <= BLOCK {
+        sum(0, gb);
+    } else {
+        gb.par_chunks_mut(BLOCK)
+            .enumerate()
+            .for_each(|(k, gb)| sum(k * BLOCK, gb));
+    }
+}
+
 /// `dst (m×n) = [dst +] lhs (m×k) · rhs (k×n)`, each operand given by its pointer and its
 /// (row, column) strides in elements.
 ///
@@ -84,33 +199,122 @@ unsafe fn product(
 
 /// A part's backward pass: (gradients, the layer's output gradient, x, W) → its gradients.
 type PartBackward =
-    Box<dyn FnOnce(&mut Gradients<f32, Dev>, &[f32], Vec<f32>, Vec<f32>) -> Result<(), CpuError>>;
+    Box<dyn FnOnce(&mut Gradients<f32, Dev>, &[f32], &[f32], &[f32]) -> Result<(), CpuError>>;
 
-/// One product `x·Wᵀ` of a fused layer, its operands copied to the host, and the backward pass
-/// that gives it the gradients `grads` asks for.
+/// A batch's values on the host, read in place: the buffer that an op of the learners (a fused
+/// layer, [`super::dense::norm_relu`]) wrote and handed to dfdx as its output tensor's storage.
+///
+/// dfdx 0.13 reads a tensor's storage only by copying it (the field and the trait that would
+/// lend it are crate-private), and a layer's input is the previous layer's output, so every
+/// taped layer used to copy its B × I input to the host (a zero-fill and a copy, single-threaded,
+/// 4 MiB per layer at B = 4096, width 256). Instead the op that writes a buffer keeps its address:
+/// `tensor_from_vec` moves the `Vec` into the tensor's storage without copying it (dfdx pinned
+/// at =0.13.0, Cargo.toml), and the clone of the tensor held here keeps that storage alive and,
+/// because it is shared, unwritten: dfdx writes a tensor's storage only through
+/// `Arc::make_mut`/`Arc::get_mut`, which copy (or fail) while another clone exists.
+#[derive(Clone, Debug)]
+pub struct Rows<const W: usize> {
+    keep: Batch<W>,
+    ptr: *const f32,
+    len: usize,
+}
+
+impl<const W: usize> Rows<W> {
+    /// The tensor of `data.len() / W` rows that owns `data`, and its values read in place.
+    pub fn tensor(dev: &Dev, data: Vec<f32>) -> (Batch<W>, Rows<W>) {
+        debug_assert_eq!(data.len() % W, 0);
+        let (ptr, len) = (data.as_ptr(), data.len());
+        let keep = dev.tensor_from_vec(data, (len / W, Const::<W>));
+        (keep.clone(), Rows { keep, ptr, len })
+    }
+
+    pub fn as_slice(&self) -> &[f32] {
+        // SAFETY: `ptr` is the start of `len` initialised f32s in `keep`'s storage (moved there,
+        // not copied, by `tensor_from_vec`), which `keep` keeps alive and which dfdx does not
+        // write while `keep` shares it (see the type's documentation).
+        unsafe { std::slice::from_raw_parts(self.ptr, self.len) }
+    }
+
+    pub fn rows(&self) -> usize {
+        self.len / W
+    }
+}
+
+/// A [`Part`]'s input on the host: a copy, or a layer's output read in place.
+enum Input {
+    Copied(Vec<f32>),
+    Shared(Box<dyn HostRows>),
+}
+
+/// [`Rows`] of any width.
+trait HostRows {
+    fn values(&self) -> &[f32];
+}
+
+impl<const W: usize> HostRows for Rows<W> {
+    fn values(&self) -> &[f32] {
+        self.as_slice()
+    }
+}
+
+impl Input {
+    fn as_slice(&self) -> &[f32] {
+        match self {
+            Input::Copied(v) => v,
+            Input::Shared(r) => r.values(),
+        }
+    }
+}
+
+/// One product `x·Wᵀ` of a fused layer (W copied to the host; x copied, or read in place where it
+/// is a layer's output), and the backward pass that gives it the gradients `grads` asks for.
 pub struct Part {
     rows: usize,
     /// Input width (I) and output width (O).
     dims: (usize, usize),
-    xs: Vec<f32>,
+    xs: Input,
     ws: Vec<f32>,
     backward: PartBackward,
 }
 
 impl Part {
-    /// `x·Wᵀ` for `x` (m×I) and `W` (O×I, as dfdx stores a `Linear`'s weight); `x`'s tape (if
-    /// any) is returned for the caller to merge.
+    /// `x·Wᵀ` for `x` (m×I) and `W` (O×I, as dfdx stores a `Linear`'s weight), `x` copied to the
+    /// host; `x`'s tape (if any) is returned for the caller to merge.
     pub fn new<const I: usize, const O: usize, T: Tape<f32, Dev>>(
         x: Batch<I, T>,
         w: &Tensor<Rank2<O, I>, f32, Dev>,
         grads: Grads,
     ) -> (Part, T) {
         let (x, tape) = x.split_tape();
+        let xs = Input::Copied(host(&x));
+        (Part::build(x, xs, w, grads), tape)
+    }
+
+    /// [`Part::new`] with `x`'s values read in place from `rows`, which must be `x`'s own (the
+    /// [`Rows`] its op returned with it).
+    pub fn read<const I: usize, const O: usize, T: Tape<f32, Dev>>(
+        x: Batch<I, T>,
+        rows: Rows<I>,
+        w: &Tensor<Rank2<O, I>, f32, Dev>,
+        grads: Grads,
+    ) -> (Part, T) {
+        let (x, tape) = x.split_tape();
+        debug_assert_eq!(rows.rows(), x.shape().0);
+        let xs = Input::Shared(Box::new(rows));
+        (Part::build(x, xs, w, grads), tape)
+    }
+
+    fn build<const I: usize, const O: usize>(
+        x: Batch<I>,
+        xs: Input,
+        w: &Tensor<Rank2<O, I>, f32, Dev>,
+        grads: Grads,
+    ) -> Part {
         let rows = x.shape().0;
-        let (xs, ws) = (host(&x), host(w));
+        let ws = host(w);
         let w = w.clone();
         let backward = Box::new(
-            move |g: &mut Gradients<f32, Dev>, go: &[f32], xs: Vec<f32>, ws: Vec<f32>| {
+            move |g: &mut Gradients<f32, Dev>, go: &[f32], xs: &[f32], ws: &[f32]| {
                 if grads.input {
                     let gx = g.get_or_alloc_mut(&x)?;
                     // dx (m×I) += g (m×O) · W (O×I). SAFETY: each operand is the contiguous
@@ -141,90 +345,170 @@ impl Part {
                 Ok(())
             },
         );
-        let part = Part {
+        Part {
             rows,
             dims: (I, O),
             xs,
             ws,
             backward,
-        };
-        (part, tape)
+        }
     }
 }
 
 /// `act(b + Σ x_i·W_iᵀ)` on a tape, as one op: the bias is written into every row, each product
-/// accumulated onto it, then the ReLU (if `relu`) in place. Backward: the ReLU's mask, then each
-/// part's gradients and the bias's (summed over rows in row order) when `bias_grad`.
+/// accumulated onto it, then the ReLU (if `relu`) in place. Backward: the ReLU's mask (read from
+/// the output in place), then each part's gradients and the bias's (summed over rows in row
+/// order) when `bias_grad`. Returns the output with its values on the host ([`Rows`]), for the
+/// next layer to read without a copy.
 pub fn fused<const O: usize, T: Tape<f32, Dev>>(
     parts: Vec<Part>,
     bias: &Tensor<Rank1<O>, f32, Dev>,
     relu: bool,
     bias_grad: bool,
     mut tape: T,
-) -> Batch<O, T> {
+) -> (Batch<O, T>, Rows<O>) {
     let rows = parts[0].rows;
-    let b = host(bias);
-    let mut out: Vec<f32> = Vec::with_capacity(rows * O);
-    for _ in 0..rows {
-        out.extend_from_slice(&b);
-    }
+    let mut out = broadcast_rows(&host(bias), rows);
     for p in &parts {
         debug_assert_eq!((p.rows, p.dims.1), (rows, O));
         let i = p.dims.0;
+        let xs = p.xs.as_slice();
+        debug_assert_eq!(xs.len(), rows * i);
         // SAFETY: out m×O, xs m×I, ws O×I, contiguous row-major; Wᵀ read with swapped strides.
         unsafe {
             product(
                 (rows, O, i),
                 (out.as_mut_ptr(), O as isize, 1),
                 true,
-                (p.xs.as_ptr(), i as isize, 1),
+                (xs.as_ptr(), i as isize, 1),
                 (p.ws.as_ptr(), 1, i as isize),
             );
         }
     }
-    // ReLU's derivative as 0/1 factors: its input > 0, which is its output > 0. As dfdx does,
-    // the backward multiplies (so a NaN gradient stays NaN where the unit is off), and a
-    // multiply vectorises where a conditional store does not.
-    let mask: Vec<f32> = if relu {
-        out.iter_mut()
-            .map(|y| {
-                *y = y.max(0.0);
-                if *y > 0.0 {
-                    1.0
-                } else {
-                    0.0
-                }
-            })
-            .collect()
-    } else {
-        Vec::new()
-    };
-    let y = bias.device().tensor_from_vec(out, (rows, Const::<O>));
-    let (y_id, bias) = (y.clone(), bias.clone());
+    if relu {
+        rows_pass(&mut out, O, |_, c| {
+            c.iter_mut().for_each(|y| *y = y.max(0.0))
+        });
+    }
+    let (y, y_rows) = Rows::tensor(bias.device(), out);
+    if !T::OWNS_TAPE {
+        return (y.put_tape(tape), y_rows);
+    }
+    let (mask_rows, bias) = (y_rows.clone(), bias.clone());
     tape.add_backward_op(move |g| {
-        let mut go = std::mem::take(&mut **g.get_or_alloc_mut(&y_id)?);
-        for (g, m) in go.iter_mut().zip(&mask) {
-            *g *= m;
+        let y_id = &mask_rows.keep;
+        let mut go = std::mem::take(&mut **g.get_or_alloc_mut(y_id)?);
+        if relu {
+            // ReLU's derivative as 0/1 factors: its output > 0. As dfdx does, the backward
+            // multiplies (so a NaN gradient stays NaN where the unit is off), and a multiply
+            // vectorises where a conditional store does not.
+            let y = mask_rows.as_slice();
+            rows_pass(&mut go, O, |i, c| {
+                for (g, y) in c.iter_mut().zip(&y[i..]) {
+                    *g *= if *y > 0.0 { 1.0 } else { 0.0 };
+                }
+            });
         }
         for p in parts {
-            (p.backward)(g, &go, p.xs, p.ws)?;
+            (p.backward)(g, &go, p.xs.as_slice(), &p.ws)?;
         }
         if bias_grad {
-            let gb = g.get_or_alloc_mut(&bias)?;
-            for row in go.chunks_exact(O) {
-                for (gb, g) in gb.iter_mut().zip(row) {
-                    *gb += g;
-                }
-            }
+            add_column_sums(g.get_or_alloc_mut(&bias)?, &go);
         }
-        **g.get_or_alloc_mut(&y_id)? = go;
+        **g.get_or_alloc_mut(y_id)? = go;
         Ok(())
     });
-    y.put_tape(tape)
+    (y.put_tape(tape), y_rows)
 }
 
 #[cfg(test)]
 mod tests {
+    use super::*;
+
+    fn two_threads() -> rayon::ThreadPool {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap()
+    }
+
+    fn bits(v: &[f32]) -> Vec<u32> {
+        v.iter().map(|x| x.to_bits()).collect()
+    }
+
+    /// A layer's output read in place holds the tensor's values, and keeps them when the tensor
+    /// is written (dfdx copies it first, the storage being shared) or dropped.
+    #[test]
+    fn rows_read_the_tensor_in_place_and_outlive_writes() {
+        let dev = Dev::seed_from_u64(0);
+        let v: Vec<f32> = (0..24).map(|i| i as f32 * 0.5 - 3.0).collect();
+        let (t, rows) = Rows::<4>::tensor(&dev, v.clone());
+        assert_eq!(rows.rows(), 6);
+        assert_eq!(rows.as_slice(), &v[..]);
+        assert_eq!(host(&t), v);
+        let mut written = t.clone();
+        written.copy_from(&[1.0; 24]);
+        assert_eq!(host(&written), vec![1.0; 24]);
+        assert_eq!(
+            rows.as_slice(),
+            &v[..],
+            "a write to a clone leaves the rows"
+        );
+        assert_eq!(host(&t), v);
+        drop((t, written));
+        assert_eq!(rows.as_slice(), &v[..], "the rows keep their storage alive");
+    }
+
+    /// The threaded element-wise passes (bias broadcast, ReLU, masks, the bias gradient's column
+    /// sums) give the bits of one serial pass, on shapes above and below the threshold.
+    #[test]
+    fn threaded_passes_match_one_pass() {
+        let mut rng = crate::rng::Pcg32::for_env(3, 0);
+        let pool = two_threads();
+        for (rows, width) in [(4096, 256), (1000, 130), (128, 256), (4096, 1), (300, 3)] {
+            let n = rows * width;
+            let a: Vec<f32> = (0..n).map(|_| rng.symmetric()).collect();
+            let b: Vec<f32> = (0..n).map(|_| rng.symmetric()).collect();
+            let bias: Vec<f32> = (0..width).map(|_| rng.symmetric()).collect();
+            let gb0: Vec<f32> = (0..width).map(|_| rng.symmetric()).collect();
+            let (bc, m, zm, rp, gb) = pool.install(|| {
+                let mut rp = a.clone();
+                rows_pass(&mut rp, width, |i, c| {
+                    for (k, y) in c.iter_mut().enumerate() {
+                        *y = y.max(0.0) * b[i + k];
+                    }
+                });
+                let mut gb = gb0.clone();
+                add_column_sums(&mut gb, &a);
+                (
+                    broadcast_rows(&bias, rows),
+                    map_rows(&a, width, |x| x.max(0.0)),
+                    zip_map_rows(&a, &b, width, |x, y| if y > 0.0 { x } else { 0.0 }),
+                    rp,
+                    gb,
+                )
+            });
+            let serial_bc: Vec<f32> = (0..rows).flat_map(|_| bias.iter().copied()).collect();
+            assert_eq!(bits(&bc), bits(&serial_bc), "{rows}x{width} broadcast");
+            let serial_m: Vec<f32> = a.iter().map(|x| x.max(0.0)).collect();
+            assert_eq!(bits(&m), bits(&serial_m), "{rows}x{width} map");
+            let serial_zm: Vec<f32> = a
+                .iter()
+                .zip(&b)
+                .map(|(x, y)| if *y > 0.0 { *x } else { 0.0 })
+                .collect();
+            assert_eq!(bits(&zm), bits(&serial_zm), "{rows}x{width} zip map");
+            let serial_rp: Vec<f32> = a.iter().zip(&b).map(|(x, y)| x.max(0.0) * y).collect();
+            assert_eq!(bits(&rp), bits(&serial_rp), "{rows}x{width} rows pass");
+            let mut serial_gb = gb0.clone();
+            for row in a.chunks_exact(width) {
+                for (gb, g) in serial_gb.iter_mut().zip(row) {
+                    *gb += g;
+                }
+            }
+            assert_eq!(bits(&gb), bits(&serial_gb), "{rows}x{width} column sums");
+        }
+    }
 
     /// The products give the same bits on one thread and on the pool, for the shapes of an
     /// update (forward x·Wᵀ, dW = gᵀ·x whose inner dimension is the batch, the n = 1 and m = 1

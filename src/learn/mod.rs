@@ -40,6 +40,24 @@ use nets::Dev;
 use replay::Replay;
 use std::path::Path;
 
+/// Keeps freed memory in the process's heap instead of giving it back to the system (glibc's
+/// malloc; elsewhere a no-op). An update allocates and frees buffers of B × width floats by the
+/// dozen (layer outputs, gradients, dfdx's op results: 4 MiB each at B = 4096, width 256), and by
+/// default glibc maps the larger ones fresh and unmaps them on free, or trims the heap under them,
+/// so every update page-faulted its working set in again on the thread that drives it: about 15 %
+/// of that thread's time at B = 4096 on 2 threads (docs/PERFORMANCE.md, "Issue #30").
+/// Allocations up to 32 MiB (glibc's limit for this setting) now come from the heap, which is
+/// never trimmed; the resident size stays at the update's peak. Called once at the start of the
+/// `airis` binary; values and results do not depend on it.
+pub fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: `mallopt` only changes the allocator's tuning parameters; both are valid values.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
+    }
+}
+
 crate::named_enum! {
     /// The algorithms of the paper's comparison. (Serialized in state.json by variant name.)
     #[derive(serde::Serialize, serde::Deserialize)]

@@ -1336,3 +1336,82 @@ fn critic_fused_and_dfdx(
     let plain = outputs_and_grads(critic, dfdx_q(x.clone().traced(critic.alloc_grads())), &w1);
     (fused, plain)
 }
+
+/// The LayerNorm + ReLU pass on a batch large enough to be shared out over the pool gives, row by
+/// row, the bits of the same rows in small batches (which run on the calling thread): output and
+/// input gradient.
+#[test]
+fn threaded_norm_relu_matches_small_batches() {
+    use super::dense::norm_relu;
+    use super::nets::host;
+    const H: usize = 64;
+    let dev = Dev::seed_from_u64(5);
+    let rows = 1032; // above the threading threshold at width 64, and not a multiple of 8
+    let z: Tensor<(usize, Const<H>), f32, Dev> = dev.sample_normal_like(&(rows, Const));
+    let w: Tensor<(usize, Const<H>), f32, Dev> = dev.sample_normal_like(&(rows, Const));
+    let (zv, wv) = (host(&z), host(&w));
+    let run = |zs: &[f32], ws: &[f32]| -> (Vec<f32>, Vec<f32>) {
+        let z = batch::<H>(&dev, zs);
+        let (y, _) = norm_relu((z.leaky_trace(), None), true);
+        let out = host(&y);
+        let g = (y * batch::<H>(&dev, ws)).sum().backward();
+        (out, host(&g.get(&z)))
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    let (big_y, big_g) = pool.install(|| run(&zv, &wv));
+    let (mut y, mut g) = (Vec::new(), Vec::new());
+    for lo in (0..rows).step_by(40) {
+        let hi = (lo + 40).min(rows);
+        let (a, b) = run(&zv[lo * H..hi * H], &wv[lo * H..hi * H]);
+        y.extend(a);
+        g.extend(b);
+    }
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&big_y), bits(&y), "outputs");
+    assert_eq!(bits(&big_g), bits(&g), "input gradients");
+}
+
+/// A critic step's forward and backward at a batch where every pass is threaded gives the same
+/// bits on one thread and on two (LayerNorm on and off): a run's results do not depend on the
+/// thread count.
+#[test]
+fn critic_pass_is_the_same_on_any_thread_count() {
+    use super::nets::CriticNet;
+    let dev = Dev::seed_from_u64(8);
+    let n = 1024;
+    let critic = CriticNet::<128>::new(&dev);
+    let x: Tensor<(usize, Const<OBS_DIM>), f32, Dev> = dev.sample_normal_like(&(n, Const));
+    let a_m: Tensor<(usize, Const<3>), f32, Dev> = dev.sample_normal_like(&(n, Const));
+    let a_a: Tensor<(usize, Const<2>), f32, Dev> = dev.sample_normal_like(&(n, Const));
+    let w: Tensor<(usize, Const<1>), f32, Dev> = dev.sample_normal_like(&(n, Const));
+    for ln in [false, true] {
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                let q = critic.q(
+                    x.clone().traced(critic.alloc_grads()),
+                    a_m.retaped(),
+                    a_a.retaped(),
+                    ln,
+                    Train::Weights,
+                );
+                outputs_and_grads(&critic, q, &w)
+            })
+        };
+        let (one, two) = (run(1), run(2));
+        for (k, (a, b)) in one.iter().zip(&two).enumerate() {
+            let d = a
+                .iter()
+                .zip(b)
+                .filter(|(x, y)| x.to_bits() != y.to_bits())
+                .count();
+            assert_eq!(d, 0, "layer norm {ln}, tensor {k}: {d} values differ");
+        }
+    }
+}
