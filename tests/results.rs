@@ -113,11 +113,16 @@ fn committed_generalists_reproduce_their_benchmark_rows() {
     use airis::learn::eval::{eval_with, EvalRequest};
     let results = Path::new(env!("CARGO_MANIFEST_DIR")).join("results");
     let mut checked = 0;
-    let runs = ["generalist", "generalist-guard", "generalist-ct"]
-        .iter()
-        .map(|r| results.join(r))
-        .filter(|r| r.is_dir())
-        .flat_map(|root| std::fs::read_dir(root).unwrap());
+    let runs = [
+        "generalist",
+        "generalist-guard",
+        "generalist-clock",
+        "generalist-ct",
+    ]
+    .iter()
+    .map(|r| results.join(r))
+    .filter(|r| r.is_dir())
+    .flat_map(|root| std::fs::read_dir(root).unwrap());
     for run in runs {
         let run = run.unwrap().path();
         if !run.join("best").is_dir() {
