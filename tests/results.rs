@@ -118,6 +118,7 @@ fn committed_generalists_reproduce_their_benchmark_rows() {
         "generalist-guard",
         "generalist-clock",
         "generalist-ct",
+        "generalist-ct-clock",
     ]
     .iter()
     .map(|r| results.join(r))
