@@ -84,6 +84,10 @@ struct Batch {
     pending: Vec<bool>,
     pending_list: Vec<usize>,
     first_obs: Vec<[f32; OBS_DIM]>,
+    /// The slot index of each env's next and terminal observation, which `scenario_clock` reads
+    /// (kept here and refilled only under those features; 0 and unread otherwise).
+    next_slots: Vec<u32>,
+    term_slots: Vec<u32>,
     /// With `[env_dist]`: each env's next scenario, drawn when its episode ends (as `airis
     /// train` draws them, from the same streams under the same seed).
     redraw: Option<Redraw>,
@@ -844,6 +848,8 @@ impl Batch {
             pending: vec![false; num_envs],
             pending_list: Vec::new(),
             first_obs: vec![[0.0; OBS_DIM]; num_envs],
+            next_slots: vec![0; num_envs],
+            term_slots: vec![0; num_envs],
             redraw: dist.map(|d| Redraw::new(d, num_envs, seed)),
             done_list: Vec::new(),
             scratch: vec![0; num_envs + 1],
@@ -1094,21 +1100,21 @@ impl Batch {
             // The slot index of each observation: the link clock of `scenario_clock` reads it
             // (the backend's state: a download on the GPU, so only for those features); a
             // terminal observation's is its episode's length.
-            let (next_slots, term_slots) = if self.features == Features::ScenarioClock {
+            if self.features == Features::ScenarioClock {
                 let (_, st) = self
                     .backend
                     .state_view()
                     .map_err(|e| PyRuntimeError::new_err(format!("{e:#}")))?;
-                let term = self.out.episode.iter().map(|m| m.n_tau).collect();
-                (st.slot.to_vec(), term)
-            } else {
-                (vec![0; self.out.obs.len()], vec![0; self.out.obs.len()])
-            };
+                self.next_slots.copy_from_slice(&st.slot);
+                for (t, m) in self.term_slots.iter_mut().zip(&self.out.episode) {
+                    *t = m.n_tau;
+                }
+            }
             // `Features::apply_all` (next and terminal observations), on rayon's pool.
             let (f, spec, out) = (self.features, self.backend.spec(), &mut self.out);
             for (rows, slots) in [
-                (&mut out.obs, &next_slots),
-                (&mut out.terminal_obs, &term_slots),
+                (&mut out.obs, &self.next_slots),
+                (&mut out.terminal_obs, &self.term_slots),
             ] {
                 par_each(rows, |i0, r| {
                     f.apply_all(spec, i0, &slots[i0..i0 + r.len()], r)
