@@ -329,6 +329,7 @@ fn learned_decisions_match_the_dfdx_forward() {
         "ct-maddpg-p1-gn-s0",
         "generalist/maddpoc-s1",
         "generalist-clock/maddpoc-s0",
+        "generalist-parallel/maddpoc-s1",
     ];
     let mut total = (0, 0, 0);
     let mut lp = None;

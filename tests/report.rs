@@ -325,8 +325,60 @@ fn report_has_one_policy_rows_from_the_table4_benchmark() {
         assert!(r.contains(&format!("best/ of {} runs", runs.len())), "{r}");
     }
     // The row at 35000 / 15000: the mean of the runs' best/ throughputs there.
-    let mean = runs
+    let mean = canonical_mean(&runs);
+    let at = rows
         .iter()
+        .find(|r| r.contains("| 35000 | 15000 |"))
+        .unwrap();
+    let cells: Vec<&str> = at.split('|').map(str::trim).collect();
+    assert_eq!(cells[9], format!("{mean:.0}"), "{at}");
+}
+
+/// Regression: the report pooled every return-guard generalist under `results/` into one "one
+/// policy" row per point (the guard, link-clock and 1024-env recipes' nine seeds as one mean).
+/// Each recipe's folder is a row of its own, the mean of its own runs' best/ policies.
+#[test]
+fn one_policy_rows_keep_each_recipe_apart() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("rep");
+    let o = airis(&["report", "results", "--out", s(&out)]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let md = std::fs::read_to_string(out.join("table4.md")).unwrap();
+    let mut recipes = 0;
+    for recipe in [
+        "generalist-guard",
+        "generalist-clock",
+        "generalist-parallel",
+    ] {
+        let runs: Vec<_> = std::fs::read_dir(Path::new("results").join(recipe))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.join("best/heldout-table4/scenarios.csv").is_file())
+            .collect();
+        if runs.is_empty() {
+            continue;
+        }
+        let at: Vec<&str> = md
+            .lines()
+            .filter(|l| l.contains("| 35000 | 15000 |") && l.contains(&format!("(`{recipe}`,")))
+            .collect();
+        assert_eq!(at.len(), 1, "{recipe}: {at:?}");
+        assert!(
+            at[0].contains(&format!("best/ of {} run", runs.len())),
+            "{}",
+            at[0]
+        );
+        let mean = canonical_mean(&runs);
+        let cells: Vec<&str> = at[0].split('|').map(str::trim).collect();
+        assert_eq!(cells[9], format!("{mean:.0}"), "{}", at[0]);
+        recipes += 1;
+    }
+    assert!(recipes >= 2, "{recipes} recipes found");
+}
+
+/// The mean throughput of the runs' best/ policies at 35000 / 15000 J on the Table-4 benchmark.
+fn canonical_mean(runs: &[std::path::PathBuf]) -> f64 {
+    runs.iter()
         .map(|p| {
             let csv = std::fs::read_to_string(p.join("best/heldout-table4/scenarios.csv")).unwrap();
             let row = csv
@@ -336,11 +388,5 @@ fn report_has_one_policy_rows_from_the_table4_benchmark() {
             row.split(',').nth(5).unwrap().parse::<f64>().unwrap()
         })
         .sum::<f64>()
-        / runs.len() as f64;
-    let at = rows
-        .iter()
-        .find(|r| r.contains("| 35000 | 15000 |"))
-        .unwrap();
-    let cells: Vec<&str> = at.split('|').map(str::trim).collect();
-    assert_eq!(cells[9], format!("{mean:.0}"), "{at}");
+        / runs.len() as f64
 }

@@ -117,6 +117,7 @@ fn committed_generalists_reproduce_their_benchmark_rows() {
         "generalist",
         "generalist-guard",
         "generalist-clock",
+        "generalist-parallel",
         "generalist-ct",
         "generalist-ct-clock",
     ]

@@ -15,7 +15,16 @@ use std::path::Path;
 fn label(r: &Located) -> String {
     match r.recipe {
         Recipe::Builtin => format!("{} ({})", r.row.algorithm, r.flown.as_str()),
-        rc => format!("{} ({}, {})", r.row.algorithm, r.flown.as_str(), rc.words()),
+        rc if r.name.is_empty() => {
+            format!("{} ({}, {})", r.row.algorithm, r.flown.as_str(), rc.words())
+        }
+        rc => format!(
+            "{} ({}, {}, {})",
+            r.row.algorithm,
+            r.flown.as_str(),
+            rc.words(),
+            r.name
+        ),
     }
 }
 

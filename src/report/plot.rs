@@ -41,8 +41,12 @@ pub fn color_of(name: &str, i: usize) -> RGBColor {
     if name.contains("teacher-aided") {
         lighten(c, 55)
     } else if name.contains("return guard") {
-        // Brown: the return-guard one-policy recipe beside the plain one (orange).
-        RGBColor(c.0 / 2 + 60, c.1 / 3 + 50, c.2 / 6)
+        // Brown: the return-guard one-policy recipes beside the plain one (orange); several
+        // (one per recipe folder, listed one after another) in shades of it by their index.
+        lighten(
+            RGBColor(c.0 / 2 + 60, c.1 / 3 + 50, c.2 / 6),
+            [0, 35, 60][i % 3],
+        )
     } else if name.contains("one policy") {
         // Orange-shifted: one policy for every scenario beside the per-point specialists.
         RGBColor(c.0.max(230), c.1 / 2 + 100, c.2 / 4)

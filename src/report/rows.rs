@@ -14,6 +14,9 @@ pub struct Located {
     /// The rules the row's policy flew ("P1" or "P2"): a learned row's own run config says
     /// (CT-MADDPG flies P1 rules at any grid point, MODEL.md §6), else the sweep's scenario.
     pub flown: String,
+    /// A "one policy" row's recipe: the folder that holds its runs (`results/generalist-clock`
+    /// → "generalist-clock"), so two recipes' seeds are two rows, not one mean; "" otherwise.
+    pub name: String,
 }
 
 impl Located {
@@ -37,6 +40,7 @@ impl Located {
             row,
             recipe,
             flown,
+            name: String::new(),
         })
     }
 }
@@ -201,8 +205,9 @@ pub fn load_one_policy(dir: &Path) -> Result<Vec<Located>> {
     }
     let mut found = Vec::new();
     walk(dir, 4, &mut found);
-    // (algorithm, e_mmax bits, e_amax bits) -> sums of the columns, the count, the first folder.
-    type Point = (Recipe, String, u64, u64);
+    // (recipe, its folder's name, algorithm, e_mmax bits, e_amax bits) -> sums of the columns,
+    // the count, the first folder.
+    type Point = (Recipe, String, String, u64, u64);
     let mut acc: std::collections::BTreeMap<Point, (Vec<f64>, u32, PathBuf)> = Default::default();
     for d in found {
         let summary: serde_json::Value = serde_json::from_str(
@@ -236,6 +241,13 @@ pub fn load_one_policy(dir: &Path) -> Result<Vec<Located>> {
             (true, true) => Recipe::OnePolicyGuarded,
             _ => continue,
         };
+        // RECIPE/RUN/best/BENCH: the recipe's folder names the row.
+        let name = d
+            .ancestors()
+            .nth(3)
+            .and_then(|p| p.file_name())
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
         let text = std::fs::read_to_string(d.join("scenarios.csv"))?;
         let mut lines = text.lines();
         let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
@@ -266,14 +278,20 @@ pub fn load_one_policy(dir: &Path) -> Result<Vec<Located>> {
                 .map(|&i| r[i].parse().unwrap_or(f64::NAN))
                 .collect();
             let e = acc
-                .entry((recipe, algo.clone(), v[0].to_bits(), v[1].to_bits()))
+                .entry((
+                    recipe,
+                    name.clone(),
+                    algo.clone(),
+                    v[0].to_bits(),
+                    v[1].to_bits(),
+                ))
                 .or_insert_with(|| (vec![0.0; v.len()], 0, d.clone()));
             e.0.iter_mut().zip(&v).for_each(|(a, x)| *a += x);
             e.1 += 1;
         }
     }
     let mut out = Vec::new();
-    for ((recipe, algo, _, _), (sum, n, d)) in acc {
+    for ((recipe, name, algo, _, _), (sum, n, d)) in acc {
         let m: Vec<f64> = sum.iter().map(|x| x / n as f64).collect();
         let Some(algorithm) = crate::sweep::SweepAlgo::parse(&algo) else {
             continue;
@@ -303,6 +321,7 @@ pub fn load_one_policy(dir: &Path) -> Result<Vec<Located>> {
             },
             recipe,
             flown: if algo == "ct-maddpg" { "P1" } else { "P2" }.into(),
+            name,
         });
     }
     Ok(out)

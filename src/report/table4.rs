@@ -84,10 +84,10 @@ pub fn table4_markdown(rows: &[Located]) -> String {
             b.throughput,
             b.throughput / (p.e_mmax + p.e_amax)
         );
-        for (r, recipe, flown) in rows
+        for (r, recipe, flown, name) in rows
             .iter()
-            .map(|r| (&r.row, r.recipe, r.flown.as_str()))
-            .filter(|(r, _, _)| {
+            .map(|r| (&r.row, r.recipe, r.flown.as_str(), r.name.as_str()))
+            .filter(|(r, _, _, _)| {
                 r.scenario == "P2" && r.layout == "base" && (r.e_mmax, r.e_amax) == e
             })
         {
@@ -99,7 +99,7 @@ pub fn table4_markdown(rows: &[Located]) -> String {
             };
             let src = if matches!(recipe, Recipe::OnePolicy | Recipe::OnePolicyGuarded) {
                 format!(
-                    "ours: {}, **one policy** for every scenario{} (best/ of {} run{})",
+                    "ours: {}, **one policy** for every scenario{} (`{name}`, best/ of {} run{})",
                     r.algorithm,
                     if recipe == Recipe::OnePolicyGuarded {
                         ", return guard"
