@@ -214,7 +214,7 @@ fn fill_copies(
         use Kind::*;
         let n = term.len();
         match k {
-            Obs => buf.copy_from_slice(words(&out.obs)),
+            Obs => stream_into(buf, Some(words(&out.obs))),
             Reward => buf.copy_from_slice(words(&out.reward)),
             RewardOption => buf.copy_from_slice(words(&out.reward_option)),
             Rate => buf.copy_from_slice(words(&out.rate)),
@@ -230,14 +230,14 @@ fn fill_copies(
                 bytemuck::cast_slice_mut::<u32, u8>(buf)[..n].copy_from_slice(bools(src));
             }
             Episode => {
-                buf.fill(0);
+                stream_into(buf, None);
                 for &i in done {
                     buf[i * EPISODE_WORDS..(i + 1) * EPISODE_WORDS]
                         .copy_from_slice(words(std::slice::from_ref(&out.episode[i])));
                 }
             }
             FinalObs => {
-                buf.fill(0);
+                stream_into(buf, None);
                 for &i in done {
                     buf[i * OBS_DIM..(i + 1) * OBS_DIM]
                         .copy_from_slice(words(&out.terminal_obs[i]));
@@ -255,6 +255,56 @@ fn fill_copies(
             .par_iter()
             .zip(bufs.par_iter_mut())
             .for_each(|(&k, b)| fill(k, b));
+    }
+}
+
+/// `src` copied into `dst` (as long), or `dst` zeroed where `src` is None, with non-temporal
+/// stores on x86_64: the step's copies go to memory that was last written two steps ago (out
+/// of the caches), and a streaming store skips reading each line in before writing it (a plain
+/// copy moves a third more memory, a plain fill twice as much).
+fn stream_into(dst: &mut [u32], src: Option<&[u32]>) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{
+            __m128i, _mm_loadu_si128, _mm_setzero_si128, _mm_sfence, _mm_stream_si128,
+        };
+        // Plain stores up to the first 16-byte boundary and after the last one.
+        let head = dst.as_ptr().align_offset(16).min(dst.len());
+        let body = (dst.len() - head) / 4 * 4;
+        let plain = |d: &mut [u32], at: usize| match src {
+            Some(s) => d.copy_from_slice(&s[at..at + d.len()]),
+            None => d.fill(0),
+        };
+        let (h, rest) = dst.split_at_mut(head);
+        plain(h, 0);
+        let (b, t) = rest.split_at_mut(body);
+        plain(t, head + body);
+        let d = b.as_mut_ptr().cast::<__m128i>();
+        // SAFETY: `d` is 16-byte aligned and holds `body / 4` vectors, as `src` (at `head`)
+        // does where it is given (the same length as `dst`); SSE2 is baseline on x86_64.
+        unsafe {
+            match src {
+                Some(s) => {
+                    let s = s.as_ptr().add(head).cast::<__m128i>();
+                    for k in 0..body / 4 {
+                        _mm_stream_si128(d.add(k), _mm_loadu_si128(s.add(k)));
+                    }
+                }
+                None => {
+                    let z = _mm_setzero_si128();
+                    for k in 0..body / 4 {
+                        _mm_stream_si128(d.add(k), z);
+                    }
+                }
+            }
+            // The streaming stores are ordered before the plain ones that follow.
+            _mm_sfence();
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    match src {
+        Some(s) => dst.copy_from_slice(s),
+        None => dst.fill(0),
     }
 }
 

@@ -194,6 +194,41 @@ def test_copies_are_recycled_only_once_nothing_views_them():
 
 
 @pytest.mark.parametrize("mode", ["next_step", "same_step"])
+def test_copies_equal_the_views_and_recycled_memory_a_client_wrote_is_zeroed_again(mode):
+    """copy=True writes its arrays with streaming stores into recycled memory: they equal the
+    step's buffers bit for bit, and the records outside the mask are 0 even where a client had
+    written into the array whose memory is reused."""
+    n = 40000  # chunks on rayon's pool
+    kw = dict(autoreset_mode=mode, seed=4)
+    cp, vw = airis.VecEnv(n, **kw), airis.VecEnv(n, copy=False, **kw)
+    cp.reset()
+    vw.reset()
+    rng = np.random.default_rng(5)
+    ends = 0
+    for t in range(40):
+        a = random_actions(rng, n)
+        a["option"] = np.where(rng.random(n) < 0.9, a["option"] % 2, TERM)
+        got, ref = cp.step(a), vw.step(a)
+        for x, y in zip(got[:4], ref[:4]):
+            np.testing.assert_array_equal(x.view(np.uint8), y.view(np.uint8), err_msg=f"step {t}")
+        term = got[2]
+        ends += int(term.sum())
+        for f in airis.EPISODE_FIELDS:
+            e = got[4]["airis_episode"][f]
+            np.testing.assert_array_equal(e[term], ref[4]["airis_episode"][f][term])
+            assert not e[~term].any(), (f, t)
+            e[:] = 1  # the client's own memory; dropped below, recycled by a later step
+        if mode == "same_step":
+            fo = got[4]["final_obs"]
+            np.testing.assert_array_equal(fo[term], ref[4]["final_obs"][term])
+            assert not fo[~term].any()
+            fo[:] = 1
+        got[0][:] = -1
+        del got
+    assert ends > 0
+
+
+@pytest.mark.parametrize("mode", ["next_step", "same_step"])
 def test_a_batch_split_across_threads_steps_each_env_as_a_small_batch(mode):
     """At this N the action head, the features and the copies run in chunks on rayon's pool
     (on a machine with two or more cores), and NEXT_STEP holds many envs at once. The envs are
