@@ -263,6 +263,14 @@ fn fill_copies(
 /// of the caches), and a streaming store skips reading each line in before writing it (a plain
 /// copy moves a third more memory, a plain fill twice as much).
 fn stream_into(dst: &mut [u32], src: Option<&[u32]>) {
+    // The unsafe loads below rely on it.
+    if let Some(s) = src {
+        assert_eq!(
+            s.len(),
+            dst.len(),
+            "stream_into: source and destination lengths"
+        );
+    }
     #[cfg(target_arch = "x86_64")]
     {
         use std::arch::x86_64::{
