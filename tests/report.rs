@@ -304,11 +304,7 @@ fn learned_trajectories_of_two_recipes_are_two_figures() {
 /// policies and single-scenario evaluations are not such rows).
 #[test]
 fn report_has_one_policy_rows_from_the_table4_benchmark() {
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("rep");
-    let o = airis(&["report", "results/generalist", "--out", s(&out)]);
-    assert!(o.status.success(), "{}", text(&o.stderr));
-    let md = std::fs::read_to_string(out.join("table4.md")).unwrap();
+    let md = table4_of("results/generalist");
     let rows: Vec<&str> = md
         .lines()
         .filter(|l| l.contains("**one policy**"))
@@ -339,11 +335,7 @@ fn report_has_one_policy_rows_from_the_table4_benchmark() {
 /// Each recipe's folder is a row of its own, the mean of its own runs' best/ policies.
 #[test]
 fn one_policy_rows_keep_each_recipe_apart() {
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("rep");
-    let o = airis(&["report", "results", "--out", s(&out)]);
-    assert!(o.status.success(), "{}", text(&o.stderr));
-    let md = std::fs::read_to_string(out.join("table4.md")).unwrap();
+    let md = table4_of("results");
     let mut recipes = 0;
     for recipe in [
         "generalist-guard",
@@ -374,6 +366,15 @@ fn one_policy_rows_keep_each_recipe_apart() {
         recipes += 1;
     }
     assert!(recipes >= 2, "{recipes} recipes found");
+}
+
+/// `airis report DIR`'s table4.md.
+fn table4_of(dir: &str) -> String {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("rep");
+    let o = airis(&["report", dir, "--out", s(&out)]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    std::fs::read_to_string(out.join("table4.md")).unwrap()
 }
 
 /// The mean throughput of the runs' best/ policies at 35000 / 15000 J on the Table-4 benchmark.

@@ -99,12 +99,18 @@ pub fn table4_markdown(rows: &[Located]) -> String {
             };
             let src = if matches!(recipe, Recipe::OnePolicy | Recipe::OnePolicyGuarded) {
                 format!(
-                    "ours: {}, **one policy** for every scenario{} (`{name}`, best/ of {} run{})",
+                    "ours: {}, **one policy** for every scenario{} ({}best/ of {} run{})",
                     r.algorithm,
                     if recipe == Recipe::OnePolicyGuarded {
                         ", return guard"
                     } else {
                         ""
+                    },
+                    // As the figures' labels: the recipe's folder where there is one.
+                    if name.is_empty() {
+                        String::new()
+                    } else {
+                        format!("`{name}`, ")
                     },
                     r.episodes,
                     if r.episodes == 1 { "" } else { "s" }
