@@ -17,7 +17,7 @@ struct LearnedCfg {
     // TERM is masked while E_M/E_Mmax > mask_frac (off for MADDPOC-NM).
     mask_on: u32,
     mask_frac: f32,
-    // 0 paper, 1 offset, 2 gn_offset, 3 scenario, 4 scenario_clock.
+    // 0 paper, 1 offset, 2 gn_offset, 3 scenario, 4 scenario_clock, 5 scenario_frame.
     features: u32,
     // 0 polar, 1 xy, 2 gn_frame.
     head: u32,
@@ -151,8 +151,16 @@ fn lp_view(raw: array<f32, 12>, env: array<f32, 5>) -> array<f32, 12> {
         o[10] = o[10] * um;
         o[11] = o[11] * ua;
     }
-    if (lcfg.features == 4u) {
+    if (lcfg.features >= 4u) {
         o[11] = env[4];
+    }
+    if (lcfg.features == 5u) {
+        // The next GN relative to the MUAV in the linked GN's frame (units of 100 m).
+        let f = lp_gn_frame(raw);
+        let gx = env[0] - raw[0];
+        let gy = env[1] - raw[1];
+        o[3] = gx * f.x + gy * f.y;
+        o[4] = gx * f.z + gy * f.w;
     }
     return o;
 }

@@ -478,6 +478,9 @@ crate::named_enum! {
         /// `scenario` with the link clock (slots until the linked GN changes) in place of the
         /// AUAV's leftover energy.
         ScenarioClock = "scenario_clock",
+        /// `scenario_clock` with the next GN given as its offset from the MUAV in the linked
+        /// GN's frame (the `gn_frame` head's), not as a position.
+        ScenarioFrame = "scenario_frame",
     }
 }
 

@@ -35,7 +35,7 @@ EPISODE_KEY = "airis_episode"
 #: Action heads (``action_head=``): how the actors' [-1, 1] outputs become physical actions.
 ACTION_HEADS = ("polar", "xy", "gn_frame")
 #: Observation features (``features=``): what the agents see of the observation.
-FEATURES = ("paper", "offset", "gn_offset", "scenario", "scenario_clock")
+FEATURES = ("paper", "offset", "gn_offset", "scenario", "scenario_clock", "scenario_frame")
 #: The episode metrics (MODEL.md §5) reported in ``infos[EPISODE_KEY]`` for finished envs.
 EPISODE_FIELDS = (
     "n_tau", "charges", "crashed", "cross_border", "invalid", "nonfinite",
@@ -153,7 +153,8 @@ class VecEnv(_GymVectorEnv):
             next GN of the tour, energies in 10 kJ: MODEL.md §6.1, for policies that fly many
             scenarios) or ``"scenario_clock"`` (scenario with the link clock, the share of the
             linked GN's N_u slots still to come, in entry 11; reads the backend's slot counters
-            every step, a download on the GPU backend).
+            every step, a download on the GPU backend) or ``"scenario_frame"`` (scenario_clock
+            with the next GN as its offset from the MUAV in the GN frame, in entries 3 and 4).
         copy: return copies (default, as Gymnasium's vector envs; a caller may keep them), or,
             with False, the simulator's buffers themselves, rewritten by the next step.
 

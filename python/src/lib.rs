@@ -1158,7 +1158,7 @@ impl Batch {
             // The slot index of each observation: the link clock of `scenario_clock` reads it
             // (the backend's state: a download on the GPU, so only for those features); a
             // terminal observation's is its episode's length.
-            if self.features == Features::ScenarioClock {
+            if self.features.has_clock() {
                 let (_, st) = self
                     .backend
                     .state_view()

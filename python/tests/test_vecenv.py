@@ -300,6 +300,32 @@ def test_scenario_clock_counts_down_the_linked_gns_slots_of_each_env():
     assert ends >= n, f"only {ends} episode ends"
 
 
+def test_scenario_frame_gives_the_next_gn_in_the_linked_gns_frame_of_each_env():
+    """features="scenario_frame": entries 3 and 4 are the next GN's offset from the MUAV along
+    e_r (from the linked GN to the MUAV) and e_t (e_r turned +90°), in units of 100 m; the other
+    entries those of "scenario_clock", the next GN's position that of "scenario_clock"'s 3 and 4."""
+    n = 64
+    kw = dict(autoreset_mode="same_step", action_head="gn_frame", seed=6)
+    fr, clk = airis.VecEnv(n, features="scenario_frame", **kw), airis.VecEnv(n, features="scenario_clock", **kw)
+    of, _ = fr.reset()
+    oc, _ = clk.reset()
+    rng = np.random.default_rng(2)
+    keep = [k for k in range(12) if k not in (3, 4)]
+    for t in range(200):
+        np.testing.assert_array_equal(of[:, keep], oc[:, keep], err_msg=f"step {t}")
+        d = oc[:, 0:2] - oc[:, 6:8]
+        r = np.hypot(d[:, 0], d[:, 1])
+        er = np.where(r[:, None] > 1e-5, d / np.maximum(r, 1e-30)[:, None], [1.0, 0.0])
+        et = np.stack([-er[:, 1], er[:, 0]], axis=1)
+        g = oc[:, 3:5] - oc[:, 0:2]
+        np.testing.assert_allclose(of[:, 3], (g * er).sum(1), rtol=0, atol=1e-5, err_msg=f"step {t}")
+        np.testing.assert_allclose(of[:, 4], (g * et).sum(1), rtol=0, atol=1e-5, err_msg=f"step {t}")
+        a = random_actions(rng, n)
+        a["option"] = np.where(rng.random(n) < 0.98, a["option"] % 2, TERM)
+        of, _, _, _, _ = fr.step(a)
+        oc, _, _, _, _ = clk.step(a)
+
+
 def test_a_bad_option_far_into_a_large_batch_is_named_and_changes_nothing():
     n = 40000
     env = airis.VecEnv(n, autoreset_mode="same_step", copy=False)

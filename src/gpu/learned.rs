@@ -216,6 +216,7 @@ impl LearnedNets {
                 Features::GnOffset => 2,
                 Features::Scenario => 3,
                 Features::ScenarioClock => 4,
+                Features::ScenarioFrame => 5,
             },
             head: match head {
                 ActionHead::Polar => 0,

@@ -38,6 +38,15 @@
 //!   E_r's change over the offset, ≤ 40 m · P(v_mee)/v_mee ≈ 350 J). E_A and E_M stay: the
 //!   energy prices and the TERM mask read them.
 //!
+//! * `scenario_frame` (not in the paper): `scenario_clock` with the next GN as its offset from
+//!   the MUAV in the linked GN's frame at the MUAV (the `gn_frame` head's), in units of 100 m:
+//!   `((l_next − l_M)·e_r, (l_next − l_M)·e_t)/100 m`, where `scenario` gives its position. The
+//!   head's outputs are velocities in that frame, so "toward the next GN" is then the direction
+//!   of two inputs instead of a rotation by the MUAV's bearing from the GN, which a ReLU network
+//!   learns slowly. Moving toward it before the switch is what the clock was for, and the
+//!   clock policies still fly 46–53 invalid COMM slots at the canonical point (the heuristic
+//!   14), nearly all in the slots right after a switch, 40–100 m from the new GN.
+//!
 //! Applied to every observation before it reaches an agent or a replay row, in training and in
 //! evaluation alike; the environment and its observation are unchanged.
 
@@ -114,11 +123,16 @@ impl Features {
         let (a, b) = match self {
             Features::Paper => return,
             Features::Offset => (dx, dy),
-            Features::GnOffset | Features::Scenario | Features::ScenarioClock => {
+            Features::GnOffset
+            | Features::Scenario
+            | Features::ScenarioClock
+            | Features::ScenarioFrame => {
                 let (er, et) = crate::learn::action_head::gn_frame(o);
                 (dx * er[0] + dy * er[1], dx * et[0] + dy * et[1])
             }
         };
+        // The frame of the raw observation (the MUAV and the linked GN), before any entry moves.
+        let frame = crate::learn::action_head::gn_frame(o);
         o[2] = a.clamp(-OFFSET_CLAMP, OFFSET_CLAMP);
         o[5] = b.clamp(-OFFSET_CLAMP, OFFSET_CLAMP);
         if self.in_joules() {
@@ -130,9 +144,21 @@ impl Features {
             o[10] *= em * u;
             o[11] *= ea * u;
         }
-        if self == Features::ScenarioClock {
+        if self.has_clock() {
             o[11] = env.link_clock();
         }
+        if self == Features::ScenarioFrame {
+            // The next GN relative to the MUAV, along e_r and e_t (units of 100 m, unclamped).
+            let (er, et) = frame;
+            let (gx, gy) = (o[3] - o[0], o[4] - o[1]);
+            o[3] = gx * er[0] + gy * er[1];
+            o[4] = gx * et[0] + gy * et[1];
+        }
+    }
+
+    /// The features with the link clock in o\[11\] (they read each observation's slot index).
+    pub fn has_clock(self) -> bool {
+        matches!(self, Features::ScenarioClock | Features::ScenarioFrame)
     }
 
     /// The learners' view of `obs[j]`, the observation of env `first + j` of `spec` before its
@@ -155,7 +181,10 @@ impl Features {
     /// The scenario features (`scenario`, `scenario_clock`): energies in joules, the next GN;
     /// what a scenario distribution needs.
     pub fn in_joules(self) -> bool {
-        matches!(self, Features::Scenario | Features::ScenarioClock)
+        matches!(
+            self,
+            Features::Scenario | Features::ScenarioClock | Features::ScenarioFrame
+        )
     }
 
     /// Joules per unit of the learners' o\[8\] (E_M) and o\[9\] (E_A) entries, which the TERM mask
@@ -251,6 +280,44 @@ mod tests {
         (o[6], o[7]) = (0.8, -0.4);
         Features::Scenario.apply(&mut o, &env);
         assert_eq!([o[3], o[4]], [30.0 * 0.01, 50.0 * 0.01]);
+    }
+
+    /// `scenario_frame`: `scenario_clock` with the next GN as its offset from the MUAV along the
+    /// linked GN's e_r and e_t (units of 100 m); every other entry is `scenario_clock`'s.
+    #[test]
+    fn scenario_frame_features_give_the_next_gn_in_the_linked_gns_frame() {
+        let tour = [[30.0, 50.0], [-20.0, 10.0], [80.0, -40.0]];
+        let mut raw = [0.0; OBS_DIM];
+        // The MUAV 10 m east of the linked GN (30, 50): e_r = +x, e_t = +y.
+        (raw[0], raw[1], raw[3], raw[4], raw[6], raw[7]) = (0.4, 0.5, 0.43, 0.52, 0.3, 0.5);
+        (raw[8], raw[9], raw[10], raw[11]) = (0.5, 0.25, 0.4, -0.1);
+        let env = EnvInfo {
+            tour: &tour,
+            e_max: [40000.0, 8000.0],
+            slot: 7,
+            n_u: 30,
+        };
+        let (mut f, mut c) = (raw, raw);
+        Features::ScenarioFrame.apply(&mut f, &env);
+        Features::ScenarioClock.apply(&mut c, &env);
+        // The next GN (-20, 10) is 60 m west and 40 m south of the MUAV (40, 50).
+        assert!(
+            (f[3] + 0.6).abs() < 1e-6 && (f[4] + 0.4).abs() < 1e-6,
+            "{f:?}"
+        );
+        for k in (0..OBS_DIM).filter(|k| ![3, 4].contains(k)) {
+            assert_eq!(f[k], c[k], "o[{k}]");
+        }
+        // The MUAV 10 m north of the GN: e_r = +y, e_t = −x; the same GN, turned.
+        (raw[0], raw[1]) = (0.3, 0.6);
+        let mut f = raw;
+        Features::ScenarioFrame.apply(&mut f, &env);
+        // Offset (−50 m, −50 m): along e_r −0.5, along e_t +0.5.
+        assert!(
+            (f[3] + 0.5).abs() < 1e-6 && (f[4] - 0.5).abs() < 1e-6,
+            "{f:?}"
+        );
+        assert!(Features::ScenarioFrame.has_clock() && Features::ScenarioFrame.in_joules());
     }
 
     /// `scenario_clock`: `scenario` with the link clock in o[11], counting down from 1 right

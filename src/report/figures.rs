@@ -261,11 +261,20 @@ fn energy_plot(
         .iter()
         .filter(|r| r.row.layout == "base" && sel(&r.row));
     let mut series = Vec::new();
+    // The return-guard recipes are shaded by their rank among themselves, not by the series
+    // index, so that each gets its own shade however the other series interleave.
+    let mut guards = 0;
     for (i, (label, g)) in group(pts).into_iter().enumerate() {
         let mut p: Vec<(f64, f64)> = g.iter().map(|r| (x(&r.row), r.row.throughput)).collect();
         p.sort_by(|a, b| a.0.total_cmp(&b.0));
         if p.len() >= 2 {
-            series.push(Series::new(&label, color_of(&label, i), p));
+            let shade = if label.contains("return guard") {
+                guards += 1;
+                guards - 1
+            } else {
+                i
+            };
+            series.push(Series::new(&label, color_of(&label, shade), p));
         }
     }
     if series.is_empty() {

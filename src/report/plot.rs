@@ -42,10 +42,10 @@ pub fn color_of(name: &str, i: usize) -> RGBColor {
         lighten(c, 55)
     } else if name.contains("return guard") {
         // Brown: the return-guard one-policy recipes beside the plain one (orange); several
-        // (one per recipe folder, listed one after another) in shades of it by their index.
+        // (one per recipe folder) in shades of it by `i`, their rank among themselves.
         lighten(
             RGBColor(c.0 / 2 + 60, c.1 / 3 + 50, c.2 / 6),
-            [0, 35, 60][i % 3],
+            [0, 25, 45, 65][i % 4],
         )
     } else if name.contains("one policy") {
         // Orange-shifted: one policy for every scenario beside the per-point specialists.
