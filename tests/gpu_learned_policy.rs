@@ -312,8 +312,8 @@ fn decisions_match(
 
 /// Every algorithm, head and feature set: the paper's polar head (maddpoc-s0), xy with offset
 /// features, gn_frame with gn_offset for MADDPOC, MADDPOC-NM, DDPOC, OC and CT-MADDPG (P1), and
-/// the `scenario` and `scenario_clock` features of policies trained over a scenario
-/// distribution.
+/// the `scenario`, `scenario_clock` and `scenario_frame` features of policies trained over a
+/// scenario distribution.
 #[test]
 fn learned_decisions_match_the_dfdx_forward() {
     if !have_adapter() {
@@ -330,6 +330,7 @@ fn learned_decisions_match_the_dfdx_forward() {
         "generalist/maddpoc-s1",
         "generalist-clock/maddpoc-s0",
         "generalist-parallel/maddpoc-s1",
+        "generalist-frame/maddpoc-s1",
     ];
     let mut total = (0, 0, 0);
     let mut lp = None;
@@ -356,12 +357,14 @@ fn fused_learned_slots_match_the_host_runner() {
     // gn_offset features, and the scenario features (next GN, energies in joules) of the
     // generalist, on envs of varied layouts, K and batteries; the last with the return guard
     // (its slots stopped inside the kernel as on the host: the flags hold `guarded`), and the
-    // link clock of `scenario_clock` (the slot counter read in the kernel).
+    // link clock of `scenario_clock` (the slot counter read in the kernel), and the next GN in
+    // the linked GN's frame of `scenario_frame`.
     for run in [
         "maddpoc-gn-s0",
         "generalist/maddpoc-s1",
         "generalist-guard/maddpoc-s0",
         "generalist-clock/maddpoc-s0",
+        "generalist-frame/maddpoc-s1",
     ] {
         fused_slots_match(run);
     }

@@ -341,6 +341,7 @@ fn one_policy_rows_keep_each_recipe_apart() {
         "generalist-guard",
         "generalist-clock",
         "generalist-parallel",
+        "generalist-frame",
     ] {
         let runs: Vec<_> = std::fs::read_dir(Path::new("results").join(recipe))
             .unwrap()

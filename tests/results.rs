@@ -118,6 +118,7 @@ fn committed_generalists_reproduce_their_benchmark_rows() {
         "generalist-guard",
         "generalist-clock",
         "generalist-parallel",
+        "generalist-frame",
         "generalist-ct",
         "generalist-ct-clock",
     ]
