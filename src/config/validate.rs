@@ -272,8 +272,9 @@ impl Config {
                 "train.features",
                 format!("{:?}", self.train.features),
                 "a scenario distribution (env_dist.enabled = true) needs train.features = \
-                 \"scenario\", \"scenario_clock\" or \"scenario_frame\": their energies are in joules, which the \
-                 TERM mask and the energy prices read for every env's own battery",
+                 \"scenario\", \"scenario_clock\" or \"scenario_frame\": their energies are \
+                 in joules, which the TERM mask and the energy prices read for every env's own \
+                 battery",
             ));
         }
         Ok(())

@@ -45,7 +45,7 @@
 //!   of two inputs instead of a rotation by the MUAV's bearing from the GN, which a ReLU network
 //!   learns slowly. Moving toward it before the switch is what the clock was for, and the
 //!   clock policies still fly 46–53 invalid COMM slots at the canonical point (the heuristic
-//!   14), nearly all in the slots right after a switch, 40–100 m from the new GN.
+//!   14), most in the slots right after a switch, 37–100 m from the new GN (37 of 48 for one).
 //!
 //! Applied to every observation before it reaches an agent or a replay row, in training and in
 //! evaluation alike; the environment and its observation are unchanged.
@@ -120,19 +120,18 @@ impl Features {
         // Observation positions are in units of 100 m.
         let k = 100.0 / OFFSET_UNIT_M;
         let (dx, dy) = ((o[3] - o[0]) * k, (o[4] - o[1]) * k);
+        if self == Features::Paper {
+            return;
+        }
+        // The linked GN's frame at the MUAV, read before any entry moves.
+        let (er, et) = crate::learn::action_head::gn_frame(o);
         let (a, b) = match self {
-            Features::Paper => return,
-            Features::Offset => (dx, dy),
+            Features::Paper | Features::Offset => (dx, dy),
             Features::GnOffset
             | Features::Scenario
             | Features::ScenarioClock
-            | Features::ScenarioFrame => {
-                let (er, et) = crate::learn::action_head::gn_frame(o);
-                (dx * er[0] + dy * er[1], dx * et[0] + dy * et[1])
-            }
+            | Features::ScenarioFrame => (dx * er[0] + dy * er[1], dx * et[0] + dy * et[1]),
         };
-        // The frame of the raw observation (the MUAV and the linked GN), before any entry moves.
-        let frame = crate::learn::action_head::gn_frame(o);
         o[2] = a.clamp(-OFFSET_CLAMP, OFFSET_CLAMP);
         o[5] = b.clamp(-OFFSET_CLAMP, OFFSET_CLAMP);
         if self.in_joules() {
@@ -149,7 +148,6 @@ impl Features {
         }
         if self == Features::ScenarioFrame {
             // The next GN relative to the MUAV, along e_r and e_t (units of 100 m, unclamped).
-            let (er, et) = frame;
             let (gx, gy) = (o[3] - o[0], o[4] - o[1]);
             o[3] = gx * er[0] + gy * er[1];
             o[4] = gx * et[0] + gy * et[1];
@@ -178,7 +176,8 @@ impl Features {
         }
     }
 
-    /// The scenario features (`scenario`, `scenario_clock`): energies in joules, the next GN;
+    /// The scenario features (`scenario`, `scenario_clock`, `scenario_frame`): energies in
+    /// joules, the next GN;
     /// what a scenario distribution needs.
     pub fn in_joules(self) -> bool {
         matches!(
