@@ -252,6 +252,18 @@ fn bench_prints_json() {
     assert!(text(&o.stdout).contains("irs_bits 2"));
 }
 
+/// A learner small enough for a test run to update many times in a second.
+const SMALL_LEARNER: &[&str] = &[
+    "--set",
+    "train.hidden=64",
+    "--set",
+    "train.warmup=300",
+    "--set",
+    "train.buffer=4000",
+    "--set",
+    "train.batch=32",
+];
+
 /// A run killed with SIGKILL and continued with `train --resume DIR` (no --episodes) finishes
 /// where it was asked to and writes the uninterrupted run's metrics.csv byte for byte (the
 /// environments, recorders, every random stream and the optimisers are in the checkpoint).
@@ -270,14 +282,10 @@ fn killed_training_resumes_bit_for_bit() {
             "12",
             "--seed",
             "3",
-            "--set",
-            "train.hidden=64",
-            "--set",
-            "train.warmup=300",
-            "--set",
-            "train.buffer=4000",
-            "--set",
-            "train.batch=32",
+        ]
+        .iter()
+        .chain(SMALL_LEARNER)
+        .chain(&[
             "--set",
             "train.reward_scale=0.01",
             "--set",
@@ -289,8 +297,7 @@ fn killed_training_resumes_bit_for_bit() {
             "--set",
             "train.checkpoint_secs=0.2",
             "--out",
-        ]
-        .iter()
+        ])
         .map(|s| s.to_string())
         .chain([out.to_str().unwrap().to_string()])
         .collect()
@@ -323,4 +330,72 @@ fn killed_training_resumes_bit_for_bit() {
         st["episodes_done"].as_u64().unwrap() < 20,
         "it stopped where asked: {st}"
     );
+}
+
+/// The validation set (`train.eval_envs`) chooses `best/` and nothing else: evaluations fly envs
+/// of their own from a validation seed, so two runs that differ in it alone write the same
+/// `metrics.csv` and the same final networks byte for byte (over a scenario distribution, with
+/// updates running).
+#[test]
+fn the_validation_set_leaves_training_unchanged() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |eval_envs: u32| {
+        let out = dir.path().join(format!("v{eval_envs}"));
+        let eval_envs = format!("train.eval_envs={eval_envs}");
+        let args: Vec<&str> = [
+            "train",
+            "--algo",
+            "maddpoc",
+            "--config",
+            "configs/generalist-frame.toml",
+            "--envs",
+            "4",
+            "--episodes",
+            "12",
+            "--seed",
+            "3",
+        ]
+        .iter()
+        .chain(SMALL_LEARNER)
+        .copied()
+        .chain([
+            "--set",
+            "train.utd=0.25",
+            "--set",
+            "train.stages=[]",
+            "--set",
+            "train.eval_every=3",
+            "--set",
+            &eval_envs,
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .collect();
+        let o = airis(&args);
+        assert!(o.status.success(), "{}", text(&o.stderr));
+        out
+    };
+    let (a, b) = (run(2), run(6));
+    let read = |d: &Path, f: &str| std::fs::read(d.join(f)).unwrap();
+    assert_ne!(
+        read(&a, "eval.csv"),
+        read(&b, "eval.csv"),
+        "two validation sets"
+    );
+    assert_eq!(read(&a, "metrics.csv"), read(&b, "metrics.csv"));
+    let m = String::from_utf8(read(&a, "metrics.csv")).unwrap();
+    let updates: u64 = m
+        .lines()
+        .last()
+        .unwrap()
+        .rsplit(',')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(updates > 100, "updates ran: {updates}");
+    for net in ["actor_m", "actor_a", "critic", "q_omega", "beta"] {
+        let f = format!("checkpoint/{net}.safetensors");
+        assert_eq!(read(&a, &f), read(&b, &f), "{f}");
+    }
 }
