@@ -134,8 +134,9 @@ fn lp_view(raw: array<f32, 12>, env: array<f32, 5>) -> array<f32, 12> {
     let dy = (o[4] - o[1]) * 10.0;
     var a = dx;
     var b = dy;
+    // The linked GN's frame at the MUAV (gn_offset and after), read once.
+    let f = lp_gn_frame(raw);
     if (lcfg.features >= 2u) {
-        let f = lp_gn_frame(o);
         a = dx * f.x + dy * f.y;
         b = dx * f.z + dy * f.w;
     }
@@ -156,7 +157,6 @@ fn lp_view(raw: array<f32, 12>, env: array<f32, 5>) -> array<f32, 12> {
     }
     if (lcfg.features == 5u) {
         // The next GN relative to the MUAV in the linked GN's frame (units of 100 m).
-        let f = lp_gn_frame(raw);
         let gx = env[0] - raw[0];
         let gy = env[1] - raw[1];
         o[3] = gx * f.x + gy * f.y;
