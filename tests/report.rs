@@ -342,6 +342,8 @@ fn one_policy_rows_keep_each_recipe_apart() {
         "generalist-clock",
         "generalist-parallel",
         "generalist-frame",
+        "generalist-frame-9k",
+        "generalist-frame-9kv",
     ] {
         let runs: Vec<_> = std::fs::read_dir(Path::new("results").join(recipe))
             .unwrap()

@@ -119,6 +119,8 @@ fn committed_generalists_reproduce_their_benchmark_rows() {
         "generalist-clock",
         "generalist-parallel",
         "generalist-frame",
+        "generalist-frame-9k",
+        "generalist-frame-9kv",
         "generalist-ct",
         "generalist-ct-clock",
     ]
