@@ -47,14 +47,24 @@ use std::path::Path;
 /// so every update page-faulted its working set in again on the thread that drives it: about 15 %
 /// of that thread's time at B = 4096 on 2 threads (docs/PERFORMANCE.md, "Issue #30").
 /// Allocations up to 32 MiB (glibc's limit for this setting) now come from the heap, which is
-/// never trimmed; the resident size stays at the update's peak. Called once at the start of the
-/// `airis` binary; values and results do not depend on it.
+/// never trimmed; the resident size stays at the update's peak.
+///
+/// One arena for every thread: the update runs on a rayon pool thread, and glibc gives such a
+/// thread an arena of its own, made of 64 MiB heaps that it unmaps whenever one empties, whatever
+/// the trim threshold. At B = 8192 (8 MiB buffers, a few hundred MiB live at an update's peak)
+/// that unmapped and re-faulted about 40 MiB per update (10 000 page faults per update, against
+/// a few at B = 4096; docs/PERFORMANCE.md, "Issue #30 at B = 8192"). The main arena grows by
+/// `brk` and, with the trim threshold above, never shrinks. The cost is one lock for all threads'
+/// allocations, which the learner's few large ones and the per-thread cache of small ones keep
+/// uncontended. Called once at the start of the `airis` binary, before any thread starts; values
+/// and results do not depend on it.
 pub fn keep_freed_memory() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    // SAFETY: `mallopt` only changes the allocator's tuning parameters; both are valid values.
+    // SAFETY: `mallopt` only changes the allocator's tuning parameters; all three are valid values.
     unsafe {
         libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
         libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
+        libc::mallopt(libc::M_ARENA_MAX, 1);
     }
 }
 
