@@ -355,8 +355,44 @@ impl Part {
     }
 }
 
+/// Whether gemm 0.19 computes an `m×n` product with inner dimension `k` as one sum per value
+/// written to the destination once: `dst = acc`, or `dst = dst + acc` when it reads `dst` (its
+/// microkernels' `beta·acc` and `fma(beta, acc, dst)` with beta = 1). It does on its blocked and
+/// its horizontal paths where the inner dimension fits one block (`kernel_params` takes blocks of
+/// at least min(k, 512); the horizontal path, 1024); not on its matrix × vector (m or n = 1) and
+/// k ≤ 2 paths, which start from a scaled destination. Every hidden layer of the learners
+/// (k = 12 or the width, at most 256) qualifies at two rows or more.
+fn writes_one_sum(m: usize, n: usize, k: usize) -> bool {
+    m >= 2 && n >= 2 && (3..=512).contains(&k)
+}
+
+impl Part {
+    /// `dst [+]= x·Wᵀ` (`dst` m×O, row-major; `accumulate` false writes it without reading).
+    ///
+    /// # Safety
+    /// `dst` must have room for `rows × o` values (initialised where `accumulate`) and not alias
+    /// the part's operands; `rows` and `o` must be the part's.
+    unsafe fn forward(&self, rows: usize, o: usize, dst: *mut f32, accumulate: bool) {
+        let i = self.dims.0;
+        let xs = self.xs.as_slice();
+        debug_assert_eq!((xs.len(), self.ws.len()), (rows * i, o * i));
+        // SAFETY: dst m×O (the caller's promise), xs m×I, ws O×I, contiguous row-major; Wᵀ
+        // read with swapped strides.
+        unsafe {
+            product(
+                (rows, o, i),
+                (dst, o as isize, 1),
+                accumulate,
+                (xs.as_ptr(), i as isize, 1),
+                (self.ws.as_ptr(), 1, i as isize),
+            );
+        }
+    }
+}
+
 /// `act(b + Σ x_i·W_iᵀ)` on a tape, as one op: the bias is written into every row, each product
-/// accumulated onto it, then the ReLU (if `relu`) in place. Backward: the ReLU's mask (read from
+/// accumulated onto it, then the ReLU (if `relu`) in place; a hidden layer of one product writes
+/// the product first and adds the bias in the ReLU's pass, to the same bits. Backward: the ReLU's mask (read from
 /// the output in place), then each part's gradients and the bias's (summed over rows in row
 /// order) when `bias_grad`. Returns the output with its values on the host ([`Rows`]), for the
 /// next layer to read without a copy.
@@ -368,28 +404,43 @@ pub fn fused<const O: usize, T: Tape<f32, Dev>>(
     mut tape: T,
 ) -> (Batch<O, T>, Rows<O>) {
     let rows = parts[0].rows;
-    let mut out = broadcast_rows(&host(bias), rows);
-    for p in &parts {
+    let b = host(bias);
+    let out = if relu && parts.len() == 1 && writes_one_sum(rows, O, parts[0].dims.0) {
+        // A hidden layer of one product: the product written without reading its destination,
+        // then the bias added in the ReLU's pass, instead of a pass broadcasting the bias that
+        // the product then reads back (two passes over B × O fewer: 16 MiB at B = 8192, width
+        // 256). `acc + b` is `b + acc`, so the bits are those of the other branch.
+        let p = &parts[0];
         debug_assert_eq!((p.rows, p.dims.1), (rows, O));
-        let i = p.dims.0;
-        let xs = p.xs.as_slice();
-        debug_assert_eq!(xs.len(), rows * i);
-        // SAFETY: out m×O, xs m×I, ws O×I, contiguous row-major; Wᵀ read with swapped strides.
+        let mut out: Vec<f32> = Vec::with_capacity(rows * O);
+        // SAFETY: as below, `out` having room for m×O values; with `accumulate` false gemm
+        // writes every value of its destination (see `writes_one_sum`), which `set_len` needs.
         unsafe {
-            product(
-                (rows, O, i),
-                (out.as_mut_ptr(), O as isize, 1),
-                true,
-                (xs.as_ptr(), i as isize, 1),
-                (p.ws.as_ptr(), 1, i as isize),
-            );
+            p.forward(rows, O, out.as_mut_ptr(), false);
+            out.set_len(rows * O);
         }
-    }
-    if relu {
         rows_pass(&mut out, O, |_, c| {
-            c.iter_mut().for_each(|y| *y = y.max(0.0))
+            for row in c.chunks_exact_mut(O) {
+                for (y, b) in row.iter_mut().zip(&b) {
+                    *y = (*y + b).max(0.0);
+                }
+            }
         });
-    }
+        out
+    } else {
+        let mut out = broadcast_rows(&b, rows);
+        for p in &parts {
+            debug_assert_eq!((p.rows, p.dims.1), (rows, O));
+            // SAFETY: `out` is m×O.
+            unsafe { p.forward(rows, O, out.as_mut_ptr(), true) };
+        }
+        if relu {
+            rows_pass(&mut out, O, |_, c| {
+                c.iter_mut().for_each(|y| *y = y.max(0.0))
+            });
+        }
+        out
+    };
     let (y, y_rows) = Rows::tensor(bias.device(), out);
     if !T::OWNS_TAPE {
         return (y.put_tape(tape), y_rows);
@@ -507,6 +558,48 @@ mod tests {
                 }
             }
             assert_eq!(bits(&gb), bits(&serial_gb), "{rows}x{width} column sums");
+        }
+    }
+
+    /// A hidden layer whose product writes its output unread, the bias joining in the ReLU's
+    /// pass, gives the bits of the bias broadcast, the product accumulated onto it and the
+    /// ReLU, on one thread and on the pool, at the widths and batches of an update (and at the
+    /// edges of gemm's paths: 2 rows, and few enough values for its horizontal kernels).
+    #[test]
+    fn hidden_layer_matches_the_bias_broadcast_path() {
+        fn check<const I: usize, const O: usize>(rows: usize, seed: u64, pool: &rayon::ThreadPool) {
+            let dev = Dev::seed_from_u64(seed);
+            let mut rng = crate::rng::Pcg32::for_env(seed, 1);
+            let mut draw = |n: usize| (0..n).map(|_| rng.symmetric()).collect::<Vec<f32>>();
+            let (xs, ws, b) = (draw(rows * I), draw(O * I), draw(O));
+            let x: Batch<I> = dev.tensor_from_vec(xs, (rows, Const::<I>));
+            let w: Tensor<Rank2<O, I>, f32, Dev> = dev.tensor_from_vec(ws, (Const, Const));
+            let bias: Tensor<Rank1<O>, f32, Dev> = dev.tensor_from_vec(b.clone(), (Const,));
+            // The old path: the bias broadcast, the product accumulated onto it, the ReLU.
+            let mut old = broadcast_rows(&b, rows);
+            let (p, _) = Part::new(x.clone(), &w, Grads::NONE);
+            // SAFETY: `old` is rows × O, the part's shape.
+            unsafe { p.forward(rows, O, old.as_mut_ptr(), true) };
+            old.iter_mut().for_each(|y| *y = y.max(0.0));
+            for on_pool in [false, true] {
+                let run = || {
+                    let (p, tape) = Part::new(x.clone(), &w, Grads::NONE);
+                    let (y, rows) = fused(vec![p], &bias, true, false, tape);
+                    assert_eq!(host(&y), rows.as_slice());
+                    host(&y)
+                };
+                let new = if on_pool { pool.install(run) } else { run() };
+                assert_eq!(bits(&new), bits(&old), "{rows}x{I}->{O}, pool {on_pool}");
+            }
+        }
+        let pool = two_threads();
+        for rows in [2, 3, 64, 128, 1000, 4096, 8192] {
+            check::<256, 256>(rows, rows as u64, &pool);
+            check::<12, 256>(rows, rows as u64 + 1, &pool);
+        }
+        for rows in [2, 5, 85, 86, 1024] {
+            check::<256, 3>(rows, rows as u64 + 2, &pool);
+            check::<12, 64>(rows, rows as u64 + 3, &pool);
         }
     }
 
