@@ -6,6 +6,7 @@
 use crate::env::OBS_DIM;
 use anyhow::{ensure, Result};
 use dfdx::prelude::*;
+use rayon::prelude::*;
 use std::marker::PhantomData;
 
 pub type Dev = Cpu;
@@ -191,33 +192,51 @@ impl TensorVisitor<f32, Dev> for AdamVisit<'_> {
         self.k += 1;
         // Read in place (a mutable borrow is the only copy-free access dfdx offers).
         let g: &[f32] = self.grads.get_or_alloc_mut(p)?;
-        let mut w = host(p);
         let s = &mut *self.state;
         if s.m.len() <= k {
             s.m.resize(k + 1, Vec::new());
             s.v.resize(k + 1, Vec::new());
         }
-        if s.m[k].len() != w.len() {
-            s.m[k] = vec![0.0; w.len()];
-            s.v[k] = vec![0.0; w.len()];
+        if s.m[k].len() != g.len() {
+            s.m[k] = vec![0.0; g.len()];
+            s.v[k] = vec![0.0; g.len()];
         }
-        let (b1, b2, eps) = (0.9f32, 0.999f32, 1e-8f32);
-        let c1 = (1.0 - b1.powi(s.t)).recip();
-        let c2 = (1.0 - b2.powi(s.t)).recip();
-        for ((p, g), (m, v)) in w
-            .iter_mut()
-            .zip(g)
-            .zip(s.m[k].iter_mut().zip(s.v[k].iter_mut()))
-        {
+        let step = adam_steps(self.lr, s.t, g, &mut s.m[k], &mut s.v[k]);
+        // p − step as dfdx's axpy computes it, `p·1 + step·(−1)`: the bits of `p -= step`, with
+        // no copy of p to the host and back.
+        let step = p.device().tensor_from_vec(step, *p.shape());
+        p.try_axpy(1.0, &step, -1.0)?;
+        Ok(None)
+    }
+}
+
+/// Adam's moments updated in place from the gradient `g`, and each parameter's step
+/// `lr·m̂/(√v̂ + ε)` (to subtract), at step count `t`; on the pool in blocks for a large tensor
+/// (every value is computed alone, so the bits do not depend on the blocks).
+fn adam_steps(lr: f32, t: i32, g: &[f32], m: &mut [f32], v: &mut [f32]) -> Vec<f32> {
+    let (b1, b2, eps) = (0.9f32, 0.999f32, 1e-8f32);
+    let c1 = (1.0 - b1.powi(t)).recip();
+    let c2 = (1.0 - b2.powi(t)).recip();
+    let block = |g: &[f32], m: &mut [f32], v: &mut [f32], d: &mut [f32]| {
+        for (((g, m), v), d) in g.iter().zip(m).zip(v).zip(d) {
             *m = *m * b1 + g * (1.0 - b1);
             *v = *v * b2 + g.powi(2) * (1.0 - b2);
             let m_hat = *m * c1;
             let v_hat = *v * c2;
-            *p -= self.lr * m_hat / (v_hat.sqrt() + eps);
+            *d = lr * m_hat / (v_hat.sqrt() + eps);
         }
-        p.copy_from(&w);
-        Ok(None)
+    };
+    let mut d = vec![0.0f32; g.len()];
+    match super::linear::pass_rows(g.len(), 1, 1) {
+        None => block(g, m, v, &mut d),
+        Some(r) => g
+            .par_chunks(r)
+            .zip(m.par_chunks_mut(r))
+            .zip(v.par_chunks_mut(r))
+            .zip(d.par_chunks_mut(r))
+            .for_each(|(((g, m), v), d)| block(g, m, v, d)),
     }
+    d
 }
 
 impl<M: TensorCollection<f32, Dev>> Adam<M> {
@@ -270,4 +289,67 @@ pub fn rows<const W: usize, T: Tape<f32, Dev>>(t: &Batch<W, T>) -> Vec<[f32; W]>
             r
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Adam's step (moments on the pool in blocks, the parameters stepped by dfdx's axpy) gives
+    /// the bits of the serial loop that copied each parameter to the host, subtracted its step
+    /// and copied it back, for a weight above the blocks' threshold and a bias below it, over a
+    /// few steps.
+    #[test]
+    fn adam_matches_the_host_loop() {
+        let dev = Dev::seed_from_u64(7);
+        let mut net = dev.build_module::<Linear<300, 256>, f32>();
+        let mut opt = adam(&net, 1e-3);
+        let mut reference = [(host(&net.weight), 0), (host(&net.bias), 1)];
+        let mut state: Vec<(Vec<f32>, Vec<f32>)> = reference
+            .iter()
+            .map(|(w, _)| (vec![0.0; w.len()], vec![0.0; w.len()]))
+            .collect();
+        let mut rng = crate::rng::Pcg32::for_env(7, 0);
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        for t in 1..=3 {
+            let x: Vec<f32> = (0..8 * 300).map(|_| rng.symmetric()).collect();
+            let x: Batch<300> = dev.tensor_from_vec(x, (8, Const::<300>));
+            let loss = net.forward(x.traced(net.alloc_grads())).square().mean();
+            let mut grads = loss.backward();
+            let gs = [host(&grads.get(&net.weight)), host(&grads.get(&net.bias))];
+            pool.install(|| opt.update(&mut net, &mut grads));
+            let (b1, b2, eps) = (0.9f32, 0.999f32, 1e-8f32);
+            let c1 = (1.0 - b1.powi(t)).recip();
+            let c2 = (1.0 - b2.powi(t)).recip();
+            for ((w, k), g) in reference.iter_mut().zip(&gs) {
+                let (m, v) = &mut state[*k];
+                for (((p, g), m), v) in w.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+                    *m = *m * b1 + g * (1.0 - b1);
+                    *v = *v * b2 + g.powi(2) * (1.0 - b2);
+                    let m_hat = *m * c1;
+                    let v_hat = *v * c2;
+                    *p -= 1e-3f32 * m_hat / (v_hat.sqrt() + eps);
+                }
+            }
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(
+                bits(&host(&net.weight)),
+                bits(&reference[0].0),
+                "step {t} weight"
+            );
+            assert_eq!(
+                bits(&host(&net.bias)),
+                bits(&reference[1].0),
+                "step {t} bias"
+            );
+            for (k, (m, v)) in state.iter().enumerate() {
+                assert_eq!(bits(&opt.state.m[k]), bits(m), "step {t} m {k}");
+                assert_eq!(bits(&opt.state.v[k]), bits(v), "step {t} v {k}");
+            }
+        }
+        assert_eq!(opt.state.t, 3);
+    }
 }
