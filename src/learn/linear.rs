@@ -18,9 +18,10 @@
 //!
 //! What an op reads and writes besides the products: a layer's input is read in place where it
 //! is the previous layer's output ([`Rows`]; the weights are still copied, dfdx lending no
-//! storage), and the element-wise passes (bias broadcast, ReLU and its mask, the bias gradient)
-//! run on the pool for a large batch ([`pass_rows`]), each value computed as one serial pass
-//! computes it, so the bits do not depend on the thread count.
+//! storage), and the element-wise passes (bias broadcast, bias and ReLU, the ReLU's mask) run on
+//! the pool for a large batch ([`pass_rows`]), each value computed as one serial pass computes
+//! it, so the bits do not depend on the thread count; the bias gradient's column sums run on one
+//! thread, fused with the mask where a layer has both ([`mask_column_sums`]).
 
 use super::nets::{host, Batch, Dev};
 use dfdx::prelude::*;
@@ -150,24 +151,43 @@ pub fn zip_map_rows(
 }
 
 /// `gb += Σ_rows g` (g row-major, rows of gb.len()), each column summed over the rows in row
-/// order, so the bits are those of one row-by-row loop; blocks of 64 columns run on the pool
-/// where [`pass_rows`] says so.
+/// order. One thread, whole rows in turn: this pass is bound by memory, and one thread streaming
+/// whole rows reads B × width faster than the pool's threads each reading their own columns of
+/// every row (at B = 8192, width 256: 0.6 ms against 1.2 for blocks of 64 columns on two threads;
+/// docs/PERFORMANCE.md, "Issue #30 at B = 8192").
 fn add_column_sums(gb: &mut [f32], g: &[f32]) {
-    let width = gb.len();
-    let sum = |j0: usize, gb: &mut [f32]| {
-        for row in g.chunks_exact(width) {
-            for (gb, g) in gb.iter_mut().zip(&row[j0..]) {
-                *gb += g;
-            }
+    for row in g.chunks_exact(gb.len()) {
+        for (gb, g) in gb.iter_mut().zip(row) {
+            *gb += g;
         }
-    };
-    const BLOCK: usize = 64;
-    if pass_rows(g.len() / width, width, 1).is_none() || width <= BLOCK {
-        sum(0, gb);
+    }
+}
+
+/// ReLU's derivative as a 0/1 factor of the gradient: its output > 0. As dfdx does, the backward
+/// multiplies (so a NaN gradient stays NaN where the unit is off), and a multiply vectorises where
+/// a conditional store does not.
+#[inline(always)]
+fn relu_factor(y: f32) -> f32 {
+    if y > 0.0 {
+        1.0
     } else {
-        gb.par_chunks_mut(BLOCK)
-            .enumerate()
-            .for_each(|(k, gb)| sum(k * BLOCK, gb));
+        0.0
+    }
+}
+
+/// `g *= relu_factor(y)` element-wise, then `gb += Σ_rows g` as [`add_column_sums`] sums it (g and
+/// y row-major, rows of gb.len()), in one pass over whole rows on one thread: the bits of the
+/// threaded mask pass followed by the column sums, in less time than either pass alone took on
+/// the pool (the column sums' reading pattern, see [`add_column_sums`]; the mask's second read
+/// of `g`).
+fn mask_column_sums(g: &mut [f32], y: &[f32], gb: &mut [f32]) {
+    let width = gb.len();
+    assert_eq!(g.len(), y.len());
+    for (row, y) in g.chunks_exact_mut(width).zip(y.chunks_exact(width)) {
+        for ((g, y), gb) in row.iter_mut().zip(y).zip(gb.iter_mut()) {
+            *g *= relu_factor(*y);
+            *gb += *g;
+        }
     }
 }
 
@@ -449,22 +469,19 @@ pub fn fused<const O: usize, T: Tape<f32, Dev>>(
     tape.add_backward_op(move |g| {
         let y_id = &mask_rows.keep;
         let mut go = std::mem::take(&mut **g.get_or_alloc_mut(y_id)?);
-        if relu {
-            // ReLU's derivative as 0/1 factors: its output > 0. As dfdx does, the backward
-            // multiplies (so a NaN gradient stays NaN where the unit is off), and a multiply
-            // vectorises where a conditional store does not.
-            let y = mask_rows.as_slice();
-            rows_pass(&mut go, O, |i, c| {
+        let y = mask_rows.as_slice();
+        match (relu, bias_grad) {
+            (true, true) => mask_column_sums(&mut go, y, g.get_or_alloc_mut(&bias)?),
+            (true, false) => rows_pass(&mut go, O, |i, c| {
                 for (g, y) in c.iter_mut().zip(&y[i..]) {
-                    *g *= if *y > 0.0 { 1.0 } else { 0.0 };
+                    *g *= relu_factor(*y);
                 }
-            });
+            }),
+            (false, true) => add_column_sums(g.get_or_alloc_mut(&bias)?, &go),
+            (false, false) => {}
         }
         for p in parts {
             (p.backward)(g, &go, p.xs.as_slice(), &p.ws)?;
-        }
-        if bias_grad {
-            add_column_sums(g.get_or_alloc_mut(&bias)?, &go);
         }
         **g.get_or_alloc_mut(y_id)? = go;
         Ok(())
@@ -510,8 +527,8 @@ mod tests {
         assert_eq!(rows.as_slice(), &v[..], "the rows keep their storage alive");
     }
 
-    /// The threaded element-wise passes (bias broadcast, ReLU, masks, the bias gradient's column
-    /// sums) give the bits of one serial pass, on shapes above and below the threshold.
+    /// The threaded element-wise passes (bias broadcast, ReLU, masks) and the column sums give the
+    /// bits of one serial pass, on shapes above and below the threshold.
     #[test]
     fn threaded_passes_match_one_pass() {
         let mut rng = crate::rng::Pcg32::for_env(3, 0);
@@ -600,6 +617,40 @@ mod tests {
         for rows in [2, 5, 85, 86, 1024] {
             check::<256, 3>(rows, rows as u64 + 2, &pool);
             check::<12, 64>(rows, rows as u64 + 3, &pool);
+        }
+    }
+
+    /// The backward's fused pass (ReLU mask, then the bias gradient's column sums) gives the bits
+    /// of the threaded mask pass followed by the column sums, also where the mask meets NaN and
+    /// infinite gradients.
+    #[test]
+    fn mask_column_sums_match_the_two_passes() {
+        let mut rng = crate::rng::Pcg32::for_env(5, 0);
+        let pool = two_threads();
+        for (rows, width) in [(8192, 256), (1000, 130), (128, 256), (300, 3), (7, 1)] {
+            let n = rows * width;
+            let mut g: Vec<f32> = (0..n).map(|_| rng.symmetric()).collect();
+            let y: Vec<f32> = (0..n).map(|_| rng.symmetric().max(0.0)).collect();
+            g[n / 2] = f32::NAN;
+            g[n - 1] = f32::INFINITY;
+            let gb0: Vec<f32> = (0..width).map(|_| rng.symmetric()).collect();
+            let (mut two_g, mut two_gb) = (g.clone(), gb0.clone());
+            pool.install(|| {
+                rows_pass(&mut two_g, width, |i, c| {
+                    for (g, y) in c.iter_mut().zip(&y[i..]) {
+                        *g *= if *y > 0.0 { 1.0 } else { 0.0 };
+                    }
+                })
+            });
+            for row in two_g.chunks_exact(width) {
+                for (gb, g) in two_gb.iter_mut().zip(row) {
+                    *gb += g;
+                }
+            }
+            let mut gb = gb0.clone();
+            mask_column_sums(&mut g, &y, &mut gb);
+            assert_eq!(bits(&g), bits(&two_g), "{rows}x{width} mask");
+            assert_eq!(bits(&gb), bits(&two_gb), "{rows}x{width} sums");
         }
     }
 
