@@ -27,6 +27,7 @@ use super::nets::{host, Batch, Dev};
 use dfdx::prelude::*;
 use dfdx::tensor::CpuError;
 use rayon::prelude::*;
+use std::mem::MaybeUninit;
 
 /// Which gradients a taped product computes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -106,20 +107,6 @@ unsafe fn new_rows(
     out
 }
 
-/// `rows` copies of `b`, row after row.
-fn broadcast_rows(b: &[f32], rows: usize) -> Vec<f32> {
-    // SAFETY: every chunk is whole rows of b.len(), and each row is written from b.
-    unsafe {
-        new_rows(rows * b.len(), b.len(), |_, c| {
-            for row in c.chunks_exact_mut(b.len()) {
-                for (y, b) in row.iter_mut().zip(b) {
-                    y.write(*b);
-                }
-            }
-        })
-    }
-}
-
 /// `f(a_k)` for every k, rows of `width` shared out over the pool as [`pass_rows`] says.
 pub fn map_rows(a: &[f32], width: usize, f: impl Fn(f32) -> f32 + Sync) -> Vec<f32> {
     // SAFETY: a chunk at i is no longer than a[i..], so the zip writes all of it.
@@ -192,7 +179,8 @@ fn mask_column_sums(g: &mut [f32], y: &[f32], gb: &mut [f32]) {
 }
 
 /// `dst (m×n) = [dst +] lhs (m×k) · rhs (k×n)`, each operand given by its pointer and its
-/// (row, column) strides in elements.
+/// (row, column) strides in elements; on the pool where `threaded` and the product is large
+/// enough ([`PARALLEL_MACS`]).
 ///
 /// # Safety
 /// Every operand must cover the strided extent its shape implies, and `dst` must not alias the
@@ -204,8 +192,9 @@ unsafe fn product(
     accumulate: bool,
     lhs: (*const f32, isize, isize),
     rhs: (*const f32, isize, isize),
+    threaded: bool,
 ) {
-    let par = if m * n * k >= PARALLEL_MACS {
+    let par = if threaded && m * n * k >= PARALLEL_MACS {
         gemm19::Parallelism::Rayon(rayon::current_num_threads())
     } else {
         gemm19::Parallelism::None
@@ -346,6 +335,7 @@ impl Part {
                             true,
                             (go.as_ptr(), O as isize, 1),
                             (ws.as_ptr(), I as isize, 1),
+                            true,
                         );
                     }
                 }
@@ -359,6 +349,7 @@ impl Part {
                             true,
                             (go.as_ptr(), 1, O as isize),
                             (xs.as_ptr(), I as isize, 1),
+                            true,
                         );
                     }
                 }
@@ -386,36 +377,112 @@ fn writes_one_sum(m: usize, n: usize, k: usize) -> bool {
     m >= 2 && n >= 2 && (3..=512).contains(&k)
 }
 
-impl Part {
-    /// `dst [+]= x·Wᵀ` (`dst` m×O, row-major; `accumulate` false writes it without reading).
-    ///
-    /// # Safety
-    /// `dst` must have room for `rows × o` values (initialised where `accumulate`) and not alias
-    /// the part's operands; `rows` and `o` must be the part's.
-    unsafe fn forward(&self, rows: usize, o: usize, dst: *mut f32, accumulate: bool) {
-        let i = self.dims.0;
-        let xs = self.xs.as_slice();
-        debug_assert_eq!((xs.len(), self.ws.len()), (rows * i, o * i));
-        // SAFETY: dst m×O (the caller's promise), xs m×I, ws O×I, contiguous row-major; Wᵀ
-        // read with swapped strides.
+/// A part's operands as the forward pass reads them: x (rows × I), W (O × I) and I.
+type Operands<'a> = (&'a [f32], &'a [f32], usize);
+
+/// Widest input of a thin product ([`thin_block_rows`]).
+const THIN_INPUT: usize = 32;
+
+/// Values per block of a layer computed in row blocks (256 KiB of f32: with the inputs, well
+/// inside a core's L2).
+const BLOCK_VALUES: usize = 1 << 16;
+
+/// Rows per block where a layer of `rows` rows and `o` outputs is computed in row blocks on the
+/// pool, each block on one thread from its products to its ReLU: where every product is thin
+/// (inputs of at most [`THIN_INPUT`]: the first layers, fed with the 12 observations and the
+/// 3 and 2 actions) and there are at least two blocks. A thin product does little arithmetic per
+/// output value, so such a layer is bound by its passes over the output: at B = 8192 the
+/// critic's first layer made five (the bias broadcast, three products accumulated onto it, the
+/// ReLU) over 8 MiB, and gemm's k = 2 path (the AUAV's action) runs on one thread. In blocks the
+/// output is written once and the other passes find it in the cache. Every value is computed as
+/// the whole-batch path computes it (`writes_one_sum` decides alike, a block having at least two
+/// rows, and gemm's arithmetic for a value does not depend on the rows around it;
+/// `tests::thin_layers_in_blocks_match_the_whole_batch`).
+fn thin_block_rows(rows: usize, o: usize, inputs: &[usize]) -> Option<usize> {
+    let r = (BLOCK_VALUES / o).max(2);
+    (inputs.iter().all(|&i| i <= THIN_INPUT) && rows >= 2 * r).then_some(r)
+}
+
+/// Rows `r0..r0 + m` of a fused layer's output `act(b + Σ x_i·W_iᵀ)` into `out` (m × O, O =
+/// b.len()), with its products and passes on the pool (`threaded`) or on the calling thread.
+/// A hidden layer of one product writes the product without reading its destination, then adds
+/// the bias in the ReLU's pass, instead of a pass broadcasting the bias that the product then
+/// reads back (two passes over the output fewer); `acc + b` is `b + acc`, so the bits are those
+/// of the broadcast path (`tests::hidden_layer_matches_the_bias_broadcast_path`).
+fn layer_rows(
+    ops: &[Operands<'_>],
+    b: &[f32],
+    relu: bool,
+    r0: usize,
+    out: &mut [MaybeUninit<f32>],
+    threaded: bool,
+) {
+    let o = b.len();
+    let m = out.len() / o;
+    let pass = |out: &mut [MaybeUninit<f32>], f: &(dyn Fn(&mut [MaybeUninit<f32>]) + Sync)| {
+        if threaded {
+            rows_pass(out, o, |_, c| f(c));
+        } else {
+            f(out);
+        }
+    };
+    let one = relu && ops.len() == 1 && writes_one_sum(m, o, ops[0].2);
+    if !one {
+        pass(out, &|c| {
+            for row in c.chunks_exact_mut(o) {
+                for (y, b) in row.iter_mut().zip(b) {
+                    y.write(*b);
+                }
+            }
+        });
+    }
+    let dst = out.as_mut_ptr().cast::<f32>();
+    for &(xs, ws, i) in ops {
+        debug_assert_eq!(ws.len(), o * i);
+        let xs = &xs[r0 * i..(r0 + m) * i];
+        // SAFETY: dst is m×O (all of it written above where the product accumulates; with
+        // `accumulate` false gemm writes every value, see `writes_one_sum`), xs m×I, ws O×I,
+        // contiguous row-major, Wᵀ read with swapped strides; dst is the output's own buffer.
         unsafe {
             product(
-                (rows, o, i),
+                (m, o, i),
                 (dst, o as isize, 1),
-                accumulate,
+                !one,
                 (xs.as_ptr(), i as isize, 1),
-                (self.ws.as_ptr(), 1, i as isize),
+                (ws.as_ptr(), 1, i as isize),
+                threaded,
             );
         }
+    }
+    // SAFETY: every value of `out` is written: by the bias pass and the products above.
+    let out = unsafe { &mut *(out as *mut [MaybeUninit<f32>] as *mut [f32]) };
+    let pass = |out: &mut [f32], f: &(dyn Fn(&mut [f32]) + Sync)| {
+        if threaded {
+            rows_pass(out, o, |_, c| f(c));
+        } else {
+            f(out);
+        }
+    };
+    if one {
+        pass(out, &|c| {
+            for row in c.chunks_exact_mut(o) {
+                for (y, b) in row.iter_mut().zip(b) {
+                    *y = (*y + b).max(0.0);
+                }
+            }
+        });
+    } else if relu {
+        pass(out, &|c| c.iter_mut().for_each(|y| *y = y.max(0.0)));
     }
 }
 
 /// `act(b + Σ x_i·W_iᵀ)` on a tape, as one op: the bias is written into every row, each product
 /// accumulated onto it, then the ReLU (if `relu`) in place; a hidden layer of one product writes
-/// the product first and adds the bias in the ReLU's pass, to the same bits. Backward: the ReLU's mask (read from
-/// the output in place), then each part's gradients and the bias's (summed over rows in row
-/// order) when `bias_grad`. Returns the output with its values on the host ([`Rows`]), for the
-/// next layer to read without a copy.
+/// the product first and adds the bias in the ReLU's pass, and a layer of thin products runs in
+/// row blocks ([`thin_block_rows`]), to the same bits. Backward: the ReLU's mask (read from the
+/// output in place), then each part's gradients and the bias's (summed over rows in row order)
+/// when `bias_grad`. Returns the output with its values on the host ([`Rows`]), for the next
+/// layer to read without a copy.
 pub fn fused<const O: usize, T: Tape<f32, Dev>>(
     parts: Vec<Part>,
     bias: &Tensor<Rank1<O>, f32, Dev>,
@@ -425,42 +492,37 @@ pub fn fused<const O: usize, T: Tape<f32, Dev>>(
 ) -> (Batch<O, T>, Rows<O>) {
     let rows = parts[0].rows;
     let b = host(bias);
-    let out = if relu && parts.len() == 1 && writes_one_sum(rows, O, parts[0].dims.0) {
-        // A hidden layer of one product: the product written without reading its destination,
-        // then the bias added in the ReLU's pass, instead of a pass broadcasting the bias that
-        // the product then reads back (two passes over B × O fewer: 16 MiB at B = 8192, width
-        // 256). `acc + b` is `b + acc`, so the bits are those of the other branch.
-        let p = &parts[0];
-        debug_assert_eq!((p.rows, p.dims.1), (rows, O));
-        let mut out: Vec<f32> = Vec::with_capacity(rows * O);
-        // SAFETY: as below, `out` having room for m×O values; with `accumulate` false gemm
-        // writes every value of its destination (see `writes_one_sum`), which `set_len` needs.
-        unsafe {
-            p.forward(rows, O, out.as_mut_ptr(), false);
-            out.set_len(rows * O);
-        }
-        rows_pass(&mut out, O, |_, c| {
-            for row in c.chunks_exact_mut(O) {
-                for (y, b) in row.iter_mut().zip(&b) {
-                    *y = (*y + b).max(0.0);
-                }
-            }
-        });
-        out
-    } else {
-        let mut out = broadcast_rows(&b, rows);
-        for p in &parts {
+    let ops: Vec<Operands<'_>> = parts
+        .iter()
+        .map(|p| {
             debug_assert_eq!((p.rows, p.dims.1), (rows, O));
-            // SAFETY: `out` is m×O.
-            unsafe { p.forward(rows, O, out.as_mut_ptr(), true) };
+            (p.xs.as_slice(), &p.ws[..], p.dims.0)
+        })
+        .collect();
+    let inputs: Vec<usize> = ops.iter().map(|op| op.2).collect();
+    let n = rows * O;
+    let mut out: Vec<f32> = Vec::with_capacity(n);
+    let spare = &mut out.spare_capacity_mut()[..n];
+    match thin_block_rows(rows, O, &inputs) {
+        None => layer_rows(&ops, &b, relu, 0, spare, true),
+        Some(r) => {
+            // Blocks of r rows, the last one taking the remainder (so that every block has at
+            // least r ≥ 2 rows, as `layer_rows` needs to decide as the whole batch would).
+            let last = (rows / r - 1) * r;
+            let (head, tail) = spare.split_at_mut(last * O);
+            rayon::join(
+                || {
+                    head.par_chunks_mut(r * O)
+                        .enumerate()
+                        .for_each(|(k, c)| layer_rows(&ops, &b, relu, k * r, c, false))
+                },
+                || layer_rows(&ops, &b, relu, last, tail, false),
+            );
         }
-        if relu {
-            rows_pass(&mut out, O, |_, c| {
-                c.iter_mut().for_each(|y| *y = y.max(0.0))
-            });
-        }
-        out
-    };
+    }
+    drop(ops);
+    // SAFETY: `layer_rows` wrote every value of the n it was given.
+    unsafe { out.set_len(n) };
     let (y, y_rows) = Rows::tensor(bias.device(), out);
     if !T::OWNS_TAPE {
         return (y.put_tape(tape), y_rows);
@@ -527,8 +589,8 @@ mod tests {
         assert_eq!(rows.as_slice(), &v[..], "the rows keep their storage alive");
     }
 
-    /// The threaded element-wise passes (bias broadcast, ReLU, masks) and the column sums give the
-    /// bits of one serial pass, on shapes above and below the threshold.
+    /// The threaded element-wise passes (ReLU, masks) and the column sums give the bits of one
+    /// serial pass, on shapes above and below the threshold.
     #[test]
     fn threaded_passes_match_one_pass() {
         let mut rng = crate::rng::Pcg32::for_env(3, 0);
@@ -537,9 +599,8 @@ mod tests {
             let n = rows * width;
             let a: Vec<f32> = (0..n).map(|_| rng.symmetric()).collect();
             let b: Vec<f32> = (0..n).map(|_| rng.symmetric()).collect();
-            let bias: Vec<f32> = (0..width).map(|_| rng.symmetric()).collect();
             let gb0: Vec<f32> = (0..width).map(|_| rng.symmetric()).collect();
-            let (bc, m, zm, rp, gb) = pool.install(|| {
+            let (m, zm, rp, gb) = pool.install(|| {
                 let mut rp = a.clone();
                 rows_pass(&mut rp, width, |i, c| {
                     for (k, y) in c.iter_mut().enumerate() {
@@ -549,15 +610,12 @@ mod tests {
                 let mut gb = gb0.clone();
                 add_column_sums(&mut gb, &a);
                 (
-                    broadcast_rows(&bias, rows),
                     map_rows(&a, width, |x| x.max(0.0)),
                     zip_map_rows(&a, &b, width, |x, y| if y > 0.0 { x } else { 0.0 }),
                     rp,
                     gb,
                 )
             });
-            let serial_bc: Vec<f32> = (0..rows).flat_map(|_| bias.iter().copied()).collect();
-            assert_eq!(bits(&bc), bits(&serial_bc), "{rows}x{width} broadcast");
             let serial_m: Vec<f32> = a.iter().map(|x| x.max(0.0)).collect();
             assert_eq!(bits(&m), bits(&serial_m), "{rows}x{width} map");
             let serial_zm: Vec<f32> = a
@@ -578,45 +636,126 @@ mod tests {
         }
     }
 
-    /// A hidden layer whose product writes its output unread, the bias joining in the ReLU's
-    /// pass, gives the bits of the bias broadcast, the product accumulated onto it and the
-    /// ReLU, on one thread and on the pool, at the widths and batches of an update (and at the
-    /// edges of gemm's paths: 2 rows, and few enough values for its horizontal kernels).
+    /// A layer's output as the learner computed it before its forward pass took shortcuts: the
+    /// bias broadcast into every row, each product accumulated onto it over the whole batch,
+    /// then the ReLU.
+    fn broadcast_path(ops: &[(Vec<f32>, Vec<f32>, usize)], b: &[f32], relu: bool) -> Vec<f32> {
+        let o = b.len();
+        let rows = ops[0].0.len() / ops[0].2;
+        let mut out: Vec<f32> = (0..rows).flat_map(|_| b.iter().copied()).collect();
+        for (xs, ws, i) in ops {
+            // SAFETY: out rows×O, xs rows×I, ws O×I.
+            unsafe {
+                product(
+                    (rows, o, *i),
+                    (out.as_mut_ptr(), o as isize, 1),
+                    true,
+                    (xs.as_ptr(), *i as isize, 1),
+                    (ws.as_ptr(), 1, *i as isize),
+                    true,
+                );
+            }
+        }
+        if relu {
+            out.iter_mut().for_each(|y| *y = y.max(0.0));
+        }
+        out
+    }
+
+    /// A part of `rows` random inputs of width I into O outputs, and its operands.
+    fn random_part<const I: usize, const O: usize>(
+        dev: &Dev,
+        rng: &mut crate::rng::Pcg32,
+        rows: usize,
+    ) -> (Part, (Vec<f32>, Vec<f32>, usize)) {
+        let mut draw = |n: usize| (0..n).map(|_| rng.symmetric()).collect::<Vec<f32>>();
+        let (xs, ws) = (draw(rows * I), draw(O * I));
+        let x: Batch<I> = dev.tensor_from_vec(xs.clone(), (rows, Const::<I>));
+        let w: Tensor<Rank2<O, I>, f32, Dev> = dev.tensor_from_vec(ws.clone(), (Const, Const));
+        (Part::new(x, &w, Grads::NONE).0, (xs, ws, I))
+    }
+
+    /// The fused layers' outputs (a hidden layer's product written unread with the bias in the
+    /// ReLU's pass; thin layers in row blocks, the critic's first layer of three products
+    /// among them) give the bits of the broadcast path, on one thread and on the pool, at the
+    /// widths and batches of an update and at the edges: 2 rows, few enough values for gemm's
+    /// horizontal kernels, batches just under, at and over two blocks, a last block longer
+    /// than the others.
     #[test]
-    fn hidden_layer_matches_the_bias_broadcast_path() {
-        fn check<const I: usize, const O: usize>(rows: usize, seed: u64, pool: &rayon::ThreadPool) {
-            let dev = Dev::seed_from_u64(seed);
-            let mut rng = crate::rng::Pcg32::for_env(seed, 1);
-            let mut draw = |n: usize| (0..n).map(|_| rng.symmetric()).collect::<Vec<f32>>();
-            let (xs, ws, b) = (draw(rows * I), draw(O * I), draw(O));
-            let x: Batch<I> = dev.tensor_from_vec(xs, (rows, Const::<I>));
-            let w: Tensor<Rank2<O, I>, f32, Dev> = dev.tensor_from_vec(ws, (Const, Const));
-            let bias: Tensor<Rank1<O>, f32, Dev> = dev.tensor_from_vec(b.clone(), (Const,));
-            // The old path: the bias broadcast, the product accumulated onto it, the ReLU.
-            let mut old = broadcast_rows(&b, rows);
-            let (p, _) = Part::new(x.clone(), &w, Grads::NONE);
-            // SAFETY: `old` is rows × O, the part's shape.
-            unsafe { p.forward(rows, O, old.as_mut_ptr(), true) };
-            old.iter_mut().for_each(|y| *y = y.max(0.0));
+    fn fused_layers_match_the_broadcast_path() {
+        type Make =
+            dyn Fn(&Dev, &mut crate::rng::Pcg32) -> Vec<(Part, (Vec<f32>, Vec<f32>, usize))> + Sync;
+        fn check<const O: usize>(rows: usize, relu: bool, make: &Make, pool: &rayon::ThreadPool) {
             for on_pool in [false, true] {
                 let run = || {
-                    let (p, tape) = Part::new(x.clone(), &w, Grads::NONE);
-                    let (y, rows) = fused(vec![p], &bias, true, false, tape);
-                    assert_eq!(host(&y), rows.as_slice());
-                    host(&y)
+                    let dev = Dev::seed_from_u64(rows as u64);
+                    let mut rng = crate::rng::Pcg32::for_env(rows as u64, O as u64);
+                    let (parts, ops): (Vec<Part>, Vec<_>) =
+                        make(&dev, &mut rng).into_iter().unzip();
+                    let b: Vec<f32> = (0..O).map(|_| rng.symmetric()).collect();
+                    let bias: Tensor<Rank1<O>, f32, Dev> = dev.tensor_from_vec(b.clone(), (Const,));
+                    let old = broadcast_path(&ops, &b, relu);
+                    let (y, y_rows) = fused(parts, &bias, relu, false, NoneTape);
+                    assert_eq!(host(&y), y_rows.as_slice());
+                    (old, host(&y), ops.iter().map(|op| op.2).collect::<Vec<_>>())
                 };
-                let new = if on_pool { pool.install(run) } else { run() };
-                assert_eq!(bits(&new), bits(&old), "{rows}x{I}->{O}, pool {on_pool}");
+                let (old, new, inputs) = if on_pool { pool.install(run) } else { run() };
+                assert_eq!(
+                    bits(&new),
+                    bits(&old),
+                    "{rows} rows, inputs {inputs:?} -> {O}, relu {relu}, pool {on_pool}"
+                );
             }
         }
         let pool = two_threads();
-        for rows in [2, 3, 64, 128, 1000, 4096, 8192] {
-            check::<256, 256>(rows, rows as u64, &pool);
-            check::<12, 256>(rows, rows as u64 + 1, &pool);
+        let one = |rows: usize| {
+            move |dev: &Dev, rng: &mut crate::rng::Pcg32| {
+                vec![random_part::<256, 256>(dev, rng, rows)]
+            }
+        };
+        let first = |rows: usize| {
+            move |dev: &Dev, rng: &mut crate::rng::Pcg32| {
+                vec![random_part::<12, 256>(dev, rng, rows)]
+            }
+        };
+        let critic = |rows: usize| {
+            move |dev: &Dev, rng: &mut crate::rng::Pcg32| {
+                vec![
+                    random_part::<12, 256>(dev, rng, rows),
+                    random_part::<3, 256>(dev, rng, rows),
+                    random_part::<2, 256>(dev, rng, rows),
+                ]
+            }
+        };
+        for rows in [2, 3, 128, 511, 512, 513, 767, 1000, 4096, 8192] {
+            check::<256>(rows, true, &one(rows), &pool);
+            check::<256>(rows, true, &first(rows), &pool);
+            for relu in [true, false] {
+                check::<256>(rows, relu, &critic(rows), &pool);
+            }
         }
-        for rows in [2, 5, 85, 86, 1024] {
-            check::<256, 3>(rows, rows as u64 + 2, &pool);
-            check::<12, 64>(rows, rows as u64 + 3, &pool);
+        let narrow = |rows: usize| {
+            move |dev: &Dev, rng: &mut crate::rng::Pcg32| {
+                vec![
+                    random_part::<12, 64>(dev, rng, rows),
+                    random_part::<2, 64>(dev, rng, rows),
+                ]
+            }
+        };
+        let out3 = |rows: usize| {
+            move |dev: &Dev, rng: &mut crate::rng::Pcg32| {
+                vec![random_part::<256, 3>(dev, rng, rows)]
+            }
+        };
+        for rows in [2, 5, 85, 86, 1024, 2047, 2048, 5000] {
+            check::<64>(rows, true, &narrow(rows), &pool);
+            check::<64>(
+                rows,
+                true,
+                &move |d: &Dev, r: &mut crate::rng::Pcg32| vec![random_part::<12, 64>(d, r, rows)],
+                &pool,
+            );
+            check::<3>(rows, false, &out3(rows), &pool);
         }
     }
 
