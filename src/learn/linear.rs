@@ -21,7 +21,7 @@
 //! storage), and the element-wise passes (bias broadcast, bias and ReLU, the ReLU's mask) run on
 //! the pool for a large batch ([`pass_rows`]), each value computed as one serial pass computes
 //! it, so the bits do not depend on the thread count; the bias gradient's column sums run on one
-//! thread, fused with the mask where a layer has both ([`mask_column_sums`]).
+//! thread, fused with the mask where a layer has both (`mask_column_sums`).
 
 use super::nets::{host, Batch, Dev};
 use dfdx::prelude::*;
@@ -479,7 +479,7 @@ fn layer_rows(
 /// `act(b + Σ x_i·W_iᵀ)` on a tape, as one op: the bias is written into every row, each product
 /// accumulated onto it, then the ReLU (if `relu`) in place; a hidden layer of one product writes
 /// the product first and adds the bias in the ReLU's pass, and a layer of thin products runs in
-/// row blocks ([`thin_block_rows`]), to the same bits. Backward: the ReLU's mask (read from the
+/// row blocks (`thin_block_rows`), to the same bits. Backward: the ReLU's mask (read from the
 /// output in place), then each part's gradients and the bias's (summed over rows in row order)
 /// when `bias_grad`. Returns the output with its values on the host ([`Rows`]), for the next
 /// layer to read without a copy.
