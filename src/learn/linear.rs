@@ -419,16 +419,9 @@ fn layer_rows(
 ) {
     let o = b.len();
     let m = out.len() / o;
-    let pass = |out: &mut [MaybeUninit<f32>], f: &(dyn Fn(&mut [MaybeUninit<f32>]) + Sync)| {
-        if threaded {
-            rows_pass(out, o, |_, c| f(c));
-        } else {
-            f(out);
-        }
-    };
     let one = relu && ops.len() == 1 && writes_one_sum(m, o, ops[0].2);
     if !one {
-        pass(out, &|c| {
+        pass_rows_or_here(out, o, threaded, |c| {
             for row in c.chunks_exact_mut(o) {
                 for (y, b) in row.iter_mut().zip(b) {
                     y.write(*b);
@@ -456,15 +449,8 @@ fn layer_rows(
     }
     // SAFETY: every value of `out` is written: by the bias pass and the products above.
     let out = unsafe { &mut *(out as *mut [MaybeUninit<f32>] as *mut [f32]) };
-    let pass = |out: &mut [f32], f: &(dyn Fn(&mut [f32]) + Sync)| {
-        if threaded {
-            rows_pass(out, o, |_, c| f(c));
-        } else {
-            f(out);
-        }
-    };
     if one {
-        pass(out, &|c| {
+        pass_rows_or_here(out, o, threaded, |c| {
             for row in c.chunks_exact_mut(o) {
                 for (y, b) in row.iter_mut().zip(b) {
                     *y = (*y + b).max(0.0);
@@ -472,7 +458,24 @@ fn layer_rows(
             }
         });
     } else if relu {
-        pass(out, &|c| c.iter_mut().for_each(|y| *y = y.max(0.0)));
+        pass_rows_or_here(out, o, threaded, |c| {
+            c.iter_mut().for_each(|y| *y = y.max(0.0))
+        });
+    }
+}
+
+/// `f` over rows of `width`: on the pool as [`rows_pass`] shares them out where `threaded`, else
+/// over the whole slice on the calling thread (a row block already on its own thread).
+fn pass_rows_or_here<T: Send>(
+    v: &mut [T],
+    width: usize,
+    threaded: bool,
+    f: impl Fn(&mut [T]) + Sync,
+) {
+    if threaded {
+        rows_pass(v, width, |_, c| f(c));
+    } else {
+        f(v);
     }
 }
 

@@ -51,8 +51,8 @@ use std::path::Path;
 ///
 /// One arena for every thread: the update runs on a rayon pool thread, and glibc gives such a
 /// thread an arena of its own, made of 64 MiB heaps that it unmaps whenever one empties, whatever
-/// the trim threshold. At B = 8192 (8 MiB buffers, a few hundred MiB live at an update's peak)
-/// that unmapped and re-faulted about 40 MiB per update (10 000 page faults per update, against
+/// the trim threshold. At B = 8192 (8 MiB buffers, 96 MiB resident at an update's peak) a heap
+/// emptied and was re-made about twice per update (about 13 000 page faults per update, against
 /// a few at B = 4096; docs/PERFORMANCE.md, "Issue #30 at B = 8192"). The main arena grows by
 /// `brk` and, with the trim threshold above, never shrinks. The cost is one lock for all threads'
 /// allocations, which the learner's few large ones and the per-thread cache of small ones keep
