@@ -339,6 +339,12 @@ pub struct TrainCfg {
     /// enabled, a fixed validation set of that many draws of the training distribution (never
     /// held-out layouts), `best/` chosen by fewest crashes, then mean throughput. Default 1.
     pub eval_envs: u32,
+    /// Share of those validation draws flown on the canonical layout (`[scenario]`'s), in
+    /// [0, 1]; negative: the training distribution's `env_dist.canonical`. A larger share ranks
+    /// policies on the paper's own scenario (a named member of the distribution) with more
+    /// draws, its batteries still drawn from the training ranges; training is unchanged.
+    /// Default −1.
+    pub eval_canonical: f64,
     /// Checkpoint period (s) of wall time (a checkpoint is also written at the end).
     /// Default 180.
     pub checkpoint_secs: f64,
@@ -368,6 +374,7 @@ pub const FORKABLE_KEYS: &[&str] = &[
     "train.xi_reg",
     "train.eval_every",
     "train.eval_envs",
+    "train.eval_canonical",
     "train.checkpoint_secs",
     "run.backend",
 ];

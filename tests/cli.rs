@@ -332,6 +332,34 @@ fn killed_training_resumes_bit_for_bit() {
     );
 }
 
+/// A small run of configs/generalist-frame.toml (4 envs, seed 3, the small learner, 0.25
+/// updates per env step) with `sets`, into `out`.
+fn small_frame_run(out: &Path, episodes: &str, sets: &[&str]) -> std::process::Output {
+    let mut args: Vec<&str> = [
+        "train",
+        "--algo",
+        "maddpoc",
+        "--config",
+        "configs/generalist-frame.toml",
+        "--envs",
+        "4",
+        "--episodes",
+        episodes,
+        "--seed",
+        "3",
+    ]
+    .iter()
+    .chain(SMALL_LEARNER)
+    .copied()
+    .chain(["--set", "train.utd=0.25"])
+    .collect();
+    for set in sets {
+        args.extend(["--set", set]);
+    }
+    args.extend(["--out", out.to_str().unwrap()]);
+    airis(&args)
+}
+
 /// The validation set (`train.eval_envs`) chooses `best/` and nothing else: evaluations fly envs
 /// of their own from a validation seed, so two runs that differ in it alone write the same
 /// `metrics.csv` and the same final networks byte for byte (over a scenario distribution, with
@@ -342,36 +370,11 @@ fn the_validation_set_leaves_training_unchanged() {
     let run = |eval_envs: u32| {
         let out = dir.path().join(format!("v{eval_envs}"));
         let eval_envs = format!("train.eval_envs={eval_envs}");
-        let args: Vec<&str> = [
-            "train",
-            "--algo",
-            "maddpoc",
-            "--config",
-            "configs/generalist-frame.toml",
-            "--envs",
-            "4",
-            "--episodes",
+        let o = small_frame_run(
+            &out,
             "12",
-            "--seed",
-            "3",
-        ]
-        .iter()
-        .chain(SMALL_LEARNER)
-        .copied()
-        .chain([
-            "--set",
-            "train.utd=0.25",
-            "--set",
-            "train.stages=[]",
-            "--set",
-            "train.eval_every=3",
-            "--set",
-            &eval_envs,
-            "--out",
-            out.to_str().unwrap(),
-        ])
-        .collect();
-        let o = airis(&args);
+            &["train.stages=[]", "train.eval_every=3", &eval_envs],
+        );
         assert!(o.status.success(), "{}", text(&o.stderr));
         out
     };
@@ -398,4 +401,61 @@ fn the_validation_set_leaves_training_unchanged() {
         let f = format!("checkpoint/{net}.safetensors");
         assert_eq!(read(&a, &f), read(&b, &f), "{f}");
     }
+}
+
+/// A stage that changes the validation set (`train.eval_envs`, `train.eval_canonical`) chooses
+/// `best/` anew from there on, as a fork does: scores on two validation sets do not compare.
+/// (Before, the staged run kept ranking the new set's scores against the old set's best.)
+#[test]
+fn a_stage_that_changes_the_validation_set_chooses_best_anew() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("staged");
+    let o = small_frame_run(
+        &out,
+        "16",
+        &[
+            "train.eval_every=2",
+            "train.eval_envs=3",
+            r#"train.stages=["8 train.eval_envs=5", "8 train.eval_canonical=1.0"]"#,
+        ],
+    );
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let best: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("best/state.json")).unwrap())
+            .unwrap();
+    let at = best["episodes_done"].as_u64().unwrap();
+    // Entered at the first step boundary past episode 8, after that step's evaluation (on the
+    // old set, as the parent's last evaluation is in a fork).
+    let err = text(&o.stderr);
+    let stage_at: u64 = err
+        .lines()
+        .find_map(|l| l.strip_prefix("train.stages: from episode "))
+        .and_then(|l| l.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no stage entered: {err}"));
+    assert!(
+        at > stage_at,
+        "best/ from episode {at}, before the stage at {stage_at}"
+    );
+    // best/ is the top of the rows after the stage: fewest crashes, then the highest mean.
+    let evals = std::fs::read_to_string(out.join("eval.csv")).unwrap();
+    let rows: Vec<(u64, f64, u64)> = evals
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (
+                f[0].parse().unwrap(),
+                f[3].parse().unwrap(),
+                f[6].parse().unwrap(),
+            )
+        })
+        .collect();
+    assert!(rows.iter().any(|r| r.0 <= stage_at) && rows.iter().any(|r| r.0 > stage_at));
+    let top = rows
+        .iter()
+        .filter(|r| r.0 > stage_at)
+        .min_by(|x, y| x.2.cmp(&y.2).then(y.1.total_cmp(&x.1)))
+        .unwrap();
+    assert_eq!(at, top.0, "{evals}");
 }

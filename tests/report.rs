@@ -344,6 +344,7 @@ fn one_policy_rows_keep_each_recipe_apart() {
         "generalist-frame",
         "generalist-frame-9k",
         "generalist-frame-9kv",
+        "generalist-frame-9kc",
     ] {
         let runs: Vec<_> = std::fs::read_dir(Path::new("results").join(recipe))
             .unwrap()

@@ -121,6 +121,7 @@ fn committed_generalists_reproduce_their_benchmark_rows() {
         "generalist-frame",
         "generalist-frame-9k",
         "generalist-frame-9kv",
+        "generalist-frame-9kc",
         "generalist-ct",
         "generalist-ct-clock",
     ]

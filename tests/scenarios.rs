@@ -271,6 +271,8 @@ fn bad_distributions_are_refused_with_the_key_and_value() {
             "env_dist.layout_seeds",
             "[999000, 1000001]",
         ),
+        ("train.eval_canonical=1.5", "train.eval_canonical", "1.5"),
+        ("train.eval_canonical=nan", "train.eval_canonical", "nan"),
     ] {
         let o = airis(&[
             "train",

@@ -65,6 +65,15 @@ fn unit(v: f64) -> Checked {
     ensure((0.0..=1.0).contains(&v), v, "must be in [0, 1]")
 }
 
+/// `train.eval_canonical`: a share in [0, 1], or negative for the training distribution's.
+fn eval_canonical(v: f64) -> Checked {
+    ensure(
+        v.is_finite() && v <= 1.0,
+        v,
+        "must be in [0, 1] (or negative: env_dist.canonical)",
+    )
+}
+
 /// A count of at least one (GNs, antennas, slots).
 fn count(v: u32) -> Checked {
     ensure(v >= 1, v, "must be ≥ 1")
@@ -377,6 +386,7 @@ pub(super) const RULES: &[Rule] = &[
     ("train.demo_margin", |c| non_negative(&[c.train.demo_margin])),
     ("train.checkpoint_secs", |c| non_negative(&[c.train.checkpoint_secs])),
     ("train.eval_envs", |c| count(c.train.eval_envs)),
+    ("train.eval_canonical", |c| eval_canonical(c.train.eval_canonical)),
     ("run.backend", |c| choice(&c.run.backend, BackendKind::NAMES)),
     ("env_dist.heldout_seeds", |c| seed_range(c.env_dist.heldout_seeds)),
     ("env_dist.layout_seeds", |c| seed_range(c.env_dist.layout_seeds).and_then(|_| layout_seeds_vs_heldout(c))),

@@ -113,6 +113,14 @@ impl ScenarioDist {
         })
     }
 
+    /// The same distribution with `canonical` as the share of draws on the base layout (the
+    /// validation set's `train.eval_canonical`). Every draw takes the same words whatever the
+    /// share, so the layouts and batteries of the other draws do not move.
+    pub fn with_canonical(mut self, canonical: f32) -> ScenarioDist {
+        self.canonical = canonical;
+        self
+    }
+
     /// The largest battery (E_Mmax or E_Amax, J) any draw can give: what bounds an episode's
     /// length over the distribution ([`crate::env::episode::max_episode_slots_at`]).
     pub fn battery_max(&self) -> f32 {
@@ -345,6 +353,31 @@ mod tests {
             assert_eq!([x.e_mmax, x.e_amax], want);
             assert_eq!(spec.params[i].layout_id, i as u32);
         }
+    }
+
+    /// `train.eval_canonical`: a larger share of the validation set on the base layout moves no
+    /// other draw, and the batteries of every draw stay the training distribution's.
+    #[test]
+    fn a_larger_canonical_share_keeps_the_other_draws() {
+        let (cfg, d) = dist(&["env_dist.canonical=0.1"]);
+        let (_, few) = d.spec(&cfg, 200, 9);
+        let (_, many) = d.clone().with_canonical(0.5).spec(&cfg, 200, 9);
+        let base = |v: &[Drawn]| v.iter().filter(|x| x.source == LayoutSource::Base).count();
+        let (nf, nm) = (base(&few), base(&many));
+        assert!(
+            (5..=40).contains(&nf) && (70..=130).contains(&nm),
+            "{nf} {nm}"
+        );
+        for (a, b) in few.iter().zip(&many) {
+            assert_eq!([a.e_mmax, a.e_amax], [b.e_mmax, b.e_amax]);
+            match (a.source, b.source) {
+                (LayoutSource::Base, s) => assert_eq!(s, LayoutSource::Base),
+                (_, LayoutSource::Base) => {}
+                _ => assert_eq!(a, b),
+            }
+        }
+        let (_, all) = d.with_canonical(1.0).spec(&cfg, 50, 9);
+        assert_eq!(base(&all), 50);
     }
 
     #[test]

@@ -402,7 +402,8 @@ impl Run {
 
     /// Enters the stages that are due: a checkpoint, then the run resumed in place with their
     /// sets, which is what a `train --from` fork of that checkpoint does (so a staged run is its
-    /// chain of forks bit for bit); the run keeps its folder, curves and `best/`.
+    /// chain of forks bit for bit); the run keeps its folder, curves and `best/` (chosen anew
+    /// from there on when the stage changes the validation set, as a fork's is).
     fn enter_due_stages(mut self, kind: BackendKind, wall: f64) -> Result<Run> {
         let (sets, done) = self.due_stages();
         if sets.is_empty() {
@@ -413,6 +414,12 @@ impl Run {
         let mut next = Run::resume(&out, &out, kind, Some(self.args.episodes), &sets)?;
         next.st.config_toml = next.cfg.to_toml();
         next.st.stages_done = done;
+        // Scores on another validation set do not compare: best/ starts over, as in a fork.
+        let (a, b) = (&self.cfg.train, &next.cfg.train);
+        if (a.eval_envs, a.eval_canonical) != (b.eval_envs, b.eval_canonical) {
+            next.st.best_throughput = None;
+            next.st.best_crashes = None;
+        }
         write_atomic(&out.join("config.toml"), next.st.config_toml.as_bytes())?;
         eprintln!(
             "train.stages: from episode {} on, {}",
@@ -554,7 +561,8 @@ impl Run {
     }
 
     /// One greedy episode on each scenario of the validation set (CPU): `[scenario]`, or with
-    /// `train.eval_envs` > 1 and `env_dist` that many fixed draws of the training distribution.
+    /// `train.eval_envs` > 1 and `env_dist` that many fixed draws of the training distribution
+    /// (`train.eval_canonical` of them on the canonical layout when it is set).
     /// Appends the row to `eval.csv` (means over the set, `crashed` the number of crashed
     /// scenarios) and, when it is the best so far, saves the policy to `out/best/`: one scenario
     /// must fly crash-free and beat the best throughput; a set is ranked by fewest crashes, then
@@ -562,7 +570,15 @@ impl Run {
     fn evaluate(&mut self, wall: f64) -> Result<Option<f32>> {
         let n = self.cfg.train.eval_envs.max(1) as usize;
         let spec = match ScenarioDist::of(&self.cfg) {
-            Some(d) if n > 1 => d.spec(&self.cfg, n, validation_seed(self.args.seed)).0,
+            Some(d) if n > 1 => {
+                let share = self.cfg.train.eval_canonical;
+                let d = if share >= 0.0 {
+                    d.with_canonical(share as f32)
+                } else {
+                    d
+                };
+                d.spec(&self.cfg, n, validation_seed(self.args.seed)).0
+            }
             _ => BatchSpec::uniform(&self.cfg, n, self.args.seed),
         };
         let (res, _) = super::eval::rollout(

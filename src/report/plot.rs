@@ -45,7 +45,7 @@ pub fn color_of(name: &str, i: usize) -> RGBColor {
         // (one per recipe folder) in shades of it by `i`, their rank among themselves.
         lighten(
             RGBColor(c.0 / 2 + 60, c.1 / 3 + 50, c.2 / 6),
-            [0, 18, 34, 50, 66, 80][i % 6],
+            [0, 14, 28, 42, 56, 70, 82][i % 7],
         )
     } else if name.contains("one policy") {
         // Orange-shifted: one policy for every scenario beside the per-point specialists.
