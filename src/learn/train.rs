@@ -127,7 +127,8 @@ struct LoopFile {
 pub const METRICS_HEADER: &str = "episode,return,option_return,throughput,n_tau,charges,crashed,critic_loss,actor_loss,q_omega_loss,beta_loss,sigma_v_m,env_steps,updates";
 /// `timing.csv` (wall-clock, so not part of the reproducible `metrics.csv`).
 pub const TIMING_HEADER: &str = "episode,env_steps,updates,wall_s";
-/// `eval.csv`: the periodic greedy evaluation (`train.eval_every`) on the canonical layout.
+/// `eval.csv`: the periodic greedy evaluation (`train.eval_every`): `[scenario]`, or the means
+/// over the validation set (`train.eval_envs`).
 pub const EVAL_HEADER: &str =
     "episode,env_steps,updates,throughput,n_tau,charges,crashed,e_m_pct,e_a_pct,wall_s";
 
