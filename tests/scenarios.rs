@@ -294,6 +294,30 @@ fn bad_distributions_are_refused_with_the_key_and_value() {
         assert!(err.contains(&format!("{key} = {value}")), "{set}: {err}");
         assert!(!out.exists(), "{set}: wrote {}", out.display());
     }
+    // A share of the validation set on the canonical layout needs a validation set of draws:
+    // without env_dist, with one validation scenario, or from a stage on, it is refused, not
+    // ignored.
+    for sets in [
+        &["train.eval_canonical=0.5"][..],
+        &[
+            "env_dist.enabled=true",
+            "train.features=\"scenario\"",
+            "train.eval_envs=1",
+            "train.eval_canonical=0.5",
+        ],
+        &[r#"train.stages=["4 train.eval_canonical=0.25"]"#],
+    ] {
+        let mut args = vec!["train", "--envs", "2", "--episodes", "2", "--out", s(&out)];
+        for kv in sets {
+            args.extend(["--set", kv]);
+        }
+        let o = airis(&args);
+        let err = text(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{sets:?}: {err}");
+        assert!(err.contains("train.eval_canonical = 0."), "{sets:?}: {err}");
+        assert!(err.contains("train.eval_envs"), "{sets:?}: {err}");
+        assert!(!out.exists(), "{sets:?}: wrote {}", out.display());
+    }
     // A training distribution's layouts never overlap the held-out benchmark's, and training
     // refuses the benchmark itself and a distribution under fractions-of-the-battery features.
     let o = airis(&[

@@ -162,6 +162,13 @@ fn warmup_fits(c: &Config) -> Checked {
 /// Every stage parses, the episodes never decrease, and the config each stage runs with (the
 /// sets of all stages up to it, on this config) is valid.
 fn stages_apply(c: &Config) -> Checked {
+    staged_configs(c).map(|_| ())
+}
+
+/// The config each of `c`'s stages runs with, in order: the sets of all stages up to it on
+/// `c` without its stages. A stage that does not parse, goes back in episodes or gives a
+/// refused config is the [`Bad`] at its index.
+fn staged_configs(c: &Config) -> Result<Vec<Config>, Bad> {
     let at = |i: usize, value: &str, reason: String| Bad {
         value: format!("{value:?}"),
         reason,
@@ -171,7 +178,7 @@ fn stages_apply(c: &Config) -> Checked {
     let mut base = c.clone();
     base.train.stages.clear();
     let base = base.to_toml();
-    let (mut sets, mut last) = (Vec::new(), 0);
+    let (mut sets, mut last, mut out) = (Vec::new(), 0, Vec::new());
     for (i, entry) in c.train.stages.iter().enumerate() {
         let stage = Stage::parse(entry).map_err(|r| at(i, entry, r))?;
         if stage.at < last {
@@ -183,10 +190,11 @@ fn stages_apply(c: &Config) -> Checked {
         }
         last = stage.at;
         sets.push(stage.set);
-        Config::load_text(Some(("the config before the stages", &base)), &sets)
+        let staged = Config::load_text(Some(("the config before the stages", &base)), &sets)
             .map_err(|e| at(i, entry, format!("the stage's config is refused: {e}")))?;
+        out.push(staged);
     }
-    Ok(())
+    Ok(out)
 }
 
 /// A half-open seed range [lo, hi) that holds at least one seed.
@@ -263,6 +271,7 @@ impl Config {
     /// under features whose energies are fractions of one battery (the TERM mask and the
     /// energy prices would read every env's fraction with the base's capacity).
     pub fn check_trainable(&self, origin: &str) -> Result<(), ConfigError> {
+        self.check_eval_canonical(origin)?;
         let d = &self.env_dist;
         if !d.enabled {
             return Ok(());
@@ -284,6 +293,36 @@ impl Config {
                  \"scenario\", \"scenario_clock\" or \"scenario_frame\": their energies are \
                  in joules, which the TERM mask and the energy prices read for every env's own \
                  battery",
+            ));
+        }
+        Ok(())
+    }
+
+    /// `train.eval_canonical` set (≥ 0) in the config or one of its stages shapes a validation
+    /// set of distribution draws, so it needs `env_dist` and `train.eval_envs` > 1 where it
+    /// holds; anywhere else it would be silently ignored.
+    fn check_eval_canonical(&self, origin: &str) -> Result<(), ConfigError> {
+        let staged = staged_configs(self).map_err(|b| {
+            let key = format!("train.stages[{}]", b.index.unwrap_or(0));
+            err(origin, &key, b.value, b.reason)
+        })?;
+        let stages = std::iter::once(None).chain(self.train.stages.iter().map(Some));
+        for (c, stage) in std::iter::once(self).chain(&staged).zip(stages) {
+            let t = &c.train;
+            if t.eval_canonical < 0.0 || (c.env_dist.enabled && t.eval_envs > 1) {
+                continue;
+            }
+            let at = stage.map_or(String::new(), |s| format!(" (from the stage {s:?} on)"));
+            return Err(err(
+                origin,
+                "train.eval_canonical",
+                t.eval_canonical,
+                format!(
+                    "is the share of the validation set on the canonical layout, which needs \
+                     env_dist.enabled = true and train.eval_envs > 1; here env_dist.enabled = \
+                     {} and train.eval_envs = {}{at}",
+                    c.env_dist.enabled, t.eval_envs
+                ),
             ));
         }
         Ok(())
