@@ -345,6 +345,7 @@ fn one_policy_rows_keep_each_recipe_apart() {
         "generalist-frame-9k",
         "generalist-frame-9kv",
         "generalist-frame-9kc",
+        "generalist-frame-long",
     ] {
         let runs: Vec<_> = std::fs::read_dir(Path::new("results").join(recipe))
             .unwrap()

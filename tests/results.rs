@@ -122,6 +122,7 @@ fn committed_generalists_reproduce_their_benchmark_rows() {
         "generalist-frame-9k",
         "generalist-frame-9kv",
         "generalist-frame-9kc",
+        "generalist-frame-long",
         "generalist-ct",
         "generalist-ct-clock",
     ]

@@ -45,7 +45,7 @@ pub fn color_of(name: &str, i: usize) -> RGBColor {
         // (one per recipe folder) in shades of it by `i`, their rank among themselves.
         lighten(
             RGBColor(c.0 / 2 + 60, c.1 / 3 + 50, c.2 / 6),
-            [0, 14, 28, 42, 56, 70, 82][i % 7],
+            [0, 12, 24, 36, 48, 60, 72, 84][i % 8],
         )
     } else if name.contains("one policy") {
         // Orange-shifted: one policy for every scenario beside the per-point specialists.
