@@ -318,7 +318,7 @@ impl Config {
                 "train.eval_canonical",
                 t.eval_canonical,
                 format!(
-                    "is the share of the validation set on the canonical layout, which needs \
+                    "sets the share of the validation set on the canonical layout, so it needs \
                      env_dist.enabled = true and train.eval_envs > 1; here env_dist.enabled = \
                      {} and train.eval_envs = {}{at}",
                     c.env_dist.enabled, t.eval_envs
