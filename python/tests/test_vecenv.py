@@ -533,14 +533,15 @@ def test_gpu_backend_agrees_with_cpu():
 
 def test_the_step_releases_the_gil():
     """Another Python thread runs while a step is in progress. With the GIL held, it could run
-    only at the forced switches around the call (every 0.5 ms here), never in the middle of a
-    step that takes tens of milliseconds."""
+    only at the forced switches around the call (every 0.2 ms here), never in the middle of a
+    step that takes milliseconds. The 2-bit IRS search keeps the step long on a fast machine
+    (closed form, 262144 envs took 18 ms on an idle 2-core Zen 3: too close to a fixed bound)."""
     import sys
     import threading
     import time
 
     n = 262144
-    env = airis.VecEnv(n)
+    env = airis.VecEnv(n, set={"irs.phase_bits": 2})
     env.reset()
     a = random_actions(np.random.default_rng(0), n)
     opt = a["option"].astype(np.uint32)
@@ -551,7 +552,7 @@ def test_the_step_releases_the_gil():
             stamps.append(time.perf_counter())
 
     old = sys.getswitchinterval()
-    sys.setswitchinterval(0.0005)
+    sys.setswitchinterval(0.0002)
     t = threading.Thread(target=stamp)
     t.start()
     try:
@@ -566,7 +567,8 @@ def test_the_step_releases_the_gil():
         t.join()
         sys.setswitchinterval(old)
     for t0, t1 in windows:
-        assert t1 - t0 > 0.02, "the step is too short for this test"
+        # 25 switch intervals: the 30 % margins hold what may run around the call itself.
+        assert t1 - t0 > 0.005, ("the step is too short for this test", t1 - t0)
         lo, hi = t0 + 0.3 * (t1 - t0), t1 - 0.3 * (t1 - t0)
         inside = sum(lo < x < hi for x in stamps)
         assert inside > 10, (inside, t1 - t0)
