@@ -373,11 +373,54 @@ fn one_policy_rows_keep_each_recipe_apart() {
     assert!(recipes >= 2, "{recipes} recipes found");
 }
 
-/// `airis report DIR`'s table4.md.
-fn table4_of(dir: &str) -> String {
+/// `--one-policy RECIPE` keeps that recipe's one-policy rows and drops the others' (the
+/// specialists and the paper stay); a recipe with no runs is refused, exit 2, nothing written.
+#[test]
+fn one_policy_filter_keeps_only_the_recipes_named() {
+    let md = table4_of_with("results", &["--one-policy", "generalist-frame-long"]);
+    let one: Vec<&str> = md
+        .lines()
+        .filter(|l| l.contains("**one policy**"))
+        .collect();
+    assert_eq!(one.len(), 11, "{one:?}");
+    assert!(
+        one.iter().all(|l| l.contains("(`generalist-frame-long`,")),
+        "{one:?}"
+    );
+    assert!(md.contains("paper"), "the paper's rows stay");
+    assert!(md.contains("pure RL, staged"), "the specialists stay");
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("rep");
-    let o = airis(&["report", dir, "--out", s(&out)]);
+    let o = airis(&[
+        "report",
+        "results",
+        "--out",
+        s(&out),
+        "--one-policy",
+        "no-such-recipe",
+    ]);
+    let err = text(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("--one-policy = no-such-recipe"), "{err}");
+    assert!(
+        err.contains("generalist-frame-long"),
+        "lists the recipes there: {err}"
+    );
+    assert!(!out.exists(), "wrote {}", out.display());
+}
+
+/// `airis report DIR`'s table4.md.
+fn table4_of(dir: &str) -> String {
+    table4_of_with(dir, &[])
+}
+
+/// `airis report DIR EXTRA...`'s table4.md.
+fn table4_of_with(dir: &str, extra: &[&str]) -> String {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("rep");
+    let mut args = vec!["report", dir, "--out", s(&out)];
+    args.extend(extra);
+    let o = airis(&args);
     assert!(o.status.success(), "{}", text(&o.stderr));
     std::fs::read_to_string(out.join("table4.md")).unwrap()
 }

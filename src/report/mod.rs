@@ -21,6 +21,7 @@ pub mod traj;
 pub use rows::{find_sweeps, load_rows, moving_average, read_returns, Located, Recipe};
 pub use table4::{table4_markdown, PaperRow, PAPER_TABLE4};
 
+use crate::config::ConfigError;
 use crate::io::write_atomic;
 use anyhow::Result;
 use clap::Args;
@@ -34,6 +35,10 @@ pub struct ReportArgs {
     /// Where to write figures and tables (default: DIR/report).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Only this recipe's "one policy" rows (a folder of one-policy runs under DIR, e.g.
+    /// generalist-frame-long); repeatable. Default: every recipe found.
+    #[arg(long = "one-policy", value_name = "RECIPE")]
+    pub one_policy: Vec<String>,
 }
 
 /// What the report wrote, and what it skipped.
@@ -46,9 +51,36 @@ pub struct ReportOutput {
 
 /// Renders everything it has data for into `out`.
 pub fn render_all(dir: &Path, out: &Path) -> Result<ReportOutput> {
+    render_with(dir, out, &[])
+}
+
+/// [`render_all`] with the "one policy" rows of the recipes named in `one_policy` only (all
+/// when it is empty). A name with no one-policy runs under `dir` is refused before anything
+/// is written.
+pub fn render_with(dir: &Path, out: &Path, one_policy: &[String]) -> Result<ReportOutput> {
     let (sweeps, notes) = find_sweeps(dir)?;
     let mut rows = load_rows(&sweeps)?;
-    rows.extend(rows::load_one_policy(dir)?);
+    let mut one = rows::load_one_policy(dir)?;
+    if !one_policy.is_empty() {
+        let mut found: Vec<&str> = one.iter().map(|r| r.name.as_str()).collect();
+        found.sort_unstable();
+        found.dedup();
+        if let Some(bad) = one_policy.iter().find(|n| !found.contains(&n.as_str())) {
+            return Err(ConfigError {
+                source: "the command line".into(),
+                key: "--one-policy".into(),
+                value: bad.clone(),
+                reason: format!(
+                    "no one-policy runs in {}; the recipes there: {}",
+                    dir.join(bad).display(),
+                    found.join(", ")
+                ),
+            }
+            .into());
+        }
+        one.retain(|r| one_policy.contains(&r.name));
+    }
+    rows.extend(one);
     let mut rep = ReportOutput {
         notes,
         ..Default::default()
@@ -106,7 +138,7 @@ pub fn run(args: ReportArgs) -> Result<()> {
     anyhow::ensure!(args.dir.is_dir(), "{}: not a directory", args.dir.display());
     let out = args.out.unwrap_or_else(|| args.dir.join("report"));
     let t = std::time::Instant::now();
-    let rep = render_all(&args.dir, &out)?;
+    let rep = render_with(&args.dir, &out, &args.one_policy)?;
     for n in &rep.notes {
         eprintln!("note: {n}");
     }
