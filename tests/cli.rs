@@ -155,7 +155,13 @@ fn bad_config_is_refused_with_exit_2_and_writes_nothing() {
     let out = dir.path().join("never");
     for (contents, key, value) in [
         ("[scenario]\ne_mmax = -5.0\n", "scenario.e_mmax", "-5"),
+        // The refusal says how to fly K random points instead of the canonical layout.
         ("[scenario]\nk = 3\n", "scenario.gn_layout", "[10 points]"),
+        (
+            "[scenario]\nk = 3\n",
+            "scenario.gn_layout = [] draws",
+            "[10 points]",
+        ),
         ("[scenario]\nh_a = 120.0\n", "scenario.h_m", "100"),
         ("[power]\nvmax = 20.0\n", "power.vmax", "20"),
         (

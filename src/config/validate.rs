@@ -125,7 +125,11 @@ fn gn_layout(c: &Config) -> Checked {
     ensure(
         s.gn_layout.len() == s.k as usize,
         format!("[{} points]", s.gn_layout.len()),
-        format!("layout length must equal scenario.k = {}", s.k),
+        format!(
+            "layout length must equal scenario.k = {} (scenario.gn_layout = [] draws K points \
+             from scenario.gn_seed)",
+            s.k
+        ),
     )
     .map_err(|b| Bad {
         or_blame: Some("scenario.k"),
