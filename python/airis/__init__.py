@@ -120,6 +120,16 @@ def _array(x: Any, name: str) -> np.ndarray:
         raise TypeError(f"{name}: {type(x).__name__} is not an array ({e})") from e
 
 
+class _Closed:
+    """What a closed env holds instead of its batch: any use says so, by name."""
+
+    def __getattr__(self, name: str):
+        raise RuntimeError("this airis.VecEnv is closed (close() was called): make a new one")
+
+    def __getitem__(self, key: str):
+        return self.__getattr__(key)
+
+
 class VecEnv(_GymVectorEnv):
     """N environments of one config as a Gymnasium vector env.
 
@@ -412,7 +422,11 @@ class VecEnv(_GymVectorEnv):
         return r[0], r[1], r[2], r[3], info
 
     def close_extras(self, **kwargs):
-        self._batch = None
+        # The simulator's memory goes now; a later step or reset is refused by name, not with
+        # an AttributeError on None.
+        self._batch = self._views = _Closed()
 
     def __repr__(self) -> str:
+        if isinstance(self._batch, _Closed):
+            return f"airis.VecEnv(num_envs={self.num_envs}, closed)"
         return f"airis.VecEnv(num_envs={self.num_envs}, backend={self.backend!r})"

@@ -86,6 +86,9 @@ class AirisParallelEnv(ParallelEnv):
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise KeyError(f"actions: missing agent {missing[0]!r}")
+        unknown = [a for a in actions if a not in self.agents]
+        if unknown:
+            raise KeyError(f"actions: unknown agent {unknown[0]!r} (expected {', '.join(self.agents)})")
         m = actions["muav"]
         if not isinstance(m, dict) or "option" not in m or "action" not in m:
             raise TypeError("actions['muav']: expected a dict with 'option' and 'action'")
@@ -116,7 +119,7 @@ class AirisParallelEnv(ParallelEnv):
         return None
 
     def close(self) -> None:
-        pass
+        self._env.close()
 
     def state(self) -> np.ndarray:
         """The shared observation: both agents see the whole state (MODEL.md §4.3)."""

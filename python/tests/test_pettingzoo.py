@@ -36,3 +36,20 @@ def test_space_dicts_are_the_space_methods():
     for a in env.possible_agents:
         assert env.observation_spaces[a] is env.observation_space(a)
         assert env.action_spaces[a] is env.action_space(a)
+
+
+def test_an_unknown_agent_is_refused_and_close_closes_the_simulator():
+    # The bugs: an action for an agent that does not exist was silently dropped, and close()
+    # kept the batch alive (a later step went on stepping it).
+    import pytest
+
+    env = parallel_env()
+    env.reset(seed=0)
+    obs0 = env.state()
+    actions = {a: env.action_space(a).sample() for a in env.agents}
+    with pytest.raises(KeyError, match=r"unknown agent 'ghost' \(expected muav, auav\)"):
+        env.step({**actions, "ghost": 1})
+    np.testing.assert_array_equal(env.state(), obs0)  # refused: nothing stepped
+    env.close()
+    with pytest.raises(RuntimeError, match=r"closed"):
+        env.step(actions)

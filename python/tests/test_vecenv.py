@@ -471,6 +471,20 @@ def test_bad_actions_are_refused_and_change_nothing():
         np.testing.assert_array_equal(obs, before)
 
 
+def test_a_closed_env_refuses_step_and_reset_by_name():
+    # The bug: close() left None in place of the batch, so a later step raised
+    # "AttributeError: 'NoneType' object has no attribute 'step'".
+    env = airis.VecEnv(2)
+    env.reset()
+    actions = random_actions(np.random.default_rng(0), 2)
+    env.close()
+    env.close()  # a second close is harmless, as in Gymnasium
+    for call in (lambda: env.step(actions), lambda: env.reset(), lambda: env.backend):
+        with pytest.raises(RuntimeError, match=r"airis.VecEnv is closed"):
+            call()
+    assert repr(env) == "airis.VecEnv(num_envs=2, closed)"
+
+
 def test_nan_actions_are_counted_and_never_reach_the_state():
     n = 8
     env = airis.VecEnv(n)
