@@ -639,6 +639,45 @@ mod tests {
         }
     }
 
+    /// The bug: `airis eval --set scenario.e_mmax=1e12` never ended (a flying slot's drain is
+    /// below the f32 charge's rounding there, so the battery never empties). Every way a battery
+    /// comes in is held to `scenario::max_battery` (≈ 1.06e7 J at the defaults); just below it
+    /// is taken, and a slower UAV (a larger drain) moves the limit up.
+    #[test]
+    fn batteries_too_large_for_the_f32_charge_are_refused() {
+        let default = Config::load(None, &[]).unwrap();
+        let limit = crate::scenario::max_battery(&default);
+        assert!((9.0e6..1.2e7).contains(&limit), "{limit}");
+        for (s, key) in [
+            ("scenario.e_mmax=1e12".to_string(), "scenario.e_mmax"),
+            ("scenario.e_amax=2e7".to_string(), "scenario.e_amax"),
+            (
+                "env_dist.e_mmax=[30000.0, 1e9]".to_string(),
+                "env_dist.e_mmax",
+            ),
+            ("env_dist.e_amax=[1e8, 1e9]".to_string(), "env_dist.e_amax"),
+            (
+                "env_dist.batteries=[[35000.0, 15000.0], [35000.0, 1e13]]".to_string(),
+                "env_dist.batteries[1]",
+            ),
+        ] {
+            let e = set(&s).unwrap_err();
+            assert_eq!(e.key, key, "{s}: {e}");
+            assert!(e.reason.contains("J: the f32 charge"), "{s}: {e}");
+        }
+        let below = format!("scenario.e_mmax={}", 0.99 * limit);
+        set(&below).unwrap();
+        let p0 = default.propulsion.p0;
+        let heavier = Config::load(
+            None,
+            &[
+                format!("propulsion.p0={}", 2.0 * p0),
+                format!("scenario.e_mmax={}", 1.2 * limit),
+            ],
+        );
+        assert!(heavier.is_ok(), "{heavier:?}");
+    }
+
     /// `train.stages` entries that cannot run are refused before anything starts, the entry
     /// (`train.stages[i]`) and the value named; a valid list parses in order.
     #[test]

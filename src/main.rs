@@ -56,7 +56,7 @@ enum Cmd {
         policy: PolicyKind,
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, value_parser = count, default_value_t = 1)]
         envs: usize,
         #[arg(long, default_value = "out/rollout")]
         out: PathBuf,
@@ -74,7 +74,7 @@ enum Cmd {
         /// The algorithm to train.
         #[arg(long, default_value = "maddpoc")]
         algo: airis::learn::Algo,
-        #[arg(long, default_value_t = 8)]
+        #[arg(long, value_parser = count, default_value_t = 8)]
         envs: usize,
         /// Episodes to train for (default 1500; with --resume, the count the run was started with).
         #[arg(long)]
@@ -104,7 +104,7 @@ enum Cmd {
         #[arg(long = "set", value_name = "KEY=VALUE")]
         sets: Vec<String>,
         /// Environments, one greedy episode each; under `[env_dist]` each its own scenario.
-        #[arg(long, alias = "envs", default_value_t = 1)]
+        #[arg(long, value_parser = count, alias = "envs", default_value_t = 1)]
         episodes: usize,
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -128,16 +128,16 @@ enum Cmd {
     Bench {
         #[command(flatten)]
         common: Common,
-        #[arg(long, default_value_t = 65536)]
+        #[arg(long, value_parser = count, default_value_t = 65536)]
         envs: usize,
         /// Explicit b-bit IRS gains (0 = closed form).
         #[arg(long, default_value_t = 0)]
         irs_bits: u32,
         /// Timed steps (after warm-up).
-        #[arg(long, default_value_t = 200)]
+        #[arg(long, value_parser = count, default_value_t = 200)]
         steps: usize,
         /// CPU worker threads (default: all cores).
-        #[arg(long)]
+        #[arg(long, value_parser = count)]
         threads: Option<usize>,
         /// CPU kernel version: portable, avx2 or avx512 (default: the measured fastest; avx512 in
         /// closed form where the CPU has it, else avx2). With `--backend auto` it selects the
@@ -169,16 +169,16 @@ enum Cmd {
         #[arg(long = "set", value_name = "KEY=VALUE")]
         sets: Vec<String>,
         /// Minibatch sizes to time (repeatable).
-        #[arg(long, default_values_t = [128usize, 1024, 4096])]
+        #[arg(long, value_parser = count, default_values_t = [128usize, 1024, 4096])]
         batch: Vec<usize>,
         /// Updates per timed block (default: about 2 s of work per block, at least 3).
-        #[arg(long)]
+        #[arg(long, value_parser = count)]
         updates: Option<usize>,
         /// Timed blocks per batch size; the median is reported.
-        #[arg(long, default_value_t = 5)]
+        #[arg(long, value_parser = count, default_value_t = 5)]
         repeats: usize,
         /// rayon threads for dfdx's matmuls (default: all cores).
-        #[arg(long)]
+        #[arg(long, value_parser = count)]
         threads: Option<usize>,
         /// Print one JSON object per batch size instead of text.
         #[arg(long)]
@@ -203,6 +203,17 @@ fn ensure_runtime_dir() {
         if ok {
             std::env::set_var("XDG_RUNTIME_DIR", &dir);
         }
+    }
+}
+
+/// Parses a count flag (`--envs`, `--steps`, `--threads`, `--batch`, …): 0 is refused by clap
+/// like any other bad value of a flag (exit 2, the flag and the value named), where it was a
+/// plain error (exit 1) for some flags and quietly taken as 1 for others.
+fn count(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(0) => Err("must be at least 1".into()),
+        Ok(v) => Ok(v),
+        Err(e) => Err(e.to_string()),
     }
 }
 
@@ -258,7 +269,6 @@ fn run(cli: Cli) -> Result<()> {
             out,
         } => {
             let (cfg, kind) = common.load()?;
-            anyhow::ensure!(envs >= 1, "--envs must be at least 1");
             ensure_batch_fits(envs, false)?;
             let spec = BatchSpec::of_config(&cfg, envs, seed);
             let (res, name) = rollout::run_first_episodes_on(kind, spec, policy, true)?;
@@ -480,7 +490,6 @@ fn run(cli: Cli) -> Result<()> {
             }
             let learner = airis::learn::update_bench::Learner { algo, hidden, sets };
             for b in batch {
-                anyhow::ensure!(b >= 1, "--batch {b}: must be at least 1");
                 // A first estimate of one update's cost sizes the timed blocks to ~2 s.
                 let n = match updates {
                     Some(n) => n,

@@ -199,6 +199,43 @@ fn bad_config_is_refused_with_exit_2_and_writes_nothing() {
     assert!(text(&o.stderr).contains("/nonexistent.toml"));
 }
 
+/// Regression: a count flag of 0 was an error with exit 1 (`rollout --envs 0`), or quietly
+/// taken as 1 (`eval --envs 0`, `bench --threads 0`). Every one is now a usage error, exit 2,
+/// the flag and the value named, nothing written; and a battery the f32 charge cannot resolve
+/// (`scenario.e_mmax=1e12`, whose episode never ended) is refused the same way.
+#[test]
+fn zero_counts_and_unresolvable_batteries_are_refused_with_exit_2() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("never");
+    let o_ = out.to_str().unwrap();
+    for args in [
+        &["rollout", "--envs", "0", "--out", o_][..],
+        &["train", "--envs", "0", "--out", o_],
+        &["eval", "--checkpoint", o_, "--envs", "0", "--out", o_],
+        &["bench", "--steps", "0"],
+        &["bench", "--threads", "0"],
+        &["bench-learn", "--batch", "0"],
+        &["bench-learn", "--threads", "0"],
+    ] {
+        let o = airis(args);
+        let err = text(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(
+            err.contains("invalid value '0'") && err.contains("must be at least 1"),
+            "{args:?}: {err}"
+        );
+        assert!(!out.exists(), "{args:?}: nothing written");
+    }
+    let o = airis(&["rollout", "--set", "scenario.e_mmax=1e12", "--out", o_]);
+    let err = text(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("scenario.e_mmax = 1000000000000: at most 1.05"),
+        "{err}"
+    );
+    assert!(!out.exists());
+}
+
 /// Regression: `--envs 4000000000` aborted with a 64 GB allocation failure and a backtrace. A
 /// batch that cannot fit is refused up front (exit 2), saying how many bytes it would need.
 #[test]

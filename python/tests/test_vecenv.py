@@ -528,6 +528,14 @@ def test_per_env_batteries_and_layouts():
     np.testing.assert_array_equal(em, [30000, 35000, 40000, 45000])
 
 
+def test_a_battery_too_large_for_the_f32_charge_is_refused_per_env():
+    # The bug: an episode with E_Mmax = 1e12 J never ended (its drain rounded away).
+    with pytest.raises(ValueError, match=r"e_mmax\[1\] = 1000000000000.*at most 1\.0\d+e7 J"):
+        airis.VecEnv(2, e_mmax=np.array([35000.0, 1e12]))
+    with pytest.raises(ValueError, match=r"scenario.e_amax = 50000000: at most"):
+        airis.VecEnv(2, set={"scenario.e_amax": 5e7})
+
+
 @pytest.mark.skipif(os.environ.get("VK_DRIVER_FILES") is None and os.environ.get("CI") is None,
                     reason="needs a wgpu adapter (the README's test command sets one up)")
 def test_gpu_backend_agrees_with_cpu():

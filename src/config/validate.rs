@@ -227,12 +227,35 @@ fn battery_pairs(c: &Config) -> Checked {
             fmt_pair(*p),
             "each [E_Mmax, E_Amax] must be finite and > 0 (J)",
         )
+        .and_then(|_| at_most_max_battery(c, p))
         .map_err(|b| Bad {
             index: Some(i),
             ..b
         })?;
     }
     Ok(())
+}
+
+/// Every battery of `v` is at most [`crate::scenario::max_battery`] of the config's propulsion
+/// and slot (skipped while those are not valid numbers: their own rules report them).
+fn at_most_max_battery(c: &Config, v: &[f64]) -> Checked {
+    let limit = crate::scenario::max_battery(c);
+    if !limit.is_finite() || limit <= 0.0 {
+        return Ok(());
+    }
+    let value = if v.len() == 1 {
+        format!("{}", v[0])
+    } else {
+        fmt_pair([v[0], v[1]])
+    };
+    ensure(
+        v.iter().all(|e| *e <= limit),
+        value,
+        format!(
+            "at most {limit:.4e} J: the f32 charge must resolve the cheapest slot's drain \
+             (scenario.slot · P(v_eco)) to 1 %, or a flying slot would not lose charge"
+        ),
+    )
 }
 
 /// K in lo..=hi within 1..=[`MAX_GNS`].
@@ -355,8 +378,8 @@ pub(super) const FREE: &[&str] = &[
 
 #[rustfmt::skip]
 pub(super) const RULES: &[Rule] = &[
-    ("scenario.e_mmax", |c| positive(c.scenario.e_mmax)),
-    ("scenario.e_amax", |c| positive(c.scenario.e_amax)),
+    ("scenario.e_mmax", |c| positive(c.scenario.e_mmax).and_then(|_| at_most_max_battery(c, &[c.scenario.e_mmax]))),
+    ("scenario.e_amax", |c| positive(c.scenario.e_amax).and_then(|_| at_most_max_battery(c, &[c.scenario.e_amax]))),
     ("scenario.e_th", |c| finite(c.scenario.e_th).and(ensure(c.scenario.e_th >= 0.0, c.scenario.e_th, "must be ≥ 0"))),
     ("scenario.x_range", |c| range(c.scenario.x_range)),
     ("scenario.y_range", |c| range(c.scenario.y_range)),
@@ -435,8 +458,8 @@ pub(super) const RULES: &[Rule] = &[
     ("env_dist.layout_seeds", |c| seed_range(c.env_dist.layout_seeds).and_then(|_| layout_seeds_vs_heldout(c))),
     ("env_dist.k", |c| k_range(c.env_dist.k)),
     ("env_dist.canonical", |c| unit(c.env_dist.canonical)),
-    ("env_dist.e_mmax", |c| battery_range(c.env_dist.e_mmax)),
-    ("env_dist.e_amax", |c| battery_range(c.env_dist.e_amax)),
+    ("env_dist.e_mmax", |c| battery_range(c.env_dist.e_mmax).and_then(|_| at_most_max_battery(c, &c.env_dist.e_mmax))),
+    ("env_dist.e_amax", |c| battery_range(c.env_dist.e_amax).and_then(|_| at_most_max_battery(c, &c.env_dist.e_amax))),
     ("env_dist.batteries", battery_pairs),
     // Last (after run.*): a stage's config is checked by all the rules above.
     ("train.stages", stages_apply),
