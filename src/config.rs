@@ -667,6 +667,11 @@ mod tests {
         }
         let below = format!("scenario.e_mmax={}", 0.99 * limit);
         set(&below).unwrap();
+        // At the limit an episode stays far inside what the slot counter and the kernels'
+        // fast path take (`lanes::FAST_SLOT_LIMIT`).
+        let sc = crate::scenario::Scenario::from_config(&default);
+        let slots = crate::env::episode::max_episode_slots_at(&sc, limit as f32);
+        assert!(slots < crate::env::lanes::FAST_SLOT_LIMIT as u64, "{slots}");
         let p0 = default.propulsion.p0;
         let heavier = Config::load(
             None,

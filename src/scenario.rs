@@ -132,7 +132,7 @@ pub fn min_power_speed(cfg: &Config) -> f64 {
 /// within E·2⁻²⁴, and must resolve the cheapest slot's drain, δ·P(v_eco), to 1 %
 /// (0.01·δ·P(v_eco)·2²⁴ ≈ 1.06e7 J at the defaults, 302× the default E_Mmax). Far above it a
 /// flying slot rounds back to the same charge, so an episode never ends (1e12 J ran on for
-/// good), and the slot counter could wrap; refused instead (MODEL.md §3).
+/// good), and the slot counter could wrap; refused instead (MODEL.md §1.5).
 pub fn max_battery(cfg: &Config) -> f64 {
     0.01 * cfg.scenario.slot * propulsion_f64(cfg, min_power_speed(cfg)) * 2f64.powi(24)
 }
