@@ -2,7 +2,9 @@
 
 ``airis.VecEnv`` is a Gymnasium 1.x vector env over N environments stepped as one Rust batch
 (CPU SIMD + threads, or wgpu); ``airis.pettingzoo.parallel_env`` is a PettingZoo ``ParallelEnv``
-of one environment with the two agents ``muav`` and ``auav``. The model (every equation,
+of one environment with the two agents ``muav`` and ``auav``; ``airis.Env`` is one environment
+as a ``gymnasium.Env``. ``import airis`` registers ``"airis/AerialIRS-v0"``:
+``gymnasium.make`` gives an ``Env``, ``gymnasium.make_vec`` a ``VecEnv``. The model (every equation,
 unit and default) is ``docs/MODEL.md`` of the airis repository.
 
 ``step`` and ``reset`` return copies by default (``copy=True``, as Gymnasium's own vector
@@ -22,8 +24,8 @@ from gymnasium.vector.utils import batch_space
 
 from . import _airis
 
-__all__ = ["VecEnv", "CHARGE", "COMM", "TERM", "OBS_DIM", "EPISODE_FIELDS", "EPISODE_KEY",
-           "ACTION_HEADS", "FEATURES"]
+__all__ = ["VecEnv", "Env", "ENV_ID", "CHARGE", "COMM", "TERM", "OBS_DIM", "EPISODE_FIELDS",
+           "EPISODE_KEY", "ACTION_HEADS", "FEATURES"]
 __version__ = _airis.__version__
 
 CHARGE, COMM, TERM = 0, 1, 2
@@ -118,6 +120,15 @@ def _array(x: Any, name: str) -> np.ndarray:
         return np.asarray(x)
     except Exception as e:  # e.g. a ragged list, a CUDA tensor
         raise TypeError(f"{name}: {type(x).__name__} is not an array ({e})") from e
+
+
+def _batch_of_one(x: Any, name: str, shape: tuple) -> np.ndarray:
+    """One env's action entry as the batch of one that ``VecEnv.step`` takes; an entry of the
+    wrong size is refused by name (the single-env wrappers: ``airis.Env``, the PettingZoo env)."""
+    a = np.asarray(x)
+    if a.size != int(np.prod(shape)):
+        raise ValueError(f"{name}: shape {a.shape}, expected {shape[1:] or '()'}")
+    return a.reshape(shape)
 
 
 class _Closed:
@@ -430,3 +441,9 @@ class VecEnv(_GymVectorEnv):
         if isinstance(self._batch, _Closed):
             return f"airis.VecEnv(num_envs={self.num_envs}, closed)"
         return f"airis.VecEnv(num_envs={self.num_envs}, backend={self.backend!r})"
+
+
+# One env as a gymnasium.Env, and both under one Gymnasium id (gymnasium.make / make_vec).
+from .single import ENV_ID, Env, register as _register  # noqa: E402
+
+_register()

@@ -22,32 +22,33 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from . import VecEnv, EPISODE_FIELDS, EPISODE_KEY
+from . import EPISODE_KEY, Env, _batch_of_one
 
 __all__ = ["AirisParallelEnv", "parallel_env"]
 
 
 class AirisParallelEnv(ParallelEnv):
-    """One environment (a ``VecEnv`` of N = 1) under the PettingZoo parallel API. Keyword
+    """One environment (an ``airis.Env``) under the PettingZoo parallel API. Keyword
     arguments go to ``VecEnv`` (config, set, backend, e_mmax, e_amax, layouts,
     physical_actions)."""
 
     metadata = {"name": "airis_v0", "render_modes": []}
 
     def __init__(self, **kwargs: Any):
-        kwargs.pop("num_envs", None)
-        kwargs.pop("autoreset_mode", None)
-        # DISABLED: the end state's observation in `obs`, and `reset` starts the next episode.
-        self._env = VecEnv(1, autoreset_mode="disabled", **kwargs)
+        for fixed in ("num_envs", "autoreset_mode", "copy"):
+            kwargs.pop(fixed, None)
+        # Auto-reset off: the end state's observation in `obs`, and `reset` starts the next
+        # episode.
+        self._env = Env(**kwargs)
         self.render_mode = None
         self.possible_agents = ["muav", "auav"]
         self.agents: list[str] = []
-        act = self._env.single_action_space
+        act = self._env.action_space
         self._spaces = {
             "muav": spaces.Dict({"option": act["option"], "action": act["muav"]}),
             "auav": act["auav"],
         }
-        self._obs_space = self._env.single_observation_space
+        self._obs_space = self._env.observation_space
         # The dict attributes of PettingZoo's own environments (skrl and others read them).
         self.observation_spaces = {a: self._obs_space for a in self.possible_agents}
         self.action_spaces = dict(self._spaces)
@@ -76,7 +77,7 @@ class AirisParallelEnv(ParallelEnv):
             for i, a in enumerate(self.possible_agents):
                 self._spaces[a].seed(seed + i)
         self.agents = list(self.possible_agents)
-        return self._obs(obs[0]), {a: {} for a in self.agents}
+        return self._obs(obs), {a: {} for a in self.agents}
 
     def step(self, actions: dict):
         if not self.agents:
@@ -92,24 +93,18 @@ class AirisParallelEnv(ParallelEnv):
         m = actions["muav"]
         if not isinstance(m, dict) or "option" not in m or "action" not in m:
             raise TypeError("actions['muav']: expected a dict with 'option' and 'action'")
-        batched = {}
-        for key, name, x, shape in [("option", "actions['muav']['option']", m["option"], (1,)),
-                                    ("muav", "actions['muav']['action']", m["action"], (1, 3)),
-                                    ("auav", "actions['auav']", actions["auav"], (1, 2))]:
-            a = np.asarray(x)
-            if a.size != int(np.prod(shape)):
-                raise ValueError(f"{name}: shape {a.shape}, expected {shape[1:] or '()'}")
-            batched[key] = a.reshape(shape)
-        obs, reward, terminated, truncated, infos = self._env.step(batched)
-        done = bool(terminated[0])
-        observations = self._obs(obs[0])
-        r = float(reward[0])
+        # Named as the agents' actions (airis.Env would name its own action dict's entries).
+        one = {
+            "option": _batch_of_one(m["option"], "actions['muav']['option']", (1,)),
+            "muav": _batch_of_one(m["action"], "actions['muav']['action']", (1, 3)),
+            "auav": _batch_of_one(actions["auav"], "actions['auav']", (1, 2)),
+        }
+        obs, r, done, _, step_info = self._env.step(one)
+        observations = self._obs(obs)
         rewards = {a: r for a in self.agents}
         terminations = {a: done for a in self.agents}
         truncations = {a: False for a in self.agents}
-        info = {"reward_option": float(infos["reward_option"][0]), "rate": float(infos["rate"][0])}
-        if done:
-            info[EPISODE_KEY] = {f: infos[EPISODE_KEY][f][0].item() for f in EPISODE_FIELDS}
+        info = {k: step_info[k] for k in ("reward_option", "rate", EPISODE_KEY) if k in step_info}
         infos_out = {a: dict(info) for a in self.agents}
         if done:
             self.agents = []
@@ -123,7 +118,7 @@ class AirisParallelEnv(ParallelEnv):
 
     def state(self) -> np.ndarray:
         """The shared observation: both agents see the whole state (MODEL.md §4.3)."""
-        return self._env._views["obs"][0].copy()
+        return self._env.vec._views["obs"][0].copy()
 
     @property
     def state_space(self) -> spaces.Space:

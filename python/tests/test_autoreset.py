@@ -3,7 +3,6 @@ running the same environments one by one (its semantics are the definition): the
 observations, rewards, terminations and truncations step after step, through many episode
 ends, from the same actions."""
 
-import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
@@ -13,27 +12,6 @@ import airis
 N = 6
 # Different batteries make the envs' episodes end at different steps.
 E_MMAX = [30000.0, 32000.0, 35000.0, 38000.0, 41000.0, 45000.0]
-
-
-class OneEnv(gym.Env):
-    """One airis env as a plain `gymnasium.Env` (the reference's sub-env): its episode ends
-    with the end state's observation, and `reset` starts the next one. Built on a batch of 1
-    in SAME_STEP mode, the backends' own behaviour."""
-
-    def __init__(self, e_mmax, **kw):
-        self._v = airis.VecEnv(1, e_mmax=e_mmax, autoreset_mode="same_step", **kw)
-        self.observation_space = self._v.single_observation_space
-        self.action_space = self._v.single_action_space
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        return self._v.reset()[0][0].copy(), {}
-
-    def step(self, action):
-        batched = {k: np.asarray(v)[None] for k, v in action.items()}
-        obs, rew, term, trunc, infos = self._v.step(batched)
-        row = infos["final_obs"][0] if term[0] else obs[0]
-        return row.copy(), float(rew[0]), bool(term[0]), bool(trunc[0]), {}
 
 
 def actions(rng, n, t):
@@ -54,7 +32,9 @@ def assert_same(t, ours, ref):
 
 def pair(mode, **kw):
     ours = airis.VecEnv(N, e_mmax=E_MMAX, autoreset_mode=mode, **kw)
-    ref = SyncVectorEnv([lambda e=e: OneEnv(e, **kw) for e in E_MMAX], autoreset_mode=mode)
+    # The reference's sub-envs: `airis.Env`, one env on a batch of 1 with auto-reset off (its
+    # episode ends with the end state's observation, and `reset` starts the next one).
+    ref = SyncVectorEnv([lambda e=e: airis.Env(e_mmax=e, **kw) for e in E_MMAX], autoreset_mode=mode)
     return ours, ref
 
 
