@@ -27,9 +27,13 @@ def test_make_gives_an_env_and_make_vec_one_batch_with_the_keywords_passed_on():
     vec = gym.make_vec(airis.ENV_ID, num_envs=5, set={"scenario.e_mmax": 40000.0})
     assert isinstance(vec, airis.VecEnv) and vec.num_envs == 5
     assert vec.e_mmax.tolist() == [40000.0] * 5
-    sync = gym.make_vec(airis.ENV_ID, num_envs=3, vectorization_mode="sync")
-    obs, _ = sync.reset(seed=0)
-    assert obs.shape == (3, airis.OBS_DIM)
+    for mode in ("sync", "async"):  # Gymnasium's own vector envs over airis.Env
+        envs = gym.make_vec(airis.ENV_ID, num_envs=3, vectorization_mode=mode)
+        obs, _ = envs.reset(seed=0)
+        assert obs.shape == (3, airis.OBS_DIM)
+        obs, *_ = envs.step(envs.action_space.sample())
+        assert obs.shape == (3, airis.OBS_DIM)
+        envs.close()
     # Bad keywords are refused by name, as VecEnv refuses them.
     with pytest.raises(ValueError, match=r"scenario.nope"):
         gym.make(airis.ENV_ID, set={"scenario.nope": 1})
