@@ -683,6 +683,45 @@ mod tests {
         assert!(heavier.is_ok(), "{heavier:?}");
     }
 
+    /// The bug: `--set train.buffer=1000000000000` (too large for its u32) was reported without
+    /// a key and blamed on the embedded default.
+    #[test]
+    fn an_integer_too_large_for_its_field_is_named_with_its_source() {
+        let e = set("train.buffer=1000000000000").unwrap_err();
+        assert_eq!(e.key, "train.buffer", "{e}");
+        assert!(e.source.contains("--set train.buffer="), "{e}");
+        assert!(e.reason.contains("expected u32"), "{e}");
+    }
+
+    /// The bugs: `train.buffer = 4000000000` aborted `airis train` on a 608 GB allocation, and
+    /// a large `train.batch` (or one a stage sets) met the OOM killer. The learner's memory is
+    /// estimated first and refused by the key of its largest part.
+    #[test]
+    fn a_learner_too_large_for_memory_is_refused_by_its_largest_part() {
+        let avail = Some(8u128 << 30);
+        let default = Config::load(None, &[]).unwrap();
+        default.check_learner_fits("c", avail).unwrap();
+        default.check_learner_fits("c", None).unwrap(); // nothing known: nothing refused
+        for (s, key, value) in [
+            ("train.buffer=4000000000", "train.buffer", "4000000000"),
+            ("train.batch=100000000", "train.batch", "100000000"),
+            (
+                "train.eval_envs=4000000000",
+                "train.eval_envs",
+                "4000000000",
+            ),
+            (
+                r#"train.stages=["10 train.batch=100000000"]"#,
+                "train.batch",
+                "100000000",
+            ),
+        ] {
+            let e = set(s).unwrap().check_learner_fits("c", avail).unwrap_err();
+            assert_eq!((e.key.as_str(), e.value.as_str()), (key, value), "{s}: {e}");
+            assert!(e.reason.contains("bytes (8.0 GiB) are available"), "{e}");
+        }
+    }
+
     /// `train.stages` entries that cannot run are refused before anything starts, the entry
     /// (`train.stages[i]`) and the value named; a valid list parses in order.
     #[test]

@@ -237,12 +237,7 @@ fn main() {
 /// available memory (`MemAvailable` of /proc/meminfo, where there is one).
 fn ensure_batch_fits(envs: usize, trace: bool) -> Result<()> {
     let need = airis::env::batch_bytes(envs, trace);
-    let avail = std::fs::read_to_string("/proc/meminfo").ok().and_then(|t| {
-        let line = t.lines().find(|l| l.starts_with("MemAvailable:"))?;
-        let kib: u128 = line.split_whitespace().nth(1)?.parse().ok()?;
-        Some(kib * 1024)
-    });
-    match avail {
+    match airis::env::available_memory() {
         Some(avail) if need > avail => Err(ConfigError {
             source: "command line".into(),
             key: "--envs".into(),

@@ -202,7 +202,8 @@ fn bad_config_is_refused_with_exit_2_and_writes_nothing() {
 /// Regression: a count flag of 0 was an error with exit 1 (`rollout --envs 0`), or quietly
 /// taken as 1 (`eval --envs 0`, `bench --threads 0`). Every one is now a usage error, exit 2,
 /// the flag and the value named, nothing written; and a battery the f32 charge cannot resolve
-/// (`scenario.e_mmax=1e12`, whose episode never ended) is refused the same way.
+/// (`scenario.e_mmax=1e12`, whose episode never ended) is refused the same way, as is a learner
+/// too large for memory (`train.buffer = 4000000000` aborted on a 608 GB allocation).
 #[test]
 fn zero_counts_and_unresolvable_batteries_are_refused_with_exit_2() {
     let dir = tempfile::tempdir().unwrap();
@@ -226,6 +227,23 @@ fn zero_counts_and_unresolvable_batteries_are_refused_with_exit_2() {
         );
         assert!(!out.exists(), "{args:?}: nothing written");
     }
+    // A learner that cannot fit in memory (a 1 TB replay) is refused before it allocates.
+    let o = airis(&[
+        "train",
+        "--envs",
+        "2",
+        "--set",
+        "train.buffer=4000000000",
+        "--out",
+        o_,
+    ]);
+    let err = text(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("train.buffer = 4000000000: the learner needs at least"),
+        "{err}"
+    );
+    assert!(!out.exists());
     let o = airis(&["rollout", "--set", "scenario.e_mmax=1e12", "--out", o_]);
     let err = text(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{err}");

@@ -379,11 +379,7 @@ const PY_BYTES_PER_ENV: u128 =
 /// memory, with the CLI's message (`MemAvailable` of /proc/meminfo, where there is one).
 fn ensure_batch_fits(n: usize) -> PyResult<()> {
     let need = batch_bytes(n, false) + n as u128 * PY_BYTES_PER_ENV;
-    let avail = std::fs::read_to_string("/proc/meminfo").ok().and_then(|t| {
-        let line = t.lines().find(|l| l.starts_with("MemAvailable:"))?;
-        let kib: u128 = line.split_whitespace().nth(1)?.parse().ok()?;
-        Some(kib * 1024)
-    });
+    let avail = airis::env::available_memory();
     // Without /proc/meminfo, at least what no address space holds.
     let avail_or_max = avail.unwrap_or(isize::MAX as u128);
     if need > avail_or_max {

@@ -79,10 +79,33 @@ impl Config {
         };
         let cfg: Config = toml::Value::Table(layered.tree.clone())
             .try_into()
-            .map_err(|e: toml::de::Error| err(&origin_of(""), "", "", e.message().to_string()))?;
+            .map_err(|e: toml::de::Error| culprit(&schema, &layered, e, &origin_of))?;
         cfg.validate_with(&origin_of)?;
         Ok(cfg)
     }
+}
+
+/// The given key whose value the config's types refuse (an integer too large for its field:
+/// the schema knows only "a non-negative integer"), named with its source; found by trying each
+/// given key alone over the defaults. Without it the message named no key and blamed the
+/// embedded default for a `--set train.buffer=1000000000000`.
+fn culprit(
+    schema: &toml::Table,
+    layered: &Layered,
+    e: toml::de::Error,
+    origin_of: &dyn Fn(&str) -> String,
+) -> ConfigError {
+    for (key, source) in &layered.origin {
+        let Some(value) = lookup(&layered.tree, key) else {
+            continue;
+        };
+        let mut alone = schema.clone();
+        set_path(&mut alone, key, value.clone());
+        if let Err(e1) = toml::Value::Table(alone).try_into::<Config>() {
+            return err(source, key, value, e1.message().to_string());
+        }
+    }
+    err(&origin_of(""), "", "", e.message().to_string())
 }
 
 /// `--set` values are TOML literals; anything that does not parse is taken as a bare string.

@@ -299,6 +299,7 @@ impl Config {
     /// energy prices would read every env's fraction with the base's capacity).
     pub fn check_trainable(&self, origin: &str) -> Result<(), ConfigError> {
         self.check_eval_canonical(origin)?;
+        self.check_learner_fits(origin, crate::env::available_memory())?;
         let d = &self.env_dist;
         if !d.enabled {
             return Ok(());
@@ -323,6 +324,67 @@ impl Config {
             ));
         }
         Ok(())
+    }
+
+    /// The learner's host memory, estimated before any of it is allocated, against `avail`
+    /// bytes: the two replay buffers (`train.buffer` rows each, allocated up front), the largest
+    /// minibatch of the run, its stages' included (the networks' activations and gradients:
+    /// [`LEARNER_FLOATS_PER_ROW_AND_UNIT`] floats per row and hidden unit), and the evaluation
+    /// batch of `train.eval_envs` envs. Refused by the key of the largest part, as `--envs`
+    /// is for a batch of environments: without it `train.buffer = 4000000000` aborted the
+    /// process on a 608 GB allocation and a large `train.batch` met the OOM killer.
+    pub(crate) fn check_learner_fits(
+        &self,
+        origin: &str,
+        avail: Option<u128>,
+    ) -> Result<(), ConfigError> {
+        use crate::learn::replay::{da, dw};
+        let Some(avail) = avail else { return Ok(()) };
+        let t = &self.train;
+        let batch = staged_configs(self)
+            .unwrap_or_default()
+            .iter()
+            .map(|c| c.train.batch)
+            .fold(t.batch, u32::max);
+        let f32s = std::mem::size_of::<f32>() as u128;
+        let parts = [
+            (
+                "train.buffer",
+                t.buffer as u128,
+                t.buffer as u128 * (da::WIDTH + dw::WIDTH) as u128 * f32s,
+            ),
+            (
+                "train.batch",
+                batch as u128,
+                batch as u128 * LEARNER_FLOATS_PER_ROW_AND_UNIT * t.hidden as u128 * f32s,
+            ),
+            (
+                "train.eval_envs",
+                t.eval_envs as u128,
+                crate::env::batch_bytes(t.eval_envs as usize, false),
+            ),
+        ];
+        let need: u128 = parts.iter().map(|p| p.2).sum();
+        if need <= avail {
+            return Ok(());
+        }
+        let (key, value, _) = parts.iter().max_by_key(|p| p.2).expect("three parts");
+        let gib = |b: u128| b as f64 / (1u64 << 30) as f64;
+        Err(err(
+            origin,
+            key,
+            value,
+            format!(
+                "the learner needs at least {need} bytes ({:.1} GiB) of host memory (replay \
+                 buffers {} B, minibatch {} B, evaluation batch {} B); {avail} bytes ({:.1} GiB) \
+                 are available",
+                gib(need),
+                parts[0].2,
+                parts[1].2,
+                parts[2].2,
+                gib(avail)
+            ),
+        ))
     }
 
     /// `train.eval_canonical` set (≥ 0) in the config or one of its stages shapes a validation
@@ -355,6 +417,10 @@ impl Config {
         Ok(())
     }
 }
+
+/// Host floats that one minibatch row takes in an update, per hidden unit: about 14 measured
+/// (MADDPOC at width 256, the peak resident size between B = 2048 and 16384), with room.
+const LEARNER_FLOATS_PER_ROW_AND_UNIT: u128 = 32;
 
 /// Keys without a rule: any value of the right type is meaningful.
 #[cfg(test)]

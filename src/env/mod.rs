@@ -201,6 +201,15 @@ pub fn batch_bytes(n: usize, trace: bool) -> u128 {
     n as u128 * per_env as u128
 }
 
+/// This machine's available host memory in bytes (`MemAvailable` of /proc/meminfo), where the
+/// system says; what a request that would not fit is refused against, before it is allocated.
+pub fn available_memory() -> Option<u128> {
+    let t = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = t.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kib: u128 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
+}
+
 /// Host inputs of one step.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct StepInput {
