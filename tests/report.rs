@@ -439,3 +439,62 @@ fn canonical_mean(runs: &[std::path::PathBuf]) -> f64 {
         .sum::<f64>()
         / runs.len() as f64
 }
+
+/// `airis curves` draws both charts of a run's `eval.csv`. The bugs: an `--out` with `.png`
+/// wrote both charts to that one file (the second over the first), and a damaged `eval.csv`
+/// (a row that is not numbers, a header without the columns) was plotted without a word, its
+/// rows skipped.
+#[test]
+fn curves_draw_both_charts_and_refuse_a_damaged_eval_csv() {
+    let d = tempfile::tempdir().unwrap();
+    let run = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/results/generalist-frame-long/maddpoc-s3"
+    );
+    let out = d.path().join("c.png");
+    let o = airis(&[
+        "curves",
+        "--run",
+        &format!("s3={run}"),
+        "--reference",
+        "paper MADDPOC=4263",
+        "--out",
+        s(&out),
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    for name in ["c_wall.png", "c_episode.png"] {
+        let png = std::fs::read(d.path().join(name)).unwrap();
+        assert!(png_size(&png).0 > 0, "{name}");
+        assert!(d.path().join(name.replace(".png", ".svg")).exists());
+    }
+    assert!(!out.exists(), "nothing under the extension given");
+
+    let bad = d.path().join("bad");
+    std::fs::create_dir_all(&bad).unwrap();
+    let header =
+        "episode,env_steps,updates,throughput,n_tau,charges,crashed,e_m_pct,e_a_pct,wall_s";
+    for (csv, why) in [
+        (
+            format!("{header}\n100,1,1,4000,300,3,0,1,1,10\nx,y\n"),
+            "eval.csv:3",
+        ),
+        (
+            "episode,wall_s\n1,2\n".to_string(),
+            "no column \"throughput\"",
+        ),
+        (String::new(), "empty"),
+    ] {
+        std::fs::write(bad.join("eval.csv"), &csv).unwrap();
+        let o = airis(&[
+            "curves",
+            "--run",
+            &format!("b={}", s(&bad)),
+            "--out",
+            s(&d.path().join("b")),
+        ]);
+        let err = text(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{csv:?}: {err}");
+        assert!(err.contains(why), "{csv:?}: {err}");
+        assert!(!d.path().join("b_wall.png").exists());
+    }
+}

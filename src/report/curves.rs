@@ -14,22 +14,61 @@ pub struct CurvesArgs {
     /// Horizontal reference lines as NAME=VALUE (bit/Hz), e.g. "paper MADDPOC=4263".
     #[arg(long = "reference", value_name = "NAME=VALUE")]
     pub references: Vec<String>,
-    /// Output path without extension: writes OUT_wall.{png,svg} and OUT_episode.{png,svg}.
+    /// Output path: writes OUT_wall.{png,svg} and OUT_episode.{png,svg} (an extension .png or
+    /// .svg on OUT is dropped; with it kept, both charts were written to the one OUT.png).
     #[arg(long)]
     pub out: PathBuf,
 }
 
 /// (episode, wall s, throughput) of every crash-free greedy evaluation; a crashed one counts 0.
+/// Columns are found by name in the header (`EVAL_HEADER`); a file without them or with a row
+/// that is not numbers is refused with its path and line (such rows used to be skipped, so a
+/// damaged file plotted a curve with holes and no word).
 pub fn read_evals(dir: &Path) -> Result<Vec<(f64, f64, f64)>> {
     let p = dir.join("eval.csv");
     let text = std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+    let mut lines = text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty());
+    let Some((_, header)) = lines.next() else {
+        bail!("{}: empty (not even a header)", p.display());
+    };
+    let names: Vec<&str> = header.split(',').map(str::trim).collect();
+    let col = |name: &str| {
+        names.iter().position(|c| *c == name).with_context(|| {
+            format!(
+                "{}: no column {name:?} in the header {header:?}",
+                p.display()
+            )
+        })
+    };
+    let cols = [
+        col("episode")?,
+        col("wall_s")?,
+        col("throughput")?,
+        col("crashed")?,
+    ];
     let mut out = Vec::new();
-    for line in text.lines().skip(1).filter(|l| !l.trim().is_empty()) {
-        let c: Vec<&str> = line.split(',').collect();
-        let num = |k: usize| c.get(k).and_then(|v| v.trim().parse::<f64>().ok());
-        if let (Some(ep), Some(thr), Some(crashed), Some(wall)) = (num(0), num(3), num(6), num(9)) {
-            out.push((ep, wall, if crashed == 0.0 { thr } else { 0.0 }));
+    for (i, line) in lines {
+        let cells: Vec<&str> = line.split(',').map(str::trim).collect();
+        let mut v = [0.0; 4];
+        for (x, &k) in v.iter_mut().zip(&cols) {
+            *x = cells
+                .get(k)
+                .and_then(|c| c.parse::<f64>().ok())
+                .with_context(|| {
+                    format!(
+                        "{}:{}: {:?} has no number in column {:?}",
+                        p.display(),
+                        i + 1,
+                        line,
+                        names[k]
+                    )
+                })?;
         }
+        let [ep, wall, thr, crashed] = v;
+        out.push((ep, wall, if crashed == 0.0 { thr } else { 0.0 }));
     }
     Ok(out)
 }
@@ -55,7 +94,11 @@ pub fn run(args: CurvesArgs) -> Result<()> {
             .with_context(|| format!("--reference {r}: not a number"))?;
         refs.push((name, v));
     }
-    if let Some(parent) = args.out.parent() {
+    let out = match args.out.extension().and_then(|e| e.to_str()) {
+        Some("png" | "svg") => args.out.with_extension(""),
+        _ => args.out.clone(),
+    };
+    if let Some(parent) = out.parent() {
         std::fs::create_dir_all(parent)?;
     }
     for (axis, label, pick) in [
@@ -84,7 +127,7 @@ pub fn run(args: CurvesArgs) -> Result<()> {
             s.dashed = true;
             series.push(s);
         }
-        let base = PathBuf::from(format!("{}_{axis}", args.out.display()));
+        let base = PathBuf::from(format!("{}_{axis}", out.display()));
         line_chart(
             &base,
             &LineChart {

@@ -5,7 +5,7 @@
 use anyhow::{anyhow, Result};
 use plotters::coord::Shift;
 use plotters::prelude::*;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::Once;
 
 static FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
@@ -271,10 +271,18 @@ where
         let root = SVGBackend::with_string(&mut text, size).into_drawing_area();
         svg(&root)?;
     }
-    crate::io::write_atomic(&base.with_extension("svg"), text.as_bytes())?;
+    // Appended, not `with_extension`: a base with a dot in its name ("curves_9.5k") kept its
+    // stem cut off at the dot.
+    let with_ext = |ext: &str| {
+        let mut p = base.as_os_str().to_owned();
+        p.push(".");
+        p.push(ext);
+        PathBuf::from(p)
+    };
+    crate::io::write_atomic(&with_ext("svg"), text.as_bytes())?;
     // The bitmap backend encodes by file extension: draw into a hidden temporary `.png` in the
     // same directory, then rename (atomic, like `io::write_atomic`).
-    let png_path = base.with_extension("png");
+    let png_path = with_ext("png");
     let dir = png_path.parent().unwrap_or(Path::new("."));
     let name = png_path
         .file_name()
