@@ -58,8 +58,21 @@ def _toml_value(v: Any) -> str:
 
 
 def _sets(set: Optional[Mapping[str, Any]]) -> list[str]:
-    """``{"scenario.e_mmax": 45000}`` as the CLI's ``--set scenario.e_mmax=45000`` strings."""
-    return [f"{k}={_toml_value(v)}" for k, v in (set or {}).items()]
+    """``{"scenario.e_mmax": 45000}`` as the CLI's ``--set scenario.e_mmax=45000`` strings; a
+    nested dict (``{"scenario": {"e_mmax": 45000}}``, as Hydra and YAML configs give it) is the
+    same keys, dotted."""
+    out: list[str] = []
+
+    def walk(prefix: str, m: Mapping[Any, Any]) -> None:
+        for k, v in m.items():
+            key = f"{prefix}.{k}" if prefix else str(k)
+            if isinstance(v, Mapping) and v:
+                walk(key, v)
+            else:
+                out.append(f"{key}={_toml_value(v)}")
+
+    walk("", set or {})
+    return out
 
 
 def _per_env(x: Any, n: int, name: str) -> Optional[np.ndarray]:

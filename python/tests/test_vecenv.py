@@ -528,6 +528,15 @@ def test_per_env_batteries_and_layouts():
     np.testing.assert_array_equal(em, [30000, 35000, 40000, 45000])
 
 
+def test_nested_set_dicts_are_the_dotted_keys():
+    # The bug: set={"scenario": {"k": 3}} was refused ("scenario = ...: wrong type").
+    a = airis.VecEnv(2, set={"scenario": {"e_mmax": 40000.0, "k": 4, "gn_layout": []}})
+    b = airis.VecEnv(2, set={"scenario.e_mmax": 40000.0, "scenario.k": 4, "scenario.gn_layout": []})
+    assert a.config_toml == b.config_toml and a.e_mmax.tolist() == [40000.0] * 2
+    with pytest.raises(ValueError, match=r"scenario.nope = 1: unknown key"):
+        airis.VecEnv(2, set={"scenario": {"nope": 1}})
+
+
 def test_a_battery_too_large_for_the_f32_charge_is_refused_per_env():
     # The bug: an episode with E_Mmax = 1e12 J never ended (its drain rounded away).
     with pytest.raises(ValueError, match=r"e_mmax\[1\] = 1000000000000.*at most 1\.0\d+e7 J"):
