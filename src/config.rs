@@ -642,7 +642,7 @@ mod tests {
     /// The bug: `airis eval --set scenario.e_mmax=1e12` never ended (a flying slot's drain is
     /// below the f32 charge's rounding there, so the battery never empties). Every way a battery
     /// comes in is held to `scenario::max_battery` (≈ 1.06e7 J at the defaults); just below it
-    /// is taken, and a slower UAV (a larger drain) moves the limit up.
+    /// is taken, and a UAV that drains more per slot (twice P0) moves the limit up.
     #[test]
     fn batteries_too_large_for_the_f32_charge_are_refused() {
         let default = Config::load(None, &[]).unwrap();

@@ -16,7 +16,6 @@ from __future__ import annotations
 from typing import Any, Optional
 
 import gymnasium
-import numpy as np
 
 from . import EPISODE_FIELDS, EPISODE_KEY, VecEnv, _batch_of_one
 
