@@ -667,9 +667,19 @@ fn reason_with_key(e: &airis::config::ConfigError) -> String {
 fn toml_points(points: &[[f64; 2]]) -> String {
     let p: Vec<String> = points
         .iter()
-        .map(|q| format!("[{:?}, {:?}]", q[0], q[1]))
+        .map(|q| format!("[{}, {}]", toml_f64(q[0]), toml_f64(q[1])))
         .collect();
     format!("[{}]", p.join(", "))
+}
+
+/// A float as a TOML literal: TOML spells NaN `nan` (Rust's `NaN` is no TOML value, so a NaN
+/// was refused as "wrong type" instead of "must be a finite number").
+fn toml_f64(x: f64) -> String {
+    if x.is_nan() {
+        "nan".into()
+    } else {
+        format!("{x:?}")
+    }
 }
 
 /// A numpy array of `n` elements that views `ptr` (stride in elements) and keeps `owner` alive.
@@ -779,8 +789,8 @@ impl Batch {
                     config.as_ref(),
                     &sets,
                     &[
-                        format!("scenario.e_mmax={m:?}"),
-                        format!("scenario.e_amax={a:?}"),
+                        format!("scenario.e_mmax={}", toml_f64(m)),
+                        format!("scenario.e_amax={}", toml_f64(a)),
                     ],
                     &format!("env {i} (e_mmax[{i}] = {m}, e_amax[{i}] = {a})"),
                 )?;

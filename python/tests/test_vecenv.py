@@ -528,6 +528,15 @@ def test_per_env_batteries_and_layouts():
     np.testing.assert_array_equal(em, [30000, 35000, 40000, 45000])
 
 
+def test_a_nan_battery_or_layout_point_is_refused_as_not_finite():
+    # The bug: a NaN went to the config rules spelt as Rust's "NaN", no TOML value, and was
+    # refused as "wrong type" instead of as what it is.
+    for kw, msg in [(dict(e_mmax=[np.nan, 30000.0]), r"e_mmax\[0\] = NaN.*scenario.e_mmax = nan: must be a finite number"),
+                    (dict(layouts=[np.array([[np.nan, 0.0]])]), r"layouts\[0\]: .*\[\[nan, 0.0\]\]: must be a finite number")]:
+        with pytest.raises(ValueError, match=msg):
+            airis.VecEnv(2, **kw)
+
+
 def test_nested_set_dicts_are_the_dotted_keys():
     # The bug: set={"scenario": {"k": 3}} was refused ("scenario = ...: wrong type").
     a = airis.VecEnv(2, set={"scenario": {"e_mmax": 40000.0, "k": 4, "gn_layout": []}})
