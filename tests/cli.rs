@@ -227,31 +227,32 @@ fn zero_counts_and_unresolvable_batteries_are_refused_with_exit_2() {
         );
         assert!(!out.exists(), "{args:?}: nothing written");
     }
-    // A learner that cannot fit in memory (a 1 TB replay) is refused before it allocates.
-    let o = airis(&[
-        "train",
-        "--envs",
-        "2",
-        "--set",
-        "train.buffer=4000000000",
-        "--out",
-        o_,
-    ]);
-    let err = text(&o.stderr);
-    assert_eq!(o.status.code(), Some(2), "{err}");
-    assert!(
-        err.contains("train.buffer = 4000000000: the learner needs at least"),
-        "{err}"
-    );
-    assert!(!out.exists());
-    let o = airis(&["rollout", "--set", "scenario.e_mmax=1e12", "--out", o_]);
-    let err = text(&o.stderr);
-    assert_eq!(o.status.code(), Some(2), "{err}");
-    assert!(
-        err.contains("scenario.e_mmax = 1000000000000: at most 1.05"),
-        "{err}"
-    );
-    assert!(!out.exists());
+    // A learner that cannot fit in memory (a 1 TB replay) is refused before it allocates, and a
+    // battery the f32 charge cannot resolve before anything runs.
+    for (args, want) in [
+        (
+            &[
+                "train",
+                "--envs",
+                "2",
+                "--set",
+                "train.buffer=4000000000",
+                "--out",
+                o_,
+            ][..],
+            "train.buffer = 4000000000: the learner needs at least",
+        ),
+        (
+            &["rollout", "--set", "scenario.e_mmax=1e12", "--out", o_],
+            "scenario.e_mmax = 1000000000000: at most 1.05",
+        ),
+    ] {
+        let o = airis(args);
+        let err = text(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        assert!(err.contains(want), "{err}");
+        assert!(!out.exists());
+    }
 }
 
 /// Regression: `--envs 4000000000` aborted with a 64 GB allocation failure and a backtrace. A
