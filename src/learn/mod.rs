@@ -14,6 +14,7 @@ pub mod acting;
 pub mod action_head;
 pub mod aids;
 pub mod benchmark;
+pub mod busy_pool;
 pub mod ct_maddpg;
 pub mod ddpg;
 pub mod ddpoc;
@@ -141,7 +142,7 @@ impl Default for Losses {
 }
 
 /// What `airis train` needs from an algorithm.
-pub trait Agent {
+pub trait Agent: Send {
     /// Options and actor outputs u ∈ [−1, 1]^5 for every environment. `prev` is the option
     /// executed in each environment's previous slot.
     fn act(

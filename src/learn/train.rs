@@ -515,26 +515,27 @@ impl Run {
             return;
         }
         self.st.update_credit += t.utd * self.args.envs as f64;
-        while self.st.update_credit >= 1.0 {
-            self.st.update_credit -= 1.0;
-            let l = self.agent.update(
-                &self.buf_a,
-                &self.buf_w,
-                t.batch as usize,
-                &mut self.sample_rng,
-            );
-            if l.nonfinite {
-                self.st.nonfinite_updates += 1;
-                if self.st.nonfinite_updates == 1 || self.st.nonfinite_updates % 1000 == 0 {
-                    eprintln!(
-                        "warning: {} updates with a non-finite loss (steps skipped)",
-                        self.st.nonfinite_updates
-                    );
+        let batch = t.batch as usize;
+        let (agent, st, lp) = (&mut self.agent, &mut self.st, &mut self.lp);
+        let (buf_a, buf_w, rng) = (&self.buf_a, &self.buf_w, &mut self.sample_rng);
+        // The pool's other threads poll between the updates' parallel parts instead of sleeping.
+        super::busy_pool::with_busy_pool(|| {
+            while st.update_credit >= 1.0 {
+                st.update_credit -= 1.0;
+                let l = agent.update(buf_a, buf_w, batch, rng);
+                if l.nonfinite {
+                    st.nonfinite_updates += 1;
+                    if st.nonfinite_updates == 1 || st.nonfinite_updates % 1000 == 0 {
+                        eprintln!(
+                            "warning: {} updates with a non-finite loss (steps skipped)",
+                            st.nonfinite_updates
+                        );
+                    }
                 }
+                lp.losses.add(&l);
+                st.updates += 1;
             }
-            self.lp.losses.add(&l);
-            self.st.updates += 1;
-        }
+        });
     }
 
     /// Writes the CSV files and the checkpoint (networks, optimisers, replay, loop state).

@@ -3,6 +3,7 @@
 //! given size (dfdx's matmuls run on rayon). `airis bench-learn` prints it; the PyTorch peer in
 //! bench/peers/learn_torch.py times the same CT-MADDPG update for `bench/peers/learn_side_by_side.py`.
 
+use super::busy_pool::with_busy_pool;
 use super::nets::Dev;
 use super::replay::{da, dw, Replay};
 use super::{build_agent, Algo};
@@ -110,11 +111,15 @@ pub fn run(
         }
         let mut times = Vec::with_capacity(repeats);
         for _ in 0..repeats.max(1) {
-            let t = Instant::now();
-            for _ in 0..updates.max(1) {
-                agent.update(&da_buf, &dw_buf, batch, &mut rng);
-            }
-            times.push(t.elapsed().as_secs_f64() * 1e3 / updates.max(1) as f64);
+            // As training runs its updates: the pool's other threads polling (learn::busy_pool).
+            let ms = with_busy_pool(|| {
+                let t = Instant::now();
+                for _ in 0..updates.max(1) {
+                    agent.update(&da_buf, &dw_buf, batch, &mut rng);
+                }
+                t.elapsed().as_secs_f64() * 1e3 / updates.max(1) as f64
+            });
+            times.push(ms);
         }
         times.sort_by(f64::total_cmp);
         let ms = times[times.len() / 2];
