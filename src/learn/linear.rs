@@ -194,6 +194,12 @@ unsafe fn product(
     rhs: (*const f32, isize, isize),
     threaded: bool,
 ) {
+    // (gemm runs an output of at most 16 × 16 through another kernel.)
+    if (1..=2).contains(&k) && m * n > 256 && dst.2 == 1 {
+        // SAFETY: the caller's promise.
+        unsafe { small_k_rows((m, n, k), (dst.0, dst.1), accumulate, lhs, rhs, threaded) };
+        return;
+    }
     let par = if threaded && m * n * k >= PARALLEL_MACS {
         gemm19::Parallelism::Rayon(rayon::current_num_threads())
     } else {
@@ -204,6 +210,72 @@ unsafe fn product(
         m, n, k, dst.0, dst.2, dst.1, accumulate, lhs.0, lhs.2, lhs.1, rhs.0, rhs.2, rhs.1, 1.0,
         1.0, false, false, false, par,
     );
+}
+
+/// [`product`] for an inner dimension k ≤ 2 and rows of `dst` contiguous, with gemm's bits.
+///
+/// Why: gemm 0.19 runs k ≤ 2 as a scalar loop down each column of `dst` (`gevv`), one strided
+/// element at a time, at about 1.5 GMAC/s on this project's Zen 3 (the critic's 2-wide action
+/// input, the last layers' input gradients). This computes the same products and sums in the
+/// same order for every element (gemm's `a·b + c`, unfused: `x1·w1 + (x0·w0 + d)` accumulating,
+/// `x1·w1 + x0·w0` or `x0·w0` writing), along contiguous rows so that they vectorise, and shares
+/// the rows out over the pool where `threaded` and the output is large ([`pass_rows`]).
+///
+/// # Safety
+/// As [`product`], with `k ≤ 2`, `m·n > 256` and `dst`'s column stride 1.
+unsafe fn small_k_rows(
+    (m, n, k): (usize, usize, usize),
+    (dst, dst_rs): (*mut f32, isize),
+    accumulate: bool,
+    lhs: (*const f32, isize, isize),
+    rhs: (*const f32, isize, isize),
+    threaded: bool,
+) {
+    // The (at most two) rows of rhs, contiguous.
+    let w: Vec<f32> = (0..k * n)
+        .map(|i| unsafe {
+            *rhs.0
+                .offset((i / n) as isize * rhs.1 + (i % n) as isize * rhs.2)
+        })
+        .collect();
+    let (d, l) = (dst as usize, lhs.0 as usize);
+    let run = |r0: usize, r1: usize| {
+        for r in r0..r1 {
+            let row = unsafe {
+                std::slice::from_raw_parts_mut((d as *mut f32).offset(r as isize * dst_rs), n)
+            };
+            let x = |c: usize| unsafe {
+                *(l as *const f32).offset(r as isize * lhs.1 + c as isize * lhs.2)
+            };
+            small_k_row(row, x(0), (k == 2).then(|| x(1)), &w, accumulate);
+        }
+    };
+    match pass_rows(m, n, 1).filter(|_| threaded) {
+        None => run(0, m),
+        Some(r) => (0..m.div_ceil(r))
+            .into_par_iter()
+            .for_each(|i| run(i * r, ((i + 1) * r).min(m))),
+    }
+}
+
+/// One row of [`small_k_rows`]; `w` is rhs's k rows of `row.len()` values.
+fn small_k_row(row: &mut [f32], x0: f32, x1: Option<f32>, w: &[f32], accumulate: bool) {
+    let n = row.len();
+    let (w0, w1) = w.split_at(n);
+    match (x1, accumulate) {
+        (None, true) => row.iter_mut().zip(w0).for_each(|(d, &a)| *d += x0 * a),
+        (None, false) => row.iter_mut().zip(w0).for_each(|(d, &a)| *d = x0 * a),
+        (Some(x1), true) => {
+            for ((d, &a), &b) in row.iter_mut().zip(w0).zip(w1) {
+                *d = x1 * b + (x0 * a + *d);
+            }
+        }
+        (Some(x1), false) => {
+            for ((d, &a), &b) in row.iter_mut().zip(w0).zip(w1) {
+                *d = x1 * b + x0 * a;
+            }
+        }
+    }
 }
 
 /// A part's backward pass: (gradients, the layer's output gradient, x, W) → its gradients.
@@ -590,6 +662,81 @@ mod tests {
         assert_eq!(host(&t), v);
         drop((t, written));
         assert_eq!(rows.as_slice(), &v[..], "the rows keep their storage alive");
+    }
+
+    /// The small-k rows (k ≤ 2) give gemm's own bits for every layout the ops use, writing or
+    /// accumulating, on one thread and on the pool. Regression: gemm 0.19's scalar loop for
+    /// k ≤ 2 ran the critic's 2-wide action input at ~1.5 GMAC/s.
+    #[test]
+    fn small_k_products_have_gemms_bits() {
+        let pool = two_threads();
+        let mut rng = crate::rng::Pcg32::for_env(9, 9);
+        let mut val = || rng.symmetric();
+        for (m, n) in [
+            (1, 1),
+            (5, 3),
+            (16, 17),
+            (256, 256),
+            (1000, 257),
+            (4096, 12),
+        ] {
+            for k in 1..=2usize {
+                let lhs: Vec<f32> = (0..m * k).map(|_| val()).collect();
+                let rhs: Vec<f32> = (0..k * n).map(|_| val()).collect();
+                let start: Vec<f32> = (0..m * n).map(|_| val()).collect();
+                // (row, column) strides: lhs m×k and rhs k×n, each stored both ways.
+                for (ls, rs) in [
+                    ((k as isize, 1), (n as isize, 1)),
+                    ((1, m as isize), (1, k as isize)),
+                ] {
+                    for accumulate in [false, true] {
+                        let mut want = start.clone();
+                        unsafe {
+                            gemm19::gemm(
+                                m,
+                                n,
+                                k,
+                                want.as_mut_ptr(),
+                                1,
+                                n as isize,
+                                accumulate,
+                                lhs.as_ptr(),
+                                ls.1,
+                                ls.0,
+                                rhs.as_ptr(),
+                                rs.1,
+                                rs.0,
+                                1.0,
+                                1.0,
+                                false,
+                                false,
+                                false,
+                                gemm19::Parallelism::None,
+                            )
+                        };
+                        for threaded in [false, true] {
+                            let mut got = start.clone();
+                            let run = || unsafe {
+                                product(
+                                    (m, n, k),
+                                    (got.as_mut_ptr(), n as isize, 1),
+                                    accumulate,
+                                    (lhs.as_ptr(), ls.0, ls.1),
+                                    (rhs.as_ptr(), rs.0, rs.1),
+                                    threaded,
+                                )
+                            };
+                            pool.install(run);
+                            assert_eq!(
+                                bits(&got),
+                                bits(&want),
+                                "m {m} n {n} k {k} lhs {ls:?} rhs {rs:?} accumulate {accumulate}"
+                            );
+                        }
+                    }
+                }
+            }
+        }
     }
 
     /// The threaded element-wise passes (ReLU, masks) and the column sums give the bits of one
