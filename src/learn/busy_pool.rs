@@ -7,11 +7,13 @@
 //! OpenMP runtimes (PyTorch's peer) spin-wait for milliseconds between parallel regions for the
 //! same reason. Here the other threads run a polling loop for the stretch's duration: each takes
 //! whatever job the calling thread has queued (`rayon::yield_now`), and offers its core to the OS
-//! between polls (`std::thread::yield_now`), so that a loaded machine loses only the polls.
+//! between polls (`std::thread::yield_now`), and after [`IDLE_LIMIT`] without a job leaves the
+//! rest of the stretch to rayon's sleeping, so that a loaded machine loses little to the polls.
 //! Nothing about the arithmetic changes, so neither do the bits.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Mutex;
+use std::time::{Duration, Instant};
 
 /// Runs `f` on the calling thread while the other threads of its rayon pool poll for work; where
 /// the caller is not on a pool of two or more threads, just runs `f`.
@@ -40,14 +42,33 @@ pub fn with_busy_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
             let f = job.lock().unwrap().take().expect("one calling thread");
             *out.lock().unwrap() = Some(f());
         } else {
-            while !done.load(Ordering::Acquire) {
-                if rayon::yield_now() != Some(rayon::Yield::Executed) {
-                    std::thread::yield_now();
-                }
-            }
+            poll_until(&done, IDLE_LIMIT);
         }
     });
     out.into_inner().unwrap().expect("the calling thread ran f")
+}
+
+/// How long a poller goes on without finding work before it leaves the stretch to rayon's own
+/// sleeping: about twice the longest gap between two jobs measured on an idle machine (4.6 ms, a
+/// CT-MADDPG update at width 256 and B = 8192, on this project's Zen 3; 0.4 ms at B = 128). On a
+/// loaded machine, where the calling thread is often off its core, the pollers so stop taking
+/// the core from other work after one such gap; larger batches only lose the polling's gain.
+const IDLE_LIMIT: Duration = Duration::from_millis(10);
+
+/// Takes the pool's queued jobs until `done`, or until `idle_limit` has passed without one.
+/// Returns whether it stopped for the limit.
+fn poll_until(done: &AtomicBool, idle_limit: Duration) -> bool {
+    let mut last_job = Instant::now();
+    while !done.load(Ordering::Acquire) {
+        if rayon::yield_now() == Some(rayon::Yield::Executed) {
+            last_job = Instant::now();
+        } else if last_job.elapsed() > idle_limit {
+            return true;
+        } else {
+            std::thread::yield_now();
+        }
+    }
+    false
 }
 
 #[cfg(test)]
@@ -99,6 +120,45 @@ mod tests {
             .build()
             .unwrap();
         assert_eq!(one.install(|| with_busy_pool(|| 4)), 4);
+    }
+
+    /// A poller ends when told, and on its own after the idle limit (where the calling thread
+    /// works alone for long, or is off its core on a loaded machine); the pool goes on working.
+    #[test]
+    fn a_poller_ends_when_done_or_after_the_idle_limit() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        let done = AtomicBool::new(true);
+        assert!(!pool.install(|| poll_until(&done, Duration::from_secs(60))));
+        let done = AtomicBool::new(false);
+        let t = Instant::now();
+        assert!(pool.install(|| poll_until(&done, Duration::from_millis(20))));
+        assert!(t.elapsed() >= Duration::from_millis(20));
+        // A stretch whose caller sleeps past the limit: the poller leaves, and the job queued
+        // afterwards is still taken by the other thread (woken the usual way).
+        let other = pool.install(|| {
+            with_busy_pool(|| {
+                std::thread::sleep(IDLE_LIMIT * 3);
+                let taken = AtomicBool::new(false);
+                rayon::join(
+                    || {
+                        let t = Instant::now();
+                        while !taken.load(Ordering::Acquire) {
+                            assert!(t.elapsed().as_secs() < 30, "no thread took the job");
+                            std::hint::spin_loop();
+                        }
+                        rayon::current_thread_index()
+                    },
+                    || {
+                        taken.store(true, Ordering::Release);
+                        rayon::current_thread_index()
+                    },
+                )
+            })
+        });
+        assert_ne!(other.0, other.1);
     }
 
     #[test]
