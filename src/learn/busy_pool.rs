@@ -6,9 +6,11 @@
 //! a system call on each side and, in a VM, an interrupt to the other virtual CPU, every time.
 //! OpenMP runtimes (PyTorch's peer) spin-wait for milliseconds between parallel regions for the
 //! same reason. Here the other threads run a polling loop for the stretch's duration: each takes
-//! whatever job the calling thread has queued (`rayon::yield_now`), and offers its core to the OS
-//! between polls (`std::thread::yield_now`), and after [`IDLE_LIMIT`] without a job leaves the
-//! rest of the stretch to rayon's sleeping, so that a loaded machine loses little to the polls.
+//! whatever job the calling thread has queued (`rayon::yield_now`) and offers its core to the OS
+//! between polls (`std::thread::yield_now`). After [`IDLE_LIMIT`] without a job it leaves the
+//! rest of the stretch to rayon's sleeping: on a loaded machine, pollers that never leave made
+//! an update 1.4–1.7× slower than no polling, likely by taking a job and then being put off
+//! their core (docs/PERFORMANCE.md, "Issue #30"; polling slowly after the limit was as slow).
 //! Nothing about the arithmetic changes, so neither do the bits.
 
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -51,8 +53,9 @@ pub fn with_busy_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
 /// How long a poller goes on without finding work before it leaves the stretch to rayon's own
 /// sleeping: about twice the longest gap between two jobs measured on an idle machine (4.6 ms, a
 /// CT-MADDPG update at width 256 and B = 8192, on this project's Zen 3; 0.4 ms at B = 128). On a
-/// loaded machine, where the calling thread is often off its core, the pollers so stop taking
-/// the core from other work after one such gap; larger batches only lose the polling's gain.
+/// loaded machine, where the calling thread is often off its core, the pollers so stop after one
+/// such gap; a batch whose serial parts run longer, or a pause of the VM, only loses the polling's
+/// gain for the rest of the stretch.
 const IDLE_LIMIT: Duration = Duration::from_millis(10);
 
 /// Takes the pool's queued jobs until `done`, or until `idle_limit` has passed without one.
