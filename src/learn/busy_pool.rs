@@ -7,7 +7,7 @@
 //! OpenMP runtimes (PyTorch's peer) spin-wait for milliseconds between parallel regions for the
 //! same reason. Here the other threads run a polling loop for the stretch's duration: each takes
 //! whatever job the calling thread has queued (`rayon::yield_now`) and offers its core to the OS
-//! between polls (`std::thread::yield_now`). After [`IDLE_LIMIT`] without a job it leaves the
+//! between polls (`std::thread::yield_now`). After `IDLE_LIMIT` (10 ms) without a job it leaves the
 //! rest of the stretch to rayon's sleeping: on a loaded machine, pollers that never leave made
 //! an update 1.4–1.7× slower than no polling, likely by taking a job and then being put off
 //! their core (docs/PERFORMANCE.md, "Issue #30"; polling slowly after the limit was as slow).
