@@ -1032,8 +1032,16 @@ fn learner_view_reaches_replay_and_evaluation(head: &str, features: &str) {
         .collect();
     let ev = super::eval::eval(&ck, 1, BackendKind::Cpu, false, 0).unwrap();
     // The run ends on an evaluation (8 episodes, one every 2), so the final policy is the last
-    // one evaluated.
-    assert_eq!(st.episodes_done, 8);
+    // one evaluated. Several of the four environments can end their episodes in the final slot,
+    // so the run may stop past 8 (at 9 on an AVX-512 machine, whose learner rounds differently);
+    // the evaluation due at 8 then runs after that slot, on the final policy.
+    assert!((8..12).contains(&st.episodes_done), "{}", st.episodes_done);
+    let last_row = text.lines().last().unwrap();
+    assert_eq!(
+        last_row.split(',').next().unwrap(),
+        st.episodes_done.to_string(),
+        "the last evaluation is not at the run's end: {last_row}"
+    );
     let (thr, crashed) = *measured.last().unwrap();
     assert_eq!(ev.result.episodes[0].throughput, thr);
     assert_eq!(ev.result.episodes[0].crashed != 0, crashed);
