@@ -168,8 +168,9 @@ enum Cmd {
         /// e.g. `--set train.critic_layer_norm=true`.
         #[arg(long = "set", value_name = "KEY=VALUE")]
         sets: Vec<String>,
-        /// Minibatch sizes to time (repeatable).
-        #[arg(long, value_parser = count, default_values_t = [128usize, 1024, 4096])]
+        /// Minibatch sizes to time (repeatable; default 128, 1024 and 4096, or none with
+        /// `--gemm-peak`).
+        #[arg(long, value_parser = count)]
         batch: Vec<usize>,
         /// Updates per timed block (default: about 2 s of work per block, at least 3).
         #[arg(long, value_parser = count)]
@@ -183,6 +184,11 @@ enum Cmd {
         /// Print one JSON object per batch size instead of text.
         #[arg(long)]
         json: bool,
+        /// Also time one 2048³ product through the learner's matmul library (gemm 0.19, the
+        /// best of 10) at the same thread count, before the batches: the library's practical
+        /// peak, to put the update's GFLOP/s against.
+        #[arg(long)]
+        gemm_peak: bool,
     },
 }
 
@@ -478,12 +484,28 @@ fn run(cli: Cli) -> Result<()> {
             repeats,
             threads,
             json,
+            gemm_peak,
         } => {
             let threads = threads.unwrap_or_else(airis::env::cpu::all_cores);
+            if gemm_peak {
+                let n = 2048;
+                let gflops = airis::learn::update_bench::gemm_peak(n, 10, threads)?;
+                if json {
+                    let peak = serde_json::json!({"gemm_peak": {"n": n, "threads": threads, "gflops": gflops}});
+                    println!("{peak}");
+                } else {
+                    println!("gemm 0.19 {n}³ threads {threads}: {gflops:.1} GFLOP/s (best of 10)");
+                }
+            }
             if twin {
                 sets.push("train.twin_critic=true".into());
             }
             let learner = airis::learn::update_bench::Learner { algo, hidden, sets };
+            let batch = if batch.is_empty() && !gemm_peak {
+                vec![128, 1024, 4096]
+            } else {
+                batch
+            };
             for b in batch {
                 // A first estimate of one update's cost sizes the timed blocks to ~2 s.
                 let n = match updates {

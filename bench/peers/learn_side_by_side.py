@@ -3,8 +3,10 @@
 For each batch size it alternates `airis bench-learn --algo ct-maddpg` and the PyTorch update of
 the same networks (learn_torch.py) `--rounds` times and reports the medians, the speed-up
 (PyTorch ms / airis ms; > 1 means airis is faster), and each side's matmul GFLOP/s from the same
-FLOP count (src/learn/update_bench.rs), next to a large square GEMM in PyTorch as the machine's
-practical matmul peak at the same thread count.
+FLOP count (src/learn/update_bench.rs), next to a large square GEMM (2048³) at the same thread
+count in each side's matmul library, PyTorch's and airis's (gemm 0.19, `airis bench-learn
+--gemm-peak`). The faster of the two is the machine's practical matmul peak that the percentages
+are of: one library can reach far more than the other on a CPU it was not tuned for.
 
     python bench/peers/learn_side_by_side.py [--airis target/release/airis] [--threads 2] [--json OUT]
 """
@@ -52,9 +54,17 @@ def airis_update(bin, h, b, threads, repeats):
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
+def airis_gemm_peak(bin, threads):
+    r = subprocess.run([bin, "bench-learn", "--gemm-peak", "--threads", str(threads), "--json"],
+                       capture_output=True, text=True, check=True)
+    return json.loads(r.stdout.strip().splitlines()[-1])["gemm_peak"]["gflops"]
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--airis", default=str(ROOT / "target" / "release" / "airis"))
+    p.add_argument("--peak-airis", help="the binary that times airis's 2048³ product (default --airis; "
+                   "one of a commit before `bench-learn --gemm-peak` needs a newer one)")
     p.add_argument("--hidden", type=int, default=256)
     p.add_argument("--batch", type=int, nargs="+", default=[128, 1024, 4096])
     p.add_argument("--threads", type=int, default=os.cpu_count())
@@ -63,7 +73,9 @@ def main():
     p.add_argument("--json")
     a = p.parse_args()
 
-    peak = gemm_peak(a.threads)
+    torch_peak = gemm_peak(a.threads)
+    airis_peak = airis_gemm_peak(a.peak_airis or a.airis, a.threads)
+    peak = max(torch_peak, airis_peak)
     rows = []
     for b in a.batch:
         ours, theirs, flops = [], [], None
@@ -78,7 +90,8 @@ def main():
                      "airis_gflops": flops / ms_a / 1e6, "pytorch_gflops": flops / ms_t / 1e6})
     cpu = cpu_model()
     print(f"CPU: {cpu}; {a.threads} threads; PyTorch {torch.__version__}; large GEMM (2048³) "
-          f"{peak:.1f} GFLOP/s; median of {a.rounds} alternating rounds\n")
+          f"{torch_peak:.1f} GFLOP/s in PyTorch, {airis_peak:.1f} in airis's gemm 0.19 (percentages "
+          f"of the faster); median of {a.rounds} alternating rounds\n")
     print("| B | airis ms/update | PyTorch ms/update | airis speed-up | airis GFLOP/s | PyTorch GFLOP/s |")
     print("|---:|---:|---:|---:|---:|---:|")
     for r in rows:
@@ -87,7 +100,8 @@ def main():
     if a.json:
         path = pathlib.Path(a.json)
         path.parent.mkdir(parents=True, exist_ok=True)
-        out = {"cpu": cpu, "threads": a.threads, "torch": torch.__version__, "gemm_peak_gflops": peak, "rows": rows}
+        out = {"cpu": cpu, "threads": a.threads, "torch": torch.__version__, "gemm_peak_gflops": torch_peak,
+               "airis_gemm_peak_gflops": airis_peak, "rows": rows}
         with tempfile.NamedTemporaryFile("w", dir=path.parent, delete=False, suffix=".tmp") as f:
             json.dump(out, f, indent=1)
         os.replace(f.name, path)

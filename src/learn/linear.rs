@@ -212,6 +212,36 @@ unsafe fn product(
     );
 }
 
+/// The inputs of [`time_square_product`], row-major `n×n`: small multiples of 1/4, so that
+/// every product and sum is exact and a test can check the result.
+pub fn square_operands(n: usize) -> (Vec<f32>, Vec<f32>) {
+    let a = (0..n * n).map(|i| (i % 7) as f32 * 0.25 - 0.75).collect();
+    let b = (0..n * n).map(|i| (i % 5) as f32 * 0.5 - 1.0).collect();
+    (a, b)
+}
+
+/// One `n×n · n×n` product of [`square_operands`] through the learners' own path (`product`,
+/// threaded over the current pool) and its seconds: the machine's practical matmul peak as the
+/// learner's library reaches it, for `airis bench-learn --gemm-peak`.
+pub fn time_square_product(n: usize) -> (Vec<f32>, f64) {
+    let (a, b) = square_operands(n);
+    let mut c = vec![0.0f32; n * n];
+    let s = n as isize;
+    let t = std::time::Instant::now();
+    // SAFETY: three row-major n×n buffers, `c` apart from the inputs.
+    unsafe {
+        product(
+            (n, n, n),
+            (c.as_mut_ptr(), s, 1),
+            false,
+            (a.as_ptr(), s, 1),
+            (b.as_ptr(), s, 1),
+            true,
+        )
+    };
+    (c, t.elapsed().as_secs_f64())
+}
+
 /// [`product`] for an inner dimension k ≤ 2 and rows of `dst` contiguous, with gemm's bits.
 ///
 /// Why: gemm 0.19 runs k ≤ 2 as a scalar loop down each column of `dst` (`gevv`), one strided

@@ -141,6 +141,26 @@ pub fn run(
     })
 }
 
+/// The learner's library on a large square product: the best of `reps` timed `n³` products
+/// (after two warm-ups) on a pool of `threads`, in GFLOP/s. PyTorch's own 2048³ rate
+/// (bench/peers/learn_side_by_side.py) is a library's peak, not the machine's: on some CPUs one
+/// library reaches far more than the other, so the side-by-side reports both.
+pub fn gemm_peak(n: usize, reps: usize, threads: usize) -> Result<f64> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .context("building the thread pool")?;
+    Ok(pool.install(|| {
+        for _ in 0..2 {
+            super::linear::time_square_product(n);
+        }
+        let best = (0..reps.max(1))
+            .map(|_| super::linear::time_square_product(n).1)
+            .fold(f64::INFINITY, f64::min);
+        2.0 * (n as f64).powi(3) / best / 1e9
+    }))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -186,5 +206,23 @@ mod tests {
         );
         let msg = format!("{:#}", bad.unwrap_err());
         assert!(msg.contains("train.critic_layer_norm"), "{msg}");
+    }
+
+    #[test]
+    fn the_peak_probe_multiplies_correctly() {
+        use crate::learn::linear::{square_operands, time_square_product};
+        let n = 96;
+        let (a, b) = square_operands(n);
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        let (c, secs) = pool.install(|| time_square_product(n));
+        assert!(secs > 0.0);
+        for (i, j) in [(0, 0), (5, 17), (95, 94), (40, 3)] {
+            let want: f32 = (0..n).map(|k| a[i * n + k] * b[k * n + j]).sum();
+            assert_eq!(c[i * n + j], want, "c[{i}][{j}]");
+        }
+        assert!(gemm_peak(64, 2, 1).unwrap() > 0.0);
     }
 }
