@@ -199,6 +199,22 @@ fn bad_config_is_refused_with_exit_2_and_writes_nothing() {
     assert!(text(&o.stderr).contains("/nonexistent.toml"));
 }
 
+/// `airis bench-learn --gemm-peak` alone times the learner's library on one 2048³ product and
+/// prints only that (no batch sizes unless `--batch` is given), as one JSON object with `--json`:
+/// bench/peers/learn_side_by_side.py reads it as the peak beside PyTorch's.
+#[test]
+fn bench_learn_gemm_peak_prints_one_json_line() {
+    let o = airis(&["bench-learn", "--gemm-peak", "--threads", "1", "--json"]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let out = text(&o.stdout);
+    let lines: Vec<&str> = out.lines().collect();
+    assert_eq!(lines.len(), 1, "{out}");
+    let v: serde_json::Value = serde_json::from_str(lines[0]).unwrap();
+    assert_eq!(v["gemm_peak"]["n"], 2048, "{out}");
+    assert_eq!(v["gemm_peak"]["threads"], 1, "{out}");
+    assert!(v["gemm_peak"]["gflops"].as_f64().unwrap() > 0.0, "{out}");
+}
+
 /// Regression: a count flag of 0 was an error with exit 1 (`rollout --envs 0`), or quietly
 /// taken as 1 (`eval --envs 0`, `bench --threads 0`). Every one is now a usage error, exit 2,
 /// the flag and the value named, nothing written; and a battery the f32 charge cannot resolve
