@@ -490,11 +490,14 @@ fn run(cli: Cli) -> Result<()> {
             if gemm_peak {
                 let n = 2048;
                 let gflops = airis::learn::update_bench::gemm_peak(n, 10, threads)?;
+                let kernels = airis::learn::linear::product_kernels();
                 if json {
-                    let peak = serde_json::json!({"gemm_peak": {"n": n, "threads": threads, "gflops": gflops}});
+                    let peak = serde_json::json!({"gemm_peak": {"n": n, "threads": threads, "gflops": gflops, "kernels": kernels}});
                     println!("{peak}");
                 } else {
-                    println!("gemm 0.19 {n}³ threads {threads}: {gflops:.1} GFLOP/s (best of 10)");
+                    println!(
+                        "gemm 0.19 ({kernels} kernels) {n}³ threads {threads}: {gflops:.1} GFLOP/s (best of 10)"
+                    );
                 }
             }
             if twin {
@@ -523,7 +526,7 @@ fn run(cli: Cli) -> Result<()> {
                         .gflops
                         .map_or(String::new(), |g| format!(", {g:.1} GFLOP/s matmul"));
                     println!(
-                        "{}{}{} h{} b{} threads {}: {:.3} ms per update (median of {} x {}){g}",
+                        "{}{}{} h{} b{} threads {} ({} kernels): {:.3} ms per update (median of {} x {}){g}",
                         r.algo,
                         if r.twin { " (twin critic)" } else { "" },
                         if r.layer_norm {
@@ -534,6 +537,7 @@ fn run(cli: Cli) -> Result<()> {
                         r.hidden,
                         r.batch,
                         r.threads,
+                        r.kernels,
                         r.ms_per_update,
                         r.repeats,
                         r.updates

@@ -201,7 +201,8 @@ fn bad_config_is_refused_with_exit_2_and_writes_nothing() {
 
 /// `airis bench-learn --gemm-peak` alone times the learner's library on one 2048³ product and
 /// prints only that (no batch sizes unless `--batch` is given), as one JSON object with `--json`:
-/// bench/peers/learn_side_by_side.py reads it as the peak beside PyTorch's.
+/// bench/peers/learn_side_by_side.py reads it as the peak beside PyTorch's. It names the kernels
+/// gemm 0.19 runs (AVX-512 only where the build has `learner-avx512` and the CPU AVX-512F).
 #[test]
 fn bench_learn_gemm_peak_prints_one_json_line() {
     let o = airis(&["bench-learn", "--gemm-peak", "--threads", "1", "--json"]);
@@ -213,6 +214,17 @@ fn bench_learn_gemm_peak_prints_one_json_line() {
     assert_eq!(v["gemm_peak"]["n"], 2048, "{out}");
     assert_eq!(v["gemm_peak"]["threads"], 1, "{out}");
     assert!(v["gemm_peak"]["gflops"].as_f64().unwrap() > 0.0, "{out}");
+    #[cfg(target_arch = "x86_64")]
+    {
+        let want = if cfg!(feature = "learner-avx512") && std::is_x86_feature_detected!("avx512f") {
+            "avx512f"
+        } else if std::is_x86_feature_detected!("fma") {
+            "fma"
+        } else {
+            "scalar"
+        };
+        assert_eq!(v["gemm_peak"]["kernels"], want, "{out}");
+    }
 }
 
 /// Regression: a count flag of 0 was an error with exit 1 (`rollout --envs 0`), or quietly

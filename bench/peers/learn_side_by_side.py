@@ -76,12 +76,13 @@ def main():
     torch_peak = gemm_peak(a.threads)
     airis_peak = airis_gemm_peak(a.peak_airis or a.airis, a.threads)
     peak = max(torch_peak, airis_peak)
-    rows = []
+    rows, kernels = [], "unknown"
     for b in a.batch:
         ours, theirs, flops = [], [], None
         for _ in range(a.rounds):
             r = airis_update(a.airis, a.hidden, b, a.threads, a.repeats)
             ours.append(r["ms_per_update"])
+            kernels = r.get("kernels", kernels)  # (a binary older than the field has none)
             flops = r["matmul_flops"]
             theirs.append(time_updates(a.hidden, b, a.threads, a.repeats)["ms_per_update"])
         ms_a, ms_t = statistics.median(ours), statistics.median(theirs)
@@ -89,7 +90,12 @@ def main():
                      "speedup": ms_t / ms_a, "matmul_flops": flops,
                      "airis_gflops": flops / ms_a / 1e6, "pytorch_gflops": flops / ms_t / 1e6})
     cpu = cpu_model()
-    print(f"CPU: {cpu}; {a.threads} threads; PyTorch {torch.__version__}; large GEMM (2048³) "
+    # The instruction sets each side's products ran in (ATEN_CPU_CAPABILITY and
+    # MKL_ENABLE_INSTRUCTIONS hold PyTorch to AVX2, `cargo build --no-default-features` airis).
+    torch_isa = torch.backends.cpu.get_cpu_capability()
+    print(f"CPU: {cpu}; {a.threads} threads; kernels: airis {kernels}, PyTorch {torch_isa}"
+          f"{' (MKL_ENABLE_INSTRUCTIONS=' + os.environ['MKL_ENABLE_INSTRUCTIONS'] + ')' if 'MKL_ENABLE_INSTRUCTIONS' in os.environ else ''}")
+    print(f"PyTorch {torch.__version__}; large GEMM (2048³) "
           f"{torch_peak:.1f} GFLOP/s in PyTorch, {airis_peak:.1f} in airis's gemm 0.19 (percentages "
           f"of the faster); median of {a.rounds} alternating rounds\n")
     print("| B | airis ms/update | PyTorch ms/update | airis speed-up | airis GFLOP/s | PyTorch GFLOP/s |")
@@ -100,7 +106,9 @@ def main():
     if a.json:
         path = pathlib.Path(a.json)
         path.parent.mkdir(parents=True, exist_ok=True)
-        out = {"cpu": cpu, "threads": a.threads, "torch": torch.__version__, "gemm_peak_gflops": torch_peak,
+        out = {"cpu": cpu, "threads": a.threads, "torch": torch.__version__, "airis_kernels": kernels,
+               "torch_cpu_capability": torch_isa, "mkl_enable_instructions": os.environ.get("MKL_ENABLE_INSTRUCTIONS"),
+               "gemm_peak_gflops": torch_peak,
                "airis_gemm_peak_gflops": airis_peak, "rows": rows}
         with tempfile.NamedTemporaryFile("w", dir=path.parent, delete=False, suffix=".tmp") as f:
             json.dump(out, f, indent=1)

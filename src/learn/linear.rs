@@ -212,6 +212,27 @@ unsafe fn product(
     );
 }
 
+/// The kernels gemm 0.19 runs the learners' products with in this build on this CPU, decided as
+/// gemm decides them (`gemm_common::gemm`'s `init_gemm_fn`): "avx512f" where the build has the
+/// `learner-avx512` feature (the default) and the CPU AVX-512F, "fma" (AVX2 + FMA) where the CPU
+/// has FMA, else "scalar". The learner's bits depend on it (docs/PERFORMANCE.md).
+pub fn product_kernels() -> &'static str {
+    #[cfg(any(target_arch = "x86", target_arch = "x86_64"))]
+    {
+        if cfg!(feature = "learner-avx512") && std::is_x86_feature_detected!("avx512f") {
+            return "avx512f";
+        }
+        if std::is_x86_feature_detected!("fma") {
+            return "fma";
+        }
+        "scalar"
+    }
+    #[cfg(not(any(target_arch = "x86", target_arch = "x86_64")))]
+    {
+        "gemm's default for this architecture"
+    }
+}
+
 /// The inputs of [`time_square_product`], row-major `n×n`: small multiples of 1/4, so that
 /// every product and sum is exact and a test can check the result.
 pub fn square_operands(n: usize) -> (Vec<f32>, Vec<f32>) {

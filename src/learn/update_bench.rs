@@ -31,6 +31,8 @@ pub struct UpdateBench {
     /// Matmul FLOPs of one update ([`ct_maddpg_flops`]); CT-MADDPG with one critic only.
     pub matmul_flops: Option<f64>,
     pub gflops: Option<f64>,
+    /// gemm 0.19's kernels for the products ([`super::linear::product_kernels`]).
+    pub kernels: &'static str,
 }
 
 /// Matmul FLOPs (2 per multiply-add) of one CT-MADDPG update at batch `b`, width `h`, as dfdx
@@ -137,6 +139,7 @@ pub fn run(
             repeats: times.len(),
             matmul_flops: flops,
             gflops: flops.map(|f| f / (ms * 1e-3) / 1e9),
+            kernels: super::linear::product_kernels(),
         })
     })
 }
