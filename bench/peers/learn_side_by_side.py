@@ -93,8 +93,9 @@ def main():
     # The instruction sets each side's products ran in (ATEN_CPU_CAPABILITY and
     # MKL_ENABLE_INSTRUCTIONS hold PyTorch to AVX2, `cargo build --no-default-features` airis).
     torch_isa = torch.backends.cpu.get_cpu_capability()
+    mkl_isa = os.environ.get("MKL_ENABLE_INSTRUCTIONS")
     print(f"CPU: {cpu}; {a.threads} threads; kernels: airis {kernels}, PyTorch {torch_isa}"
-          f"{' (MKL_ENABLE_INSTRUCTIONS=' + os.environ['MKL_ENABLE_INSTRUCTIONS'] + ')' if 'MKL_ENABLE_INSTRUCTIONS' in os.environ else ''}")
+          + (f" (MKL_ENABLE_INSTRUCTIONS={mkl_isa})" if mkl_isa else ""))
     print(f"PyTorch {torch.__version__}; large GEMM (2048³) "
           f"{torch_peak:.1f} GFLOP/s in PyTorch, {airis_peak:.1f} in airis's gemm 0.19 (percentages "
           f"of the faster); median of {a.rounds} alternating rounds\n")
@@ -107,7 +108,7 @@ def main():
         path = pathlib.Path(a.json)
         path.parent.mkdir(parents=True, exist_ok=True)
         out = {"cpu": cpu, "threads": a.threads, "torch": torch.__version__, "airis_kernels": kernels,
-               "torch_cpu_capability": torch_isa, "mkl_enable_instructions": os.environ.get("MKL_ENABLE_INSTRUCTIONS"),
+               "torch_cpu_capability": torch_isa, "mkl_enable_instructions": mkl_isa,
                "gemm_peak_gflops": torch_peak,
                "airis_gemm_peak_gflops": airis_peak, "rows": rows}
         with tempfile.NamedTemporaryFile("w", dir=path.parent, delete=False, suffix=".tmp") as f:

@@ -241,11 +241,11 @@ pub fn square_operands(n: usize) -> (Vec<f32>, Vec<f32>) {
     (a, b)
 }
 
-/// One `n×n · n×n` product of [`square_operands`] through the learners' own path (`product`,
-/// threaded over the current pool) and its seconds: the machine's practical matmul peak as the
-/// learner's library reaches it, for `airis bench-learn --gemm-peak`.
-pub fn time_square_product(n: usize) -> (Vec<f32>, f64) {
-    let (a, b) = square_operands(n);
+/// One `n×n · n×n` product `a·b` (row-major, as [`square_operands`] makes them) through the
+/// learners' own path (`product`, threaded over the current pool) and its seconds: the machine's
+/// practical matmul peak as the learner's library reaches it, for `airis bench-learn --gemm-peak`.
+pub fn time_square_product(a: &[f32], b: &[f32], n: usize) -> (Vec<f32>, f64) {
+    assert!(a.len() == n * n && b.len() == n * n, "two {n}×{n} operands");
     let mut c = vec![0.0f32; n * n];
     let s = n as isize;
     let t = std::time::Instant::now();

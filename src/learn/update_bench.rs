@@ -153,12 +153,13 @@ pub fn gemm_peak(n: usize, reps: usize, threads: usize) -> Result<f64> {
         .num_threads(threads)
         .build()
         .context("building the thread pool")?;
+    let (a, b) = super::linear::square_operands(n);
     Ok(pool.install(|| {
         for _ in 0..2 {
-            super::linear::time_square_product(n);
+            super::linear::time_square_product(&a, &b, n);
         }
         let best = (0..reps.max(1))
-            .map(|_| super::linear::time_square_product(n).1)
+            .map(|_| super::linear::time_square_product(&a, &b, n).1)
             .fold(f64::INFINITY, f64::min);
         2.0 * (n as f64).powi(3) / best / 1e9
     }))
@@ -220,7 +221,7 @@ mod tests {
             .num_threads(2)
             .build()
             .unwrap();
-        let (c, secs) = pool.install(|| time_square_product(n));
+        let (c, secs) = pool.install(|| time_square_product(&a, &b, n));
         assert!(secs > 0.0);
         for (i, j) in [(0, 0), (5, 17), (95, 94), (40, 3)] {
             let want: f32 = (0..n).map(|k| a[i * n + k] * b[k * n + j]).sum();
