@@ -18,8 +18,23 @@ use std::path::Path;
 
 type Taped<const W: usize> = Batch<W, OwnedTape<f32, Dev>>;
 
+/// A taped tensor moved into or out of one of the pool's closures. dfdx's tape boxes its
+/// backward closures without a `Send` bound, so a taped tensor is not `Send`.
+struct Unsent<T>(T);
+// SAFETY: what the learners' tapes hold is thread-agnostic (dfdx tensors and their Arc'd
+// storage, the CPU device, whose state is behind Arc and locks, and `linear`'s host rows, read
+// only), and each tape is used by one thread at a time: the one it is moved to.
+unsafe impl<T> Send for Unsent<T> {}
+
+impl<T> Unsent<T> {
+    /// The value (a method, so that a closure captures the whole wrapper, not its field).
+    fn into_inner(self) -> T {
+        self.0
+    }
+}
+
 /// Actors: online forward, target forward, taped forward, optimiser step, soft update.
-pub trait ActorSet: Sized + Send {
+pub trait ActorSet: Sized + Send + Sync {
     fn new(dev: &Dev, lr: f64) -> Self;
     /// Online actions u ∈ [−1, 1]^5 for each row.
     fn act(&self, o: Batch<OBS_DIM>) -> Vec<[f32; ACT_DIM]>;
@@ -29,6 +44,17 @@ pub trait ActorSet: Sized + Send {
     fn logits_taped(&self, o: Batch<OBS_DIM>) -> (Taped<3>, Taped<2>);
     /// Backpropagates `loss` and steps every actor's Adam. Returns (loss, finite).
     fn step(&mut self, loss: Tensor<Rank0, f32, Dev, OwnedTape<f32, Dev>>) -> (f32, bool);
+    /// The pure-RL actor step with the actors side by side on the pool, where the set has more
+    /// than one network: `critic` takes the actions (a_M, a_A) and returns the loss and its
+    /// gradients with respect to them (`None` for those if the loss is not finite). `None` where
+    /// the set runs [`ActorSet::logits_taped`] and [`ActorSet::step`] instead.
+    fn ascend_side_by_side(
+        &mut self,
+        _o: Batch<OBS_DIM>,
+        _critic: impl FnOnce(Batch<3>, Batch<2>) -> (f32, Option<(Vec<f32>, Vec<f32>)>),
+    ) -> Option<(f32, bool)> {
+        None
+    }
     fn soft_update(&mut self, tau: f64);
     fn persist(&mut self) -> Vec<(&'static str, Persist<'_>)>;
     fn optimizers(&mut self) -> Vec<(&'static str, &mut AdamState)>;
@@ -67,7 +93,11 @@ impl<const H: usize> ActorSet for PairActors<H> {
     }
 
     fn act_target(&self, o: Batch<OBS_DIM>) -> (Batch<3>, Batch<2>) {
-        (self.m_t.run_in_update(o.clone()), self.a_t.run_in_update(o))
+        let (m_t, a_t) = (&self.m_t, &self.a_t);
+        rayon::join(
+            || m_t.run_in_update(o.clone()),
+            || a_t.run_in_update(o.clone()),
+        )
     }
 
     fn logits_taped(&self, o: Batch<OBS_DIM>) -> (Taped<3>, Taped<2>) {
@@ -87,9 +117,51 @@ impl<const H: usize> ActorSet for PairActors<H> {
         (v, true)
     }
 
+    /// Each actor's forward pass, then (after the critic's backward to the actions) each one's
+    /// backward pass and Adam step, the two actors side by side: an actor's thin layers (12
+    /// inputs, 2 or 3 outputs) leave the pool's other threads idle when the actors run one after
+    /// the other. Every value is the merged tape's ([`ActorSet::step`] on `−Q(o, tanh z)`): the
+    /// gradient reaching each actor's output is the critic's, passed on through `Σ a ⊙ ∂L/∂a`,
+    /// whose backward multiplies it by 1
+    /// (`learn::tests::side_by_side_actor_step_matches_the_merged_tape`).
+    fn ascend_side_by_side(
+        &mut self,
+        o: Batch<OBS_DIM>,
+        critic: impl FnOnce(Batch<3>, Batch<2>) -> (f32, Option<(Vec<f32>, Vec<f32>)>),
+    ) -> Option<(f32, bool)> {
+        let (m, a) = (&self.m, &self.a);
+        let (am, aa) = rayon::join(
+            || Unsent(m.0.run(o.clone().traced(m.alloc_grads())).tanh()),
+            || Unsent(a.0.run(o.clone().traced(a.alloc_grads())).tanh()),
+        );
+        let (am, aa) = (am.into_inner(), aa.into_inner());
+        let (loss, grads) = critic(am.retaped(), aa.retaped());
+        let Some((gm, ga)) = grads else {
+            return Some((loss, false));
+        };
+        let dev = o.device().clone();
+        let (gm, ga) = (
+            dev.tensor_from_vec(gm, *am.shape()),
+            dev.tensor_from_vec(ga, *aa.shape()),
+        );
+        let (am, aa) = (Unsent(am), Unsent(aa));
+        let (m, opt_m, a, opt_a) = (&mut self.m, &mut self.opt_m, &mut self.a, &mut self.opt_a);
+        rayon::join(
+            move || {
+                let mut g = (am.into_inner() * gm).sum::<Rank0, _>().backward();
+                opt_m.update(m, &mut g);
+            },
+            move || {
+                let mut g = (aa.into_inner() * ga).sum::<Rank0, _>().backward();
+                opt_a.update(a, &mut g);
+            },
+        );
+        Some((loss, true))
+    }
+
     fn soft_update(&mut self, tau: f64) {
-        soft_update(&mut self.m_t, &self.m, tau);
-        soft_update(&mut self.a_t, &self.a, tau);
+        let (m_t, m, a_t, a) = (&mut self.m_t, &self.m, &mut self.a_t, &self.a);
+        rayon::join(|| soft_update(m_t, m, tau), || soft_update(a_t, a, tau));
     }
 
     fn persist(&mut self) -> Vec<(&'static str, Persist<'_>)> {
@@ -280,35 +352,80 @@ impl<const H: usize, A: ActorSet> Intra<H, A> {
     /// Critic step on a sampled D_A batch (rows of [`da::WIDTH`]); returns (loss, finite). With
     /// the twin on, both critics step on one target and the loss is their mean.
     pub fn critic_step(&mut self, b: &DaBatch) -> (f32, bool) {
-        let q_next = self.target_q(b.o2.clone());
-        let y = td_target(&b.r, &b.done, &q_next, &b.disc, self.reward_scale);
-        let y = self.dev.tensor_from_vec(y, (b.n, Const::<1>));
         let layer_norm = self.layer_norm;
-        let critic_loss = |c: &CriticNet<H>| {
-            let q = c.q(
+        let q_of = |c: &CriticNet<H>| {
+            Unsent(c.q(
                 b.o.clone().traced(c.alloc_grads()),
                 b.a_m.clone().retaped(),
                 b.a_a.clone().retaped(),
                 layer_norm,
                 Train::Weights,
-            );
-            mse_loss(q, y.clone())
+            ))
         };
-        let l1 = critic_loss(&self.critic);
-        let (loss, ok) = step(&mut self.opt_c, &mut self.critic, l1);
-        match &mut self.twin {
-            None => (loss, ok),
-            Some(tw) => {
-                let l2 = critic_loss(&tw.critic);
-                let (loss2, ok2) = step(&mut tw.opt, &mut tw.critic, l2);
+        // The bootstrap (target networks) and the online critics' forward passes do not depend
+        // on each other, so they run side by side on the pool.
+        let this = &*self;
+        let (q_next, (q1, q2)) = rayon::join(
+            || this.target_q(b.o2.clone()),
+            || {
+                (
+                    q_of(&this.critic),
+                    this.twin.as_ref().map(|tw| q_of(&tw.critic)),
+                )
+            },
+        );
+        let y = td_target(&b.r, &b.done, &q_next, &b.disc, self.reward_scale);
+        let y = self.dev.tensor_from_vec(y, (b.n, Const::<1>));
+        let l1 = Unsent(mse_loss(q1.into_inner(), y.clone()));
+        let (opt_c, critic) = (&mut self.opt_c, &mut self.critic);
+        match (&mut self.twin, q2) {
+            (Some(tw), Some(q2)) => {
+                let l2 = Unsent(mse_loss(q2.into_inner(), y));
+                let ((loss, ok), (loss2, ok2)) = rayon::join(
+                    move || step(opt_c, critic, l1.into_inner()),
+                    move || step(&mut tw.opt, &mut tw.critic, l2.into_inner()),
+                );
                 (0.5 * (loss + loss2), ok && ok2)
             }
+            _ => step(opt_c, critic, l1.into_inner()),
         }
     }
 
     /// Actor step: minimise −Q(o, μ(o)) (with the labelled behaviour-cloning aid on, its loss
     /// instead: [`super::aids::actor_loss_with_bc`]).
     pub fn actor_step(&mut self, b: &DaBatch) -> (f32, bool) {
+        let n_demo: f32 = b.demo.iter().sum();
+        let aided = self.bc_weight > 0.0 && n_demo > 0.0;
+        if !aided {
+            let (critic, layer_norm) = (&self.critic, self.layer_norm);
+            let side_by_side = self.actors.ascend_side_by_side(b.o.clone(), |am, aa| {
+                // The loss through the frozen critic, from the actions as leaves: ∂L/∂a for the
+                // actors' own backward passes.
+                let q = critic.q(
+                    b.o.clone().retaped(),
+                    am.clone().leaky_traced(),
+                    aa.clone().leaky_traced(),
+                    layer_norm,
+                    Train::Actions,
+                );
+                let loss = -q.mean::<Rank0, _>();
+                let v: f32 = loss.array();
+                if !v.is_finite() {
+                    return (v, None);
+                }
+                let g = loss.backward();
+                (v, Some((g.get(&am).as_vec(), g.get(&aa).as_vec())))
+            });
+            if let Some(out) = side_by_side {
+                return out;
+            }
+        }
+        self.actor_step_merged(b, aided)
+    }
+
+    /// The actor step on one tape through the actors and the critic: the aided recipe's, and
+    /// every step of an actor set of one network.
+    pub(crate) fn actor_step_merged(&mut self, b: &DaBatch, aided: bool) -> (f32, bool) {
         let (zm, za) = self.actors.logits_taped(b.o.clone());
         let (zmv, tm) = zm.split_tape();
         let (zav, ta) = za.split_tape();
@@ -319,8 +436,7 @@ impl<const H: usize, A: ActorSet> Intra<H, A> {
             self.layer_norm,
             Train::Actions,
         );
-        let n_demo: f32 = b.demo.iter().sum();
-        let loss = if self.bc_weight > 0.0 && n_demo > 0.0 {
+        let loss = if aided {
             super::aids::actor_loss_with_bc(&self.dev, q, zmv, zav, b, self.bc_weight)
         } else {
             -q.mean()

@@ -222,6 +222,59 @@ fn critic_loss_falls_on_a_fixed_batch() {
     assert!(last < 0.2 * first, "critic loss {first} -> {last}");
 }
 
+/// The pure-RL actor step runs the two actors side by side (`PairActors::ascend_side_by_side`:
+/// the critic's backward to the actions first, then each actor's backward from those gradients
+/// on its own thread). Every bit must be the merged tape's: the losses, the actors' weights and
+/// their Adam moments, over several steps and with LayerNorm in the critic, on a pool of two.
+#[test]
+fn side_by_side_actor_step_matches_the_merged_tape() {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    for layer_norm in [false, true] {
+        let mut cfg = small_cfg();
+        cfg.train.critic_layer_norm = layer_norm;
+        let build = || -> Intra<64, PairActors<64>> { Intra::new(&Dev::seed_from_u64(4), &cfg) };
+        let (mut side, mut merged) = (build(), build());
+        let dev = Dev::seed_from_u64(4);
+        let b = DaBatch::new(&dev, &fixed_da(300, 5));
+        pool.install(|| {
+            for _ in 0..4 {
+                assert_eq!(side.critic_step(&b), merged.critic_step(&b));
+                let l_side = side.actor_step(&b);
+                let l_merged = merged.actor_step_merged(&b, false);
+                assert!(l_side.1, "finite");
+                assert_eq!(l_side.0.to_bits(), l_merged.0.to_bits(), "loss");
+            }
+        });
+        // Every network's parameters (as saved) and every Adam state, byte for byte.
+        let state = |i: &mut Intra<64, PairActors<64>>| {
+            let dir = tempfile::tempdir().unwrap();
+            super::ddpg::save_all(dir.path(), i.persist()).unwrap();
+            let mut files: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir.path())
+                .unwrap()
+                .map(|e| {
+                    let e = e.unwrap();
+                    let name = e.file_name().to_string_lossy().into_owned();
+                    (name, std::fs::read(e.path()).unwrap())
+                })
+                .collect();
+            files.sort();
+            let adam: Vec<Vec<u8>> = i.optimizers().iter().map(|(_, s)| s.to_bytes()).collect();
+            (files, adam)
+        };
+        let (s, m) = (state(&mut side), state(&mut merged));
+        assert_eq!(
+            s.0.len(),
+            6,
+            "{:?}",
+            s.0.iter().map(|f| &f.0).collect::<Vec<_>>()
+        );
+        assert!(s == m, "layer_norm {layer_norm}");
+    }
+}
+
 /// `train.twin_critic` (clipped double Q): the bootstrap is the smaller of the two target
 /// critics' values row by row, both critics learn, and the second critic and its optimiser are
 /// saved and restored with the rest.
