@@ -51,7 +51,7 @@ pub trait ActorSet: Sized + Send + Sync {
     fn ascend_side_by_side(
         &mut self,
         _o: Batch<OBS_DIM>,
-        _critic: impl FnOnce(Batch<3>, Batch<2>) -> (f32, Option<(Vec<f32>, Vec<f32>)>),
+        _critic: impl FnOnce(Batch<3>, Batch<2>) -> (f32, Option<(Batch<3>, Batch<2>)>),
     ) -> Option<(f32, bool)> {
         None
     }
@@ -127,7 +127,7 @@ impl<const H: usize> ActorSet for PairActors<H> {
     fn ascend_side_by_side(
         &mut self,
         o: Batch<OBS_DIM>,
-        critic: impl FnOnce(Batch<3>, Batch<2>) -> (f32, Option<(Vec<f32>, Vec<f32>)>),
+        critic: impl FnOnce(Batch<3>, Batch<2>) -> (f32, Option<(Batch<3>, Batch<2>)>),
     ) -> Option<(f32, bool)> {
         let (m, a) = (&self.m, &self.a);
         let (am, aa) = rayon::join(
@@ -139,11 +139,6 @@ impl<const H: usize> ActorSet for PairActors<H> {
         let Some((gm, ga)) = grads else {
             return Some((loss, false));
         };
-        let dev = o.device().clone();
-        let (gm, ga) = (
-            dev.tensor_from_vec(gm, *am.shape()),
-            dev.tensor_from_vec(ga, *aa.shape()),
-        );
         let (am, aa) = (Unsent(am), Unsent(aa));
         let (m, opt_m, a, opt_a) = (&mut self.m, &mut self.opt_m, &mut self.a, &mut self.opt_a);
         rayon::join(
@@ -414,7 +409,7 @@ impl<const H: usize, A: ActorSet> Intra<H, A> {
                     return (v, None);
                 }
                 let g = loss.backward();
-                (v, Some((g.get(&am).as_vec(), g.get(&aa).as_vec())))
+                (v, Some((g.get(&am), g.get(&aa))))
             });
             if let Some(out) = side_by_side {
                 return out;
