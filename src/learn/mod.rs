@@ -4,10 +4,15 @@
 //!   learners' view of the observation), [`nets`] (MLPs, critic, soft updates, Adam), [`replay`] (D_A, D_Ω),
 //!   [`noise`] (Gaussian exploration schedule), [`ddpg`] (the intra-option actor-critic π_1),
 //!   [`options`] (Q_Ω, β, the option target and selection with masking);
+//! * the update's arithmetic: [`dense`] (the networks' forward passes, bias, sums and ReLU fused),
+//!   [`linear`] (each taped layer as one op, its products from `gemm` 0.19 directly, only the
+//!   gradients a loss reads), [`busy_pool`] (the pool's threads poll through a stretch of
+//!   updates instead of sleeping between its parallel parts);
 //! * algorithms, one file each: [`ct_maddpg`], [`maddpoc`] (also MADDPOC-NM), [`ddpoc`], [`oc`];
 //! * [`acting`] (the learners as policies of the episode runner), [`transitions`] (slots →
 //!   n-step replay rows), [`train`] (`airis train`) and [`eval`]
-//!   (`airis eval`);
+//!   (`airis eval`), [`benchmark`] (`airis eval` over many scenarios) and [`update_bench`]
+//!   (`airis bench-learn`, seconds per update);
 //! * [`aids`]: the teacher-aided recipe's labelled aids, which pure-RL training never uses.
 
 pub mod acting;
