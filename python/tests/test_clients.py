@@ -276,7 +276,7 @@ def test_skrl_pettingzoo_wrapper():
         m, a = rng.uniform(-1, 1, 3).astype(np.float32), rng.uniform(-1, 1, 2).astype(np.float32)
         # Dict(action, option) flattened: action (3), option (1)
         obs, rew, term, trunc, _ = env.step({"muav": torch.as_tensor([[*m, opt]]),
-                                             "auav": torch.as_tensor([a])})
+                                             "auav": torch.from_numpy(a[None])})
         _, r2, t2, _, _ = direct.step({"muav": {"option": opt, "action": m}, "auav": a})
         assert rew["muav"].item() == np.float32(r2["muav"]) and rew["auav"].item() == np.float32(r2["auav"])
         assert bool(term["muav"].item()) == t2["muav"]
